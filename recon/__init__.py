@@ -1,0 +1,1 @@
+"""Images to 3D: interest points, correlation matching, dense propagation, disparity, clouds."""

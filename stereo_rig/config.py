@@ -1,0 +1,89 @@
+"""Typed configuration sections read from TOML files.
+
+A section is a frozen dataclass whose fields carry the defaults. `load_section`
+fills one from a mapping and rejects unknown keys and values of the wrong type,
+naming the file and the dotted key, so a typo in `configs/*.toml` is an error,
+not a silently ignored setting.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    """A configuration file or value that cannot be used; the message names the key."""
+
+
+def read_toml(path: str | Path) -> dict:
+    """The parsed TOML document at `path`, with a clear error for a missing or malformed file."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
+def _check_value(value, kind, where: str):
+    """`value` converted to the field type `kind`, or ConfigError naming `where`."""
+    origin = typing.get_origin(kind)
+    if origin is typing.Literal:
+        if value not in typing.get_args(kind):
+            raise ConfigError(f"{where}: {value!r} is not one of {list(typing.get_args(kind))}")
+        return value
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        args = typing.get_args(kind)
+        item = args[0] if args else typing.Any
+        return tuple(_check_value(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if kind in (bool, str):
+        if not isinstance(value, kind):
+            raise ConfigError(f"{where}: expected {kind.__name__}, got {value!r}")
+        return value
+    return value
+
+
+def load_section(cls, values: dict | None, where: str = ""):
+    """An instance of dataclass `cls` from `values`, defaults for absent keys.
+
+    `where` prefixes error messages (for example ``"configs/stereo.toml: [propagation]"``).
+    Each field's `metadata` may hold ``check``: a predicate, with ``why`` saying what it wants.
+    """
+    values = dict(values or {})
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(fields))})")
+    kwargs = {}
+    for name, value in values.items():
+        key = f"{where}.{name}" if where else name
+        checked = _check_value(value, hints[name], key)
+        check = fields[name].metadata.get("check")
+        if check is not None and not check(checked):
+            raise ConfigError(f"{key}: {value!r} is out of range ({fields[name].metadata.get('why', 'invalid')})")
+        kwargs[name] = checked
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if validate is not None:
+        validate(where)
+    return obj
+
+
+def field(default, check=None, why: str = ""):
+    """A dataclass field with a default and an optional range check used by `load_section`."""
+    return dataclasses.field(default=default, metadata={"check": check, "why": why} if check else {})

@@ -1,0 +1,1 @@
+"""Motion and navigation, and the `visnav` command line."""
