@@ -1,17 +1,227 @@
-"""Dense matching by seed propagation (Lhuillier & Quan) -- work in progress, see issue 3."""
+"""Dense stereo by best-first propagation from seed matches (Lhuillier & Quan).
+
+The method of the shallow-water rig paper, on a rectified grey pair:
+1. Harris points with an adaptive threshold in both images (`harris.py`);
+2. seed matches by correlation along the epipolar band (`seed_matching.py`);
+3. outliers removed by local flow statistics (`flow_filter.py`);
+4. propagation: the best-scoring match is expanded first; each 4-neighbour of a
+   matched pixel tries the disparities d-1, d, d+1 (disparity continuity), and the
+   best of them is accepted when its ZNCC is high enough, the window has texture,
+   and the right pixel is still free (uniqueness). Each accepted match is a new
+   seed. Growth is limited to `radius_px` around the initial seeds, so no depth is
+   invented in textureless water;
+5. sub-pixel refinement by a parabola through the ZNCC at d-1, d, d+1, and a
+   left-right consistency check against the same propagation run from the right
+   image.
+Disparity follows x_right = x_left - d, NaN where there is no match.
+"""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 
+import cv2
+import numba as nb
 import numpy as np
+
+from recon.correlation import WindowStats, zncc
+from recon.flow_filter import FlowFilterConfig, flow_inliers
+from recon.harris import HarrisConfig, detect_harris
+from recon.seed_matching import SeedMatchConfig, match_seeds
+from stereo_rig.config import field, load_section
 
 
 @dataclass(frozen=True)
 class PropagationConfig:
-    """Parameters of the propagation stereo method (filled in as the method lands)."""
+    """All settings of the propagation method; sub-tables in configs/stereo.toml."""
+    window_radius: int = field(2, lambda v: 1 <= v <= 7, "1 to 7 px")
+    min_ncc: float = field(0.7, lambda v: -1 < v < 1, "in (-1, 1)")
+    min_texture_std: float = field(1.5, lambda v: v >= 0, "grey levels, non-negative")
+    radius_px: float = field(60.0, lambda v: v > 0, "positive")
+    flat_max_rms: float = field(3.0, lambda v: v >= 0, "grey levels, non-negative")
+    unique: bool = True
+    left_right_check: bool = True
+    left_right_tolerance_px: float = field(1.0, lambda v: v >= 0, "non-negative")
+    harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
+    seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
+    flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)
+
+    @classmethod
+    def from_table(cls, table: dict | None, where: str = "[propagation]") -> "PropagationConfig":
+        """The configuration from a TOML table with optional [harris], [seeds] and [flow] sub-tables."""
+        table = dict(table or {})
+        subs = {name: load_section(kind, table.pop(name, None), f"{where}.{name}")
+                for name, kind in (("harris", HarrisConfig), ("seeds", SeedMatchConfig), ("flow", FlowFilterConfig))}
+        for name, value in subs.items():
+            table[name] = value
+        flat = {k: v for k, v in table.items() if k not in subs}
+        return cls(**{**load_section(cls, flat, where).__dict__, **subs})
+
+
+N_LEVELS = 64  # score levels of the best-first queue; level 0 holds flat-area continuations
+
+
+@nb.njit(cache=True)
+def _ssd(A, B, y, xa, xb, r):
+    """Mean squared grey difference of two windows on the same row."""
+    acc = 0.0
+    for i in range(-r, r + 1):
+        for j in range(-r, r + 1):
+            e = A[y + i, xa + j] - B[y + i, xb + j]
+            acc += e * e
+    return acc / ((2 * r + 1) * (2 * r + 1))
+
+
+@nb.njit(cache=True)
+def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_ncc, min_norm, flat_mse, unique):
+    """Best-first growth; returns integer disparity (-1 where none) on the grid of A.
+
+    The queue is a bucket queue over N_LEVELS score levels (each pixel enters once),
+    so growth order is best-first to 1/N_LEVELS of the NCC range. Where no candidate
+    reaches min_ncc (flat or faint texture, norm below min_norm or noisy NCC), the
+    pixel may still continue its parent's surface if the grey levels agree within
+    flat_mse; such matches enter at level 0, after every well-correlated one.
+    """
+    h, w = A.shape
+    disp = np.full((h, w), -1, np.int32)
+    taken = np.zeros((h, w), np.bool_)
+    cap = h * w + 1
+    qx, qy, qd = np.empty(cap, np.int32), np.empty(cap, np.int32), np.empty(cap, np.int32)
+    nxt = np.empty(cap, np.int32)
+    head = np.full(N_LEVELS, -1, np.int32)
+    n, top = 0, 0
+    scale = (N_LEVELS - 2) / (1.0 - min_ncc)
+    for k in range(sx.shape[0]):
+        x, y, d = sx[k], sy[k], sd[k]
+        if disp[y, x] >= 0 or taken[y, x - d]:
+            continue
+        disp[y, x] = d
+        taken[y, x - d] = True
+        b = min(N_LEVELS - 1, 1 + int((ss[k] - min_ncc) * scale))
+        qx[n], qy[n], qd[n], nxt[n] = x, y, d, head[b]
+        head[b] = n
+        n += 1
+        top = max(top, b)
+    du = (1, -1, 0, 0)
+    dv = (0, 0, 1, -1)
+    while top >= 0:
+        i = head[top]
+        if i < 0:
+            top -= 1
+            continue
+        head[top] = nxt[i]
+        x, y, d = qx[i], qy[i], qd[i]
+        for k in range(4):
+            u, v = x + du[k], y + dv[k]
+            if u < r or u >= w - r or v < r or v >= h - r or disp[v, u] >= 0 or not allowed[v, u]:
+                continue
+            best, best_d = min_ncc, -1
+            if nA[v, u] >= min_norm:
+                for step in range(3):
+                    dd = d + (0, -1, 1)[step]
+                    ur = u - dd
+                    if dd < d_min or dd > d_max or ur < r or ur >= w - r or (unique and taken[v, ur]):
+                        continue
+                    if nB[v, ur] >= min_norm:
+                        c = zncc(A, mA, nA, B, mB, nB, v, u, ur, r)
+                        if c > best:
+                            best, best_d = c, dd
+            level = min(N_LEVELS - 1, 1 + int((best - min_ncc) * scale))
+            if best_d < 0:
+                best, level = flat_mse, 0
+                for step in range(3):
+                    dd = d + (0, -1, 1)[step]
+                    ur = u - dd
+                    if dd < d_min or dd > d_max or ur < r or ur >= w - r or (unique and taken[v, ur]):
+                        continue
+                    c = _ssd(A, B, v, u, ur, r)
+                    if c < best:
+                        best, best_d = c, dd
+            if best_d < 0:
+                continue
+            disp[v, u] = best_d
+            taken[v, u - best_d] = True
+            b = level
+            qx[n], qy[n], qd[n], nxt[n] = u, v, best_d, head[b]
+            head[b] = n
+            n += 1
+            top = max(top, b)
+    return disp
+
+
+@nb.njit(cache=True)
+def _subpixel(A, mA, nA, B, mB, nB, r, disp):
+    """Float disparity: parabola through the NCC at d-1, d, d+1 (NaN where disp < 0)."""
+    h, w = disp.shape
+    out = np.full((h, w), np.nan, np.float32)
+    for y in range(h):
+        for x in range(w):
+            d = disp[y, x]
+            if d < 0:
+                continue
+            out[y, x] = d
+            if x - d - 1 < r or x - d + 1 >= w - r:
+                continue
+            c0 = zncc(A, mA, nA, B, mB, nB, y, x, x - d, r)
+            cm = zncc(A, mA, nA, B, mB, nB, y, x, x - d + 1, r)
+            cp = zncc(A, mA, nA, B, mB, nB, y, x, x - d - 1, r)
+            den = cm - 2.0 * c0 + cp
+            if den < 0:
+                out[y, x] = d + min(0.5, max(-0.5, 0.5 * (cm - cp) / den))
+    return out
+
+
+def _reach(shape: tuple[int, int], x: np.ndarray, y: np.ndarray, radius_px: float) -> np.ndarray:
+    """Pixels within radius_px of any seed (x, y)."""
+    mask = np.full(shape, 255, np.uint8)
+    mask[y, x] = 0
+    return cv2.distanceTransform(mask, cv2.DIST_L2, 5) <= radius_px
+
+
+def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, d, s, d_min, d_max, cfg) -> np.ndarray:
+    """Float disparity on the grid of `sa` grown from seeds (x, y, d, ncc) towards `sb`."""
+    order = np.argsort(-s, kind="stable")
+    x, y, d, s = x[order], y[order], d[order], s[order]
+    allowed = _reach(sa.image.shape, x, y, cfg.radius_px)
+    min_norm = cfg.min_texture_std * (2 * cfg.window_radius + 1)
+    disp = _grow(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius,
+                 x, y, d, s.astype(np.float64), allowed, d_min, d_max, cfg.min_ncc, min_norm,
+                 cfg.flat_max_rms ** 2, cfg.unique)
+    return _subpixel(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, disp)
+
+
+def _left_right_consistent(dl: np.ndarray, dr: np.ndarray, tolerance_px: float) -> np.ndarray:
+    """Mask of left pixels whose match in the right map points back within tolerance."""
+    h, w = dl.shape
+    ys, xs = np.nonzero(np.isfinite(dl))
+    xr = np.rint(xs - dl[ys, xs]).astype(np.int64)
+    ok = (xr >= 0) & (xr < w)
+    back = np.full(len(xs), np.nan, np.float32)
+    back[ok] = dr[ys[ok], xr[ok]]
+    mask = np.zeros((h, w), bool)
+    mask[ys, xs] = np.abs(back - dl[ys, xs]) <= tolerance_px
+    return mask
+
+
+def seed_matches(stats_l: WindowStats, stats_r: WindowStats, d_min: int, d_max: int, cfg: PropagationConfig):
+    """Steps 1-3: filtered seed matches (x, y, d, ncc) on the left grid."""
+    pts_l = detect_harris(stats_l.image, cfg.harris)
+    pts_r = detect_harris(stats_r.image, cfg.harris)
+    x, y, d, s = match_seeds(stats_l, stats_r, pts_l, pts_r, d_min, d_max, cfg.seeds)
+    keep = flow_inliers(np.stack([x, y], 1), -d.astype(np.float64), cfg.flow) & (s >= cfg.min_ncc)
+    return x[keep], y[keep], d[keep], s[keep]
 
 
 def match_propagation(left: np.ndarray, right: np.ndarray, max_disparity: int,
                       cfg: PropagationConfig = PropagationConfig(), min_disparity: int = 0) -> np.ndarray:
-    """Disparity (float32, NaN where unmatched, x_right = x_left - d) of a rectified grey uint8 pair."""
-    raise NotImplementedError("propagation stereo is not written yet")
+    """Disparity (float32, NaN where unmatched, x_right = x_left - d) of a rectified grey pair."""
+    r = cfg.window_radius
+    stats_l, stats_r = WindowStats.of(left, r), WindowStats.of(right, r)
+    x, y, d, s = seed_matches(stats_l, stats_r, min_disparity, max_disparity, cfg)
+    dl = _propagate_one_way(stats_l, stats_r, x, y, d, s, min_disparity, max_disparity, cfg)
+    if not cfg.left_right_check:
+        return dl
+    w = left.shape[1]
+    flip_l, flip_r = stats_r.mirrored(), stats_l.mirrored()
+    dr = _propagate_one_way(flip_l, flip_r, w - 1 - (x - d), y, d, s, min_disparity, max_disparity, cfg)[:, ::-1]
+    dl[~_left_right_consistent(dl, dr, cfg.left_right_tolerance_px)] = np.nan
+    return dl

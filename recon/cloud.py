@@ -1,0 +1,59 @@
+"""Disparity to a metric, coloured point cloud, and the PLY writer.
+
+Points are in the units of Q (those of the calibration's baseline). The camera frame is
+x right, y down, z forward.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """N points (float64, N x 3) with RGB colours (float64 in [0, 1], N x 3).
+
+    `behind` counts the reprojected points dropped because they lay at Z <= 0.
+    """
+    points: np.ndarray
+    colours: np.ndarray
+    behind: int = 0
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def reproject(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """H x W x 3 points (float64, rectified camera-1 frame) of a disparity map (px), NaN where it is NaN."""
+    return cv2.reprojectImageTo3D(np.asarray(disparity, np.float32), np.asarray(Q, np.float64)).astype(np.float64)
+
+
+def disparity_cloud(disparity: np.ndarray, Q: np.ndarray, image: np.ndarray,
+                    R_out_rect: np.ndarray = np.eye(3), t_out: np.ndarray = np.zeros(3)) -> Cloud:
+    """The cloud of the finite pixels of `disparity`, coloured from `image` (BGR or grey, same grid).
+
+    Points are moved from the rectified camera-1 frame to an output frame: X_out = R_out_rect X_rect + t_out
+    (for the unrectified camera 1, R_out_rect = R1.T). Points at Z_out <= 0 are dropped and counted.
+    """
+    xyz = reproject(disparity, Q)
+    valid = np.isfinite(disparity) & np.isfinite(xyz).all(axis=2)
+    points = xyz[valid] @ np.asarray(R_out_rect, np.float64).T + np.asarray(t_out, np.float64).reshape(1, 3)
+    rgb = image[valid][:, ::-1] if image.ndim == 3 else np.repeat(image[valid][:, None], 3, axis=1)
+    front = points[:, 2] > 0
+    return Cloud(points[front], rgb[front].astype(np.float64) / 255.0, int((~front).sum()))
+
+
+def write_ply(cloud: Cloud, path: str | Path) -> None:
+    """Write `cloud` (at least one point) as a binary PLY with colours (open3d) and check that it reads back whole."""
+    import open3d as o3d
+
+    if len(cloud) == 0:
+        raise ValueError(f"{path}: an empty cloud has no PLY file")
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(cloud.points)
+    pcd.colors = o3d.utility.Vector3dVector(cloud.colours)
+    if not o3d.io.write_point_cloud(str(path), pcd) or len(o3d.io.read_point_cloud(str(path)).points) != len(cloud):
+        raise OSError(f"{path}: the point cloud could not be written and read back")

@@ -1,0 +1,278 @@
+"""Stereo calibration: one type, readers for the formats in ../shared/data, a YAML writer.
+
+Frames: camera x right, y down, z forward. `R`, `T` take points from the
+camera-1 (left) frame to the camera-2 (right) frame: X_2 = R @ X_1 + T.
+`T` is in the units of the calibration (metres for KITTI and Middlebury,
+checkerboard squares for the StereoPi set). Pixel sizes are (width, height).
+"""
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+class CalibrationError(ValueError):
+    """A calibration that cannot be read or does not fit; the message names the file."""
+
+
+@dataclass(eq=False)
+class StereoCalibration:
+    """Intrinsics (K 3x3, D OpenCV order) of both cameras, the rig X_2 = R @ X_1 + T, and
+    optionally the rectification (R1, R2, P1, P2, Q as cv2.stereoRectify gives them)."""
+
+    image_size: tuple[int, int]
+    K1: np.ndarray
+    D1: np.ndarray
+    K2: np.ndarray
+    D2: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    R1: np.ndarray | None = None
+    R2: np.ndarray | None = None
+    P1: np.ndarray | None = None
+    P2: np.ndarray | None = None
+    Q: np.ndarray | None = None
+    rectified_input: bool = False
+    source: str = ""
+
+    @property
+    def baseline(self) -> float:
+        """Distance between the optical centres, |T|, in the calibration's units."""
+        return float(np.linalg.norm(self.T))
+
+    def roles_exchanged(self) -> bool:
+        """True when camera 2 sits to the left of camera 1 (its centre -R.T @ T has x < 0)."""
+        return bool((-self.R.T @ self.T)[0] < 0)
+
+    def exchanged(self) -> "StereoCalibration":
+        """The same rig with cameras 1 and 2 swapped; any rectification is dropped."""
+        return replace(self, K1=self.K2, D1=self.D2, K2=self.K1, D2=self.D1,
+                       R=self.R.T.copy(), T=-self.R.T @ self.T,
+                       R1=None, R2=None, P1=None, P2=None, Q=None)
+
+    def check_image_size(self, width: int, height: int, where: str) -> None:
+        """Raise CalibrationError when a width x height image (named `where`) does not fit."""
+        if (int(width), int(height)) != tuple(self.image_size):
+            raise CalibrationError(
+                f"{where}: image is {width}x{height} px but the calibration {self.source} "
+                f"is for {self.image_size[0]}x{self.image_size[1]} px")
+
+    def rectify(self, alpha: float = 0.0) -> "StereoCalibration":
+        """Copy with R1, R2, P1, P2, Q filled. Raw rigs: cv2.stereoRectify with
+        CALIB_ZERO_DISPARITY (alpha 0 keeps only valid pixels, 1 keeps all). Rectified
+        inputs: R1 = R2 = I, P1 = K1 [I|0], P2 = K2 [I|T], Q in OpenCV's convention, so
+        cx2 - cx1 (Middlebury's doffs) enters Q and reprojectImageTo3D gives true depth."""
+        if self.rectified_input:
+            P1 = np.hstack([self.K1, np.zeros((3, 1))])
+            P2 = np.hstack([self.K2, (self.K2 @ self.T)[:, None]])
+            return replace(self, R1=np.eye(3), R2=np.eye(3), P1=P1, P2=P2,
+                           Q=q_from_projections(P1, P2))
+        R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+            self.K1, self.D1, self.K2, self.D2, tuple(self.image_size), self.R, self.T.reshape(3, 1),
+            flags=cv2.CALIB_ZERO_DISPARITY, alpha=alpha)
+        return replace(self, R1=R1, R2=R2, P1=P1, P2=P2, Q=Q)
+
+    def rectify_maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(map1x, map1y, map2x, map2y) float32 for cv2.remap; needs rectify() first."""
+        if self.P1 is None or self.P2 is None:
+            raise CalibrationError(f"{self.source}: call rectify() before rectify_maps()")
+        size = tuple(self.image_size)
+        m1 = cv2.initUndistortRectifyMap(self.K1, self.D1, self.R1, self.P1, size, cv2.CV_32FC1)
+        m2 = cv2.initUndistortRectifyMap(self.K2, self.D2, self.R2, self.P2, size, cv2.CV_32FC1)
+        return m1[0], m1[1], m2[0], m2[1]
+
+
+def q_from_projections(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
+    """Disparity-to-depth matrix Q (OpenCV convention, horizontal rig) from rectified P1, P2:
+    [x y d 1] -> [X Y Z W] in the rectified camera-1 frame, d = x_1 - x_2 in px."""
+    f, cx1, cy, cx2 = P1[0, 0], P1[0, 2], P1[1, 2], P2[0, 2]
+    tx = P2[0, 3] / P2[0, 0]
+    return np.array([[1, 0, 0, -cx1], [0, 1, 0, -cy], [0, 0, 0, f],
+                     [0, 0, -1 / tx, (cx1 - cx2) / tx]], dtype=np.float64)
+
+
+def load_calibration(path, image_size: tuple[int, int] | None = None) -> StereoCalibration:
+    """Read a stereo calibration, recognised by what `path` is: an OpenCV FileStorage file
+    (.yaml/.yml/.xml/.json), a StereoPi folder of .npy arrays, a KITTI calib.txt (or its
+    folder), a Middlebury scene.json (or its folder). `image_size` (width, height) in px
+    is used where the files do not give it."""
+    path = Path(path)
+    if path.is_dir():
+        for name, reader in (("calib.txt", _read_kitti), ("scene.json", _read_middlebury),
+                             ("cam_mats_left.npy", _read_stereopi)):
+            if (path / name).is_file():
+                return reader(path / name, image_size)
+        raise CalibrationError(f"{path}: folder holds no calib.txt, scene.json or cam_mats_left.npy")
+    if not path.is_file():
+        raise CalibrationError(f"{path}: no such calibration file or folder")
+    if path.name == "scene.json":
+        return _read_middlebury(path, image_size)
+    if path.suffix.lower() in (".yaml", ".yml", ".xml", ".json"):
+        return _read_filestorage(path, image_size)
+    if path.suffix.lower() == ".txt":
+        return _read_kitti(path, image_size)
+    if path.suffix.lower() == ".npy":
+        return _read_stereopi(path.parent / "cam_mats_left.npy", image_size)
+    raise CalibrationError(f"{path}: unknown calibration file type")
+
+
+def write_calibration_yaml(calib: StereoCalibration, path) -> None:
+    """Write the project layout (image_width, image_height, K1, D1, K2, D2, R, T as 3x1,
+    rectified_input, and R1, R2, P1, P2, Q when present) with cv2.FileStorage."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    if not fs.isOpened():
+        raise CalibrationError(f"{path}: cannot open for writing")
+    fs.write("image_width", int(calib.image_size[0]))
+    fs.write("image_height", int(calib.image_size[1]))
+    for key in ("K1", "D1", "K2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q"):
+        value = getattr(calib, key)
+        if value is not None:
+            shape = (-1, 1) if key == "T" else (1, -1) if key.startswith("D") else value.shape
+            fs.write(key, np.asarray(value, np.float64).reshape(shape))
+    fs.write("rectified_input", int(calib.rectified_input))
+    fs.release()
+
+
+# --- helpers -------------------------------------------------------------------------
+
+_ALIASES = {"K1": ("K1", "M1", "cameraMatrix1"), "D1": ("D1", "distCoeffs1"),
+            "K2": ("K2", "M2", "cameraMatrix2"), "D2": ("D2", "distCoeffs2"),
+            "R": ("R",), "T": ("T",)}
+_SHAPES = {"K1": (3, 3), "K2": (3, 3), "R": (3, 3), "T": (3,), "R1": (3, 3), "R2": (3, 3),
+           "P1": (3, 4), "P2": (3, 4), "Q": (4, 4)}
+
+
+def _build(source: Path, image_size, arrays: dict, rectified_input=False) -> StereoCalibration:
+    """Check shapes and finiteness of `arrays` (keys as StereoCalibration) and build one."""
+    if image_size is None:
+        raise CalibrationError(f"{source}: image size is not in the calibration; pass image_size=(w, h)")
+    out = {}
+    for key, value in arrays.items():
+        a = None if value is None else np.asarray(value, np.float64)
+        if a is not None:
+            a = a.reshape(-1) if key in ("T", "D1", "D2") else a
+            if (key in _SHAPES and a.shape != _SHAPES[key]) or not np.all(np.isfinite(a)):
+                raise CalibrationError(f"{source}: {key} has shape {a.shape} or non-finite values, "
+                                       f"expected {_SHAPES.get(key, '1-D')}")
+        out[key] = a
+    for key in ("D1", "D2"):
+        if out.get(key) is None or out[key].size == 0:
+            out[key] = np.zeros(5)
+    size = (int(image_size[0]), int(image_size[1]))
+    return StereoCalibration(size, rectified_input=rectified_input, source=str(source), **out)
+
+
+def _read_filestorage(path: Path, image_size) -> StereoCalibration:
+    """OpenCV FileStorage in the project layout or the stereo_calib sample names."""
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        if not fs.isOpened():
+            raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file")
+        return _from_filestorage(fs, path, image_size)
+    except (cv2.error, SystemError) as exc:
+        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({type(exc).__name__})")
+
+
+def _from_filestorage(fs: cv2.FileStorage, path: Path, image_size) -> StereoCalibration:
+    """Arrays and image size from an open FileStorage; `image_size` when it has none."""
+    def node(*names):
+        return next((fs.getNode(n) for n in names if not fs.getNode(n).empty()), None)
+
+    def matrix(key, names, required):
+        n = node(*names)
+        if n is None and required:
+            raise CalibrationError(f"{path}: missing key {key} (also tried {', '.join(names[1:]) or 'no alias'})")
+        if n is None:
+            return None
+        if not n.isMap() or n.mat() is None:
+            raise CalibrationError(f"{path}: key {key} is not a matrix")
+        return n.mat()
+
+    arrays = {k: matrix(k, names, True) for k, names in _ALIASES.items()}
+    arrays.update({k: matrix(k, (k,), False) for k in ("R1", "R2", "P1", "P2", "Q")})
+    w, h, size = node("image_width"), node("image_height"), node("image_size", "imageSize")
+    if w is not None and h is not None:
+        image_size = (w.real(), h.real())
+    elif size is not None:
+        values = [size.at(i).real() for i in range(size.size())] if size.isSeq() else size.mat().ravel()
+        image_size = tuple(values)[:2]
+    rect = node("rectified_input")
+    return _build(path, image_size, arrays, bool(rect is not None and rect.real()))
+
+
+def _read_stereopi(path: Path, image_size) -> StereoCalibration:
+    """StereoPi folder of .npy arrays (T in checkerboard squares). Its disp_to_depth_mat is
+    a generic hand-made Q that does not match proj_mats_*; Q is derived from those instead."""
+    folder = path.parent
+    names = {"K1": "cam_mats_left", "D1": "dist_coefs_left", "K2": "cam_mats_right",
+             "D2": "dist_coefs_right", "R": "rot_mat", "T": "trans_vec",
+             "R1": "rect_trans_left", "R2": "rect_trans_right",
+             "P1": "proj_mats_left", "P2": "proj_mats_right"}
+    arrays = {}
+    for key, name in names.items():
+        file = folder / f"{name}.npy"
+        if not file.is_file():
+            if key in _ALIASES:
+                raise CalibrationError(f"{file}: missing (key {key})")
+            continue
+        try:
+            arrays[key] = np.load(file, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise CalibrationError(f"{file}: unreadable .npy ({exc})")
+    calib = _build(folder, image_size, arrays)
+    if calib.P1 is not None and calib.P2 is not None:
+        calib.Q = q_from_projections(calib.P1, calib.P2)
+    return calib
+
+
+def _read_kitti(path: Path, image_size) -> StereoCalibration:
+    """KITTI calib.txt: rows P0, P1 (3x4, with or without 'P0:' labels) of rectified images."""
+    try:
+        rows = {}
+        for i, line in enumerate(l for l in path.read_text().splitlines() if l.strip()):
+            label, _, rest = line.partition(":") if ":" in line else (f"P{i}", "", line)
+            rows[label.strip()] = np.array(rest.split(), np.float64).reshape(3, 4)
+        P0, P1 = rows["P0"], rows["P1"]
+    except (ValueError, KeyError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{path}: not a KITTI calib.txt with rows P0 and P1 of 12 numbers ({exc})")
+    baseline = -(P1[0, 3] - P0[0, 3]) / P1[0, 0]
+    if image_size is None:
+        images = sorted((path.parent / "image_0").glob("*.png"))
+        image_size = _image_size(images[0]) if images else None
+    return _build(path, image_size, {"K1": P0[:, :3], "K2": P1[:, :3], "R": np.eye(3),
+                                     "T": [-baseline, 0.0, 0.0]}, rectified_input=True)
+
+
+def _read_middlebury(path: Path, image_size) -> StereoCalibration:
+    """Middlebury scene.json with a calibration block (f, cx, cy, doffs px; baseline mm).
+    T is in metres; camera 2's cx is cx + doffs, so Q gives Z = B f / (d + doffs)."""
+    try:
+        scene = json.loads(path.read_text())
+        cal = scene["calibration"]
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{path}: not valid JSON ({exc})")
+    except (KeyError, TypeError):
+        raise CalibrationError(f"{path}: scene.json has no calibration block")
+    try:
+        f, cx, cy, doffs = (float(cal[k]) for k in ("focal_px", "cx", "cy", "doffs_px"))
+        baseline_m = float(cal["baseline_mm"]) / 1000.0
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CalibrationError(f"{path}: calibration block needs numbers focal_px, cx, cy, "
+                               f"doffs_px, baseline_mm ({exc!r})")
+    if image_size is None and "left" in scene:
+        image_size = _image_size(path.parent / scene["left"])
+    K1 = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
+    K2 = np.array([[f, 0, cx + doffs], [0, f, cy], [0, 0, 1]])
+    return _build(path, image_size, {"K1": K1, "K2": K2, "R": np.eye(3),
+                                     "T": [-baseline_m, 0.0, 0.0]}, rectified_input=True)
+
+
+def _image_size(image: Path) -> tuple[int, int]:
+    """(width, height) of an image file."""
+    img = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise CalibrationError(f"{image}: cannot read image to get the calibration's image size")
+    return img.shape[1], img.shape[0]
