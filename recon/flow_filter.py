@@ -26,8 +26,8 @@ def flow_inliers(xy: np.ndarray, flow: np.ndarray, cfg: FlowFilterConfig = FlowF
     """Boolean mask of matches consistent with their neighbours.
 
     xy: N x 2 positions (px); flow: N x D vectors (px), for stereo D = 1 (-disparity).
-    Matches with no neighbour within `max_distance_px` cannot be judged and are kept
-    only if at least half their neighbours are in reach.
+    A match with fewer than half its neighbours within `max_distance_px` cannot be
+    judged and is dropped.
     """
     n = len(xy)
     if n <= cfg.neighbours:
@@ -36,8 +36,8 @@ def flow_inliers(xy: np.ndarray, flow: np.ndarray, cfg: FlowFilterConfig = FlowF
     dist, idx = cKDTree(xy).query(xy, k=cfg.neighbours + 1, distance_upper_bound=cfg.max_distance_px)
     dist, idx = dist[:, 1:], idx[:, 1:]
     near = np.isfinite(dist)
-    neighbour_flow = np.where(near[..., None], flow[np.minimum(idx, n - 1)], np.nan)
-    median = np.nanmedian(neighbour_flow, axis=1) if near.any() else np.full_like(flow, np.nan)
-    deviation = np.linalg.norm(flow - median, axis=1)
     enough = near.sum(1) >= cfg.neighbours // 2
-    return enough & (deviation <= cfg.tolerance_px)
+    neighbour_flow = np.where(near[enough][..., None], flow[np.minimum(idx[enough], n - 1)], np.nan)
+    keep = np.zeros(n, bool)
+    keep[enough] = np.linalg.norm(flow[enough] - np.nanmedian(neighbour_flow, axis=1), axis=1) <= cfg.tolerance_px
+    return keep

@@ -17,7 +17,9 @@ Disparity follows x_right = x_left - d, NaN where there is no match.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field as dc_field
+from functools import partial
 
 import cv2
 import numba as nb
@@ -38,9 +40,17 @@ class PropagationConfig:
     min_texture_std: float = field(1.5, lambda v: v >= 0, "grey levels, non-negative")
     radius_px: float = field(60.0, lambda v: v > 0, "positive")
     flat_max_rms: float = field(3.0, lambda v: v >= 0, "grey levels, non-negative")
-    unique: bool = True
+    # One right pixel per left pixel at integer resolution: strict, and too strict on slanted
+    # surfaces (foreshortening maps two left pixels to one right pixel); the left-right
+    # check does the job of uniqueness when it is off.
+    unique: bool = False
     left_right_check: bool = True
-    left_right_tolerance_px: float = field(1.0, lambda v: v >= 0, "non-negative")
+    left_right_tolerance_px: float = field(2.0, lambda v: v >= 0, "non-negative")
+    speckle_size_px: int = field(200, lambda v: v >= 0, "non-negative (0: off)")
+    speckle_range_px: float = field(1.0, lambda v: v > 0, "positive")
+    # Matches within this many px (along the row) of a disparity step that lie on its near
+    # side are dropped: a correlation window straddling an occlusion edge fattens the foreground.
+    edge_trim_px: int = field(2, lambda v: v >= 0, "non-negative (0: off)")
     harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
     seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
     flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)
@@ -60,7 +70,7 @@ class PropagationConfig:
 N_LEVELS = 64  # score levels of the best-first queue; level 0 holds flat-area continuations
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _ssd(A, B, y, xa, xb, r):
     """Mean squared grey difference of two windows on the same row."""
     acc = 0.0
@@ -71,7 +81,7 @@ def _ssd(A, B, y, xa, xb, r):
     return acc / ((2 * r + 1) * (2 * r + 1))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_ncc, min_norm, flat_mse, unique):
     """Best-first growth; returns integer disparity (-1 where none) on the grid of A.
 
@@ -148,7 +158,7 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
     return disp
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _subpixel(A, mA, nA, B, mB, nB, r, disp):
     """Float disparity: parabola through the NCC at d-1, d, d+1 (NaN where disp < 0)."""
     h, w = disp.shape
@@ -177,7 +187,7 @@ def _reach(shape: tuple[int, int], x: np.ndarray, y: np.ndarray, radius_px: floa
     return cv2.distanceTransform(mask, cv2.DIST_L2, 5) <= radius_px
 
 
-def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, d, s, d_min, d_max, cfg) -> np.ndarray:
+def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d_max, cfg) -> np.ndarray:
     """Float disparity on the grid of `sa` grown from seeds (x, y, d, ncc) towards `sb`."""
     order = np.argsort(-s, kind="stable")
     x, y, d, s = x[order], y[order], d[order], s[order]
@@ -211,17 +221,39 @@ def seed_matches(stats_l: WindowStats, stats_r: WindowStats, d_min: int, d_max: 
     return x[keep], y[keep], d[keep], s[keep]
 
 
+def trim_edges(disp: np.ndarray, trim_px: int, step_px: float = 2.0) -> np.ndarray:
+    """`disp` without matches more than step_px nearer than a match within trim_px on their row."""
+    if trim_px <= 0:
+        return disp
+    far = cv2.erode(np.where(np.isfinite(disp), disp, np.inf).astype(np.float32), np.ones((1, 2 * trim_px + 1), np.uint8))
+    disp[np.isfinite(disp) & (disp > far + step_px)] = np.nan
+    return disp
+
+
 def match_propagation(left: np.ndarray, right: np.ndarray, max_disparity: int,
                       cfg: PropagationConfig = PropagationConfig(), min_disparity: int = 0) -> np.ndarray:
     """Disparity (float32, NaN where unmatched, x_right = x_left - d) of a rectified grey pair."""
     r = cfg.window_radius
     stats_l, stats_r = WindowStats.of(left, r), WindowStats.of(right, r)
     x, y, d, s = seed_matches(stats_l, stats_r, min_disparity, max_disparity, cfg)
-    dl = _propagate_one_way(stats_l, stats_r, x, y, d, s, min_disparity, max_disparity, cfg)
+    grow = partial(_propagate_one_way, d=d, s=s, d_min=min_disparity, d_max=max_disparity, cfg=cfg)
     if not cfg.left_right_check:
-        return dl
+        return trim_edges(remove_speckles(grow(stats_l, stats_r, x, y), cfg.speckle_size_px, cfg.speckle_range_px),
+                          cfg.edge_trim_px)
     w = left.shape[1]
-    flip_l, flip_r = stats_r.mirrored(), stats_l.mirrored()
-    dr = _propagate_one_way(flip_l, flip_r, w - 1 - (x - d), y, d, s, min_disparity, max_disparity, cfg)[:, ::-1]
+    with ThreadPoolExecutor(2) as pool:      # the numba kernels release the GIL: one core each
+        right_run = pool.submit(grow, stats_r.mirrored(), stats_l.mirrored(), w - 1 - (x - d), y)
+        dl = grow(stats_l, stats_r, x, y)
+        dr = right_run.result()[:, ::-1]
     dl[~_left_right_consistent(dl, dr, cfg.left_right_tolerance_px)] = np.nan
-    return dl
+    return trim_edges(remove_speckles(dl, cfg.speckle_size_px, cfg.speckle_range_px), cfg.edge_trim_px)
+
+
+def remove_speckles(disp: np.ndarray, size_px: int, range_px: float) -> np.ndarray:
+    """`disp` with connected regions (disparity steps <= range_px) smaller than size_px set to NaN."""
+    if size_px <= 0:
+        return disp
+    fixed = np.where(np.isfinite(disp), np.rint(disp * 16), -16).astype(np.int16)
+    cv2.filterSpeckles(fixed, -16, size_px, int(round(range_px * 16)))
+    disp[fixed == -16] = np.nan
+    return disp

@@ -1,0 +1,63 @@
+"""The `visnav` command line: sub-commands with --help and an example each.
+
+Only the module of the command being run is imported, so a light command (on the vehicle) does not
+pay for the heavy libraries of others. Known errors -- the ValueError subclasses that the project's
+own packages raise for bad input, and OSError -- are one line on stderr and exit code 1.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+PACKAGES = ("stereo_rig", "recon", "visnav")
+# name: (module holding its parser in PARSERS, one-line summary)
+COMMANDS = {
+    "stereo": ("visnav.commands.stereo", "dense stereo of a pair: disparity map and metric, coloured point cloud"),
+    "stereo-bench": ("visnav.commands.stereo", "stereo methods against Middlebury ground truth, as JSON"),
+    "demo": ("visnav.commands.demo", "the stereo pipeline on scikit-image's bundled Motorcycle pair"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors exit with code 1, like every other known error."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(1, f"{self.prog}: error: {message}\n")
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser, with the full sub-parser of `command` only (the others are listed, not loaded)."""
+    parser = _Parser(prog="visnav", description="Underwater stereo vision and navigation.",
+                     epilog="example:\n  visnav stereo left.png right.png --calib calibration.yaml --out out/pair\n"
+                            "run `visnav COMMAND --help` for a command's options",
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, summary) in COMMANDS.items():
+        p = sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:] + ".",
+                           formatter_class=argparse.RawDescriptionHelpFormatter, add_help=name == command)
+        if name == command:
+            importlib.import_module(module).PARSERS[name](p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the `visnav` command line on `argv` (default sys.argv[1:]); returns the exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    try:
+        return args.run(args)
+    except (ValueError, OSError) as exc:
+        if isinstance(exc, ValueError) and type(exc).__module__.split(".")[0] not in PACKAGES:
+            raise
+        print(f"visnav {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"visnav {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
