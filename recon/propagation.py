@@ -50,7 +50,7 @@ class PropagationConfig:
     speckle_range_px: float = field(1.0, lambda v: v > 0, "positive")
     # Matches within this many px (along the row) of a disparity step that lie on its near
     # side are dropped: a correlation window straddling an occlusion edge fattens the foreground.
-    edge_trim_px: int = field(2, lambda v: v >= 0, "non-negative (0: off)")
+    edge_trim_px: int = field(3, lambda v: v >= 0, "non-negative (0: off)")
     harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
     seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
     flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)
@@ -71,14 +71,15 @@ N_LEVELS = 64  # score levels of the best-first queue; level 0 holds flat-area c
 
 
 @nb.njit(cache=True, nogil=True)
-def _ssd(A, B, y, xa, xb, r):
-    """Mean squared grey difference of two windows on the same row."""
+def _zssd(A, mA, nA, B, mB, nB, y, xa, xb, r):
+    """Mean squared difference of two zero-mean windows on the same row (offset-invariant)."""
     acc = 0.0
     for i in range(-r, r + 1):
         for j in range(-r, r + 1):
-            e = A[y + i, xa + j] - B[y + i, xb + j]
-            acc += e * e
-    return acc / ((2 * r + 1) * (2 * r + 1))
+            acc += A[y + i, xa + j] * B[y + i, xb + j]
+    n = (2 * r + 1) * (2 * r + 1)
+    cross = acc - n * mA[y, xa] * mB[y, xb]
+    return (nA[y, xa] ** 2 + nB[y, xb] ** 2 - 2.0 * cross) / n
 
 
 @nb.njit(cache=True, nogil=True)
@@ -88,8 +89,10 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
     The queue is a bucket queue over N_LEVELS score levels (each pixel enters once),
     so growth order is best-first to 1/N_LEVELS of the NCC range. Where no candidate
     reaches min_ncc (flat or faint texture, norm below min_norm or noisy NCC), the
-    pixel may still continue its parent's surface if the grey levels agree within
-    flat_mse; such matches enter at level 0, after every well-correlated one.
+    pixel may still continue its parent's surface (its disparity first, then d -+ 1)
+    if the zero-mean windows agree within flat_mse (grey levels^2; an offset between
+    the cameras does not matter); such matches enter at level 0, after every
+    well-correlated one.
     """
     h, w = A.shape
     disp = np.full((h, w), -1, np.int32)
@@ -137,15 +140,15 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
                             best, best_d = c, dd
             level = min(N_LEVELS - 1, 1 + int((best - min_ncc) * scale))
             if best_d < 0:
-                best, level = flat_mse, 0
+                level = 0
                 for step in range(3):
                     dd = d + (0, -1, 1)[step]
                     ur = u - dd
                     if dd < d_min or dd > d_max or ur < r or ur >= w - r or (unique and taken[v, ur]):
                         continue
-                    c = _ssd(A, B, v, u, ur, r)
-                    if c < best:
-                        best, best_d = c, dd
+                    if _zssd(A, mA, nA, B, mB, nB, v, u, ur, r) <= flat_mse:
+                        best_d = dd          # the parent's disparity first: continuity
+                        break
             if best_d < 0:
                 continue
             disp[v, u] = best_d
