@@ -36,9 +36,9 @@ from stereo_rig.config import field, load_section
 class PropagationConfig:
     """All settings of the propagation method; sub-tables in configs/stereo.toml."""
     window_radius: int = field(2, lambda v: 1 <= v <= 7, "1 to 7 px")
-    min_ncc: float = field(0.7, lambda v: -1 < v < 1, "in (-1, 1)")
+    min_ncc: float = field(0.6, lambda v: -1 < v < 1, "in (-1, 1)")
     min_texture_std: float = field(1.5, lambda v: v >= 0, "grey levels, non-negative")
-    radius_px: float = field(60.0, lambda v: v > 0, "positive")
+    radius_px: float = field(100.0, lambda v: v > 0, "positive")
     flat_max_rms: float = field(3.0, lambda v: v >= 0, "grey levels, non-negative")
     # One right pixel per left pixel at integer resolution: strict, and too strict on slanted
     # surfaces (foreshortening maps two left pixels to one right pixel); the left-right
