@@ -77,8 +77,8 @@ def load_stereo_config(path: str | Path | None = None) -> StereoConfig:
 
 
 def default_max_disparity(width: int) -> int:
-    """A search range for images `width` pixels wide: a quarter of the width, rounded up to a multiple of 16."""
-    return min(16 * -(-width // 64), width - 1)
+    """A search range for images `width` pixels wide: a third of the width, rounded up to a multiple of 16."""
+    return min(16 * -(-width // 48), width - 1)
 
 
 def check_disparity_range(max_disparity: int, width: int):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,7 +103,10 @@ def read_ground_truth(scene: Scene) -> np.ndarray:
     if not file.is_file():
         raise SceneError(f"{file}: no such ground-truth file")
     if file.suffix == ".npz":
-        gt = np.load(file)["arr_0"].astype(np.float32)
+        try:
+            gt = np.load(file)["arr_0"].astype(np.float32)
+        except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
+            raise SceneError(f"{file}: not an .npz file holding arr_0 ({exc})") from None
     else:
         raw = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
         if raw is None:

@@ -93,6 +93,14 @@ def test_exchanged_roles_are_swapped_and_the_cloud_stays_in_the_left_inputs_fram
     np.testing.assert_allclose(swapped, plain - [BASELINE, 0, 0], atol=1e-6)   # camera 1 sits B to the right
 
 
+def test_calibration_of_a_dive_folder_is_found(tmp_path, capsys):
+    left, right = textured_pair(tmp_path / "dive" / "stereo" / "left")
+    found = rig_yaml(tmp_path / "dive" / "calibration.yaml")
+    code, out, err = run(capsys, "stereo", left, right, "--method", "sgbm", "--max-disparity", 32, "--out", tmp_path / "o")
+    assert code == 0 and found in err and "points in cloud" in out
+    assert (tmp_path / "o" / "cloud.ply").is_file()
+
+
 def test_console_script_runs_without_traceback(tmp_path):
     left, right = textured_pair(tmp_path / "in")
     r = subprocess.run([sys.executable, "-m", "visnav.cli", "stereo", left, right, "--method", "sgbm",
@@ -112,6 +120,16 @@ def test_help_has_an_example(capsys, command):
 
 # --- bad input -------------------------------------------------------------------------------
 
+def stereopi_folder(folder, cx):
+    """A StereoPi-style calibration folder (.npy arrays, no image size) with principal point x `cx` px."""
+    folder.mkdir()
+    K = np.array([[FOCAL, 0, cx], [0, FOCAL, 60], [0, 0, 1]])
+    for name, value in (("cam_mats_left", K), ("cam_mats_right", K), ("dist_coefs_left", np.zeros(5)),
+                        ("dist_coefs_right", np.zeros(5)), ("rot_mat", np.eye(3)), ("trans_vec", [-1.0, 0, 0])):
+        np.save(folder / f"{name}.npy", np.asarray(value, float))
+    return folder
+
+
 def bad_inputs(tmp):
     """(argv, text the message must hold) for each bad input of the issue."""
     left, right = textured_pair(tmp / "in")
@@ -125,6 +143,7 @@ def bad_inputs(tmp):
         (["stereo", left, small], "differs from the left image"),
         (["stereo", left, grey], "is grey but"),
         (["stereo", left, right, "--calib", rig_yaml(tmp / "big.yaml", size=(640, 480))], "for 640x480 px"),
+        (["stereo", left, right, "--calib", stereopi_folder(tmp / "pi", cx=320)], "lies outside the 160x120 images"),
         (["stereo", left, right, "--calib", tmp / "none.yaml"], "none.yaml"),
         (["stereo", left, right, "--max-disparity", 0], "maximum disparity 0 px does not fit"),
         (["stereo", left, right, "--max-disparity", SIZE[0]], f"maximum disparity {SIZE[0]} px does not fit"),

@@ -52,7 +52,8 @@ def find_calibration(left_path: Path) -> Path | None:
 
 
 def load_rig(path: Path, pair: StereoPair) -> StereoCalibration:
-    """The calibration at `path`, checked against the pair's image size."""
+    """The calibration at `path`, checked against the pair's image size (and, for formats that do not
+    record a size, by its principal point lying inside the images)."""
     calib = load_calibration(path, pair.size)
     calib.check_image_size(*pair.size, where=str(pair.left_path))
     (cx, cy), (w, h) = calib.K1[:2, 2], pair.size
@@ -73,7 +74,7 @@ def run_stereo(pair: StereoPair, calib: StereoCalibration | None, method: str, m
     swapped = calib is not None and calib.roles_exchanged()
     if swapped:
         note(f"the calibration puts camera 2 to the left of camera 1: matching with {pair.right_path} as the left "
-             f"image; the cloud stays in the frame of {pair.left_path}'s camera")
+             f"image (disparity.npy is in its grid); the cloud stays in the frame of {pair.left_path}'s camera")
         pair, calib = pair.swapped(), calib.exchanged()
     rect = calib.rectify() if calib is not None else None
     left, right, colour = pair.left, pair.right, pair.left_colour
@@ -176,7 +177,8 @@ def write_json(doc: dict, path: str | Path) -> None:
 
 def bench_command(args) -> int:
     """`visnav stereo-bench`: see the sub-command's help."""
-    doc = bench(args.scenes, args.method or list(METHODS), load_stereo_config(args.config), args.repeats)
+    methods = list(dict.fromkeys(args.method or METHODS))
+    doc = bench(args.scenes, methods, load_stereo_config(args.config), args.repeats)
     write_json(doc, args.json)
     print(f"wrote {args.json}")
     return 0
@@ -208,7 +210,7 @@ def add_stereo(parser: argparse.ArgumentParser) -> None:
                         "folder, KITTI calib.txt, Middlebury scene.json (default: found beside the images)")
     parser.add_argument("--method", choices=METHODS, default="propagation", help="matching method (default: %(default)s)")
     parser.add_argument("--max-disparity", type=_integer, metavar="N",
-                        help="search disparities 0 <= d < N px (default: a quarter of the width, rounded up to 16)")
+                        help="search disparities 0 <= d < N px (default: a third of the width, rounded up to 16)")
     parser.add_argument("--config", metavar="FILE", help="stereo settings TOML (default: configs/stereo.toml)")
     parser.set_defaults(run=stereo_command)
 
