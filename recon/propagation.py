@@ -18,7 +18,7 @@ Disparity follows x_right = x_left - d, NaN where there is no match.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass, field as dc_field, replace
 from functools import partial
 
 import cv2
@@ -61,10 +61,7 @@ class PropagationConfig:
         table = dict(table or {})
         subs = {name: load_section(kind, table.pop(name, None), f"{where}.{name}")
                 for name, kind in (("harris", HarrisConfig), ("seeds", SeedMatchConfig), ("flow", FlowFilterConfig))}
-        for name, value in subs.items():
-            table[name] = value
-        flat = {k: v for k, v in table.items() if k not in subs}
-        return cls(**{**load_section(cls, flat, where).__dict__, **subs})
+        return replace(load_section(cls, table, where), **subs)
 
 
 N_LEVELS = 64  # score levels of the best-first queue; level 0 holds flat-area continuations
