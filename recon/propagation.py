@@ -50,7 +50,7 @@ class PropagationConfig:
     speckle_range_px: float = field(1.0, lambda v: v > 0, "positive")
     # Matches within this many px (along the row) of a disparity step that lie on its near
     # side are dropped: a correlation window straddling an occlusion edge fattens the foreground.
-    edge_trim_px: int = field(3, lambda v: v >= 0, "non-negative (0: off)")
+    edge_trim_px: int = field(2, lambda v: v >= 0, "non-negative (0: off)")
     harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
     seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
     flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)
