@@ -45,10 +45,20 @@ class WindowStats:
 
 
 @nb.njit(cache=True, inline="always")
+def _centred_cross(A, mA, B, mB, y, xa, yb, xb, r):
+    """sum (a - mean_a)(b - mean_b) over the windows at (xa, y) in A and (xb, yb) in B."""
+    acc = 0.0
+    for i in range(-r, r + 1):
+        for j in range(-r, r + 1):
+            acc += A[y + i, xa + j] * B[yb + i, xb + j]
+    return acc - (2 * r + 1) * (2 * r + 1) * mA[y, xa] * mB[yb, xb]
+
+
+@nb.njit(cache=True, inline="always")
 def window_cost(code, A, mA, nA, B, mB, nB, y, xa, yb, xb, r):
     """Cost of the window at (xa, y) in A against (xb, yb) in B; +inf on flat windows for NCC."""
-    acc = 0.0
     if code == 0:
+        acc = 0.0
         for i in range(-r, r + 1):
             for j in range(-r, r + 1):
                 d = A[y + i, xa + j] - B[yb + i, xb + j]
@@ -57,11 +67,7 @@ def window_cost(code, A, mA, nA, B, mB, nB, y, xa, yb, xb, r):
     den = nA[y, xa] * nB[yb, xb]
     if den <= 1e-6:
         return np.inf
-    for i in range(-r, r + 1):
-        for j in range(-r, r + 1):
-            acc += A[y + i, xa + j] * B[yb + i, xb + j]
-    n = (2 * r + 1) * (2 * r + 1)
-    ncc = (acc - n * mA[y, xa] * mB[yb, xb]) / den
+    ncc = _centred_cross(A, mA, B, mB, y, xa, yb, xb, r) / den
     return 2.0 * (1.0 - ncc) if code == 2 else 1.0 - ncc
 
 
@@ -71,9 +77,11 @@ def zncc(A, mA, nA, B, mB, nB, y, xa, xb, r):
     den = nA[y, xa] * nB[y, xb]
     if den <= 1e-6:
         return -1.0
-    acc = 0.0
-    for i in range(-r, r + 1):
-        for j in range(-r, r + 1):
-            acc += A[y + i, xa + j] * B[y + i, xb + j]
-    n = (2 * r + 1) * (2 * r + 1)
-    return (acc - n * mA[y, xa] * mB[y, xb]) / den
+    return _centred_cross(A, mA, B, mB, y, xa, y, xb, r) / den
+
+
+@nb.njit(cache=True, inline="always")
+def zssd(A, mA, nA, B, mB, nB, y, xa, xb, r):
+    """Mean squared difference of two zero-mean windows on the same row (offset-invariant), grey levels^2."""
+    cross = _centred_cross(A, mA, B, mB, y, xa, y, xb, r)
+    return (nA[y, xa] ** 2 + nB[y, xb] ** 2 - 2.0 * cross) / ((2 * r + 1) * (2 * r + 1))

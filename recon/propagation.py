@@ -25,7 +25,7 @@ import cv2
 import numba as nb
 import numpy as np
 
-from recon.correlation import WindowStats, zncc
+from recon.correlation import WindowStats, zncc, zssd
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, detect_harris
 from recon.seed_matching import SeedMatchConfig, match_seeds
@@ -65,18 +65,6 @@ class PropagationConfig:
 
 
 N_LEVELS = 64  # score levels of the best-first queue; level 0 holds flat-area continuations
-
-
-@nb.njit(cache=True, nogil=True)
-def _zssd(A, mA, nA, B, mB, nB, y, xa, xb, r):
-    """Mean squared difference of two zero-mean windows on the same row (offset-invariant)."""
-    acc = 0.0
-    for i in range(-r, r + 1):
-        for j in range(-r, r + 1):
-            acc += A[y + i, xa + j] * B[y + i, xb + j]
-    n = (2 * r + 1) * (2 * r + 1)
-    cross = acc - n * mA[y, xa] * mB[y, xb]
-    return (nA[y, xa] ** 2 + nB[y, xb] ** 2 - 2.0 * cross) / n
 
 
 @nb.njit(cache=True, nogil=True)
@@ -143,7 +131,7 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
                     ur = u - dd
                     if dd < d_min or dd > d_max or ur < r or ur >= w - r or (unique and taken[v, ur]):
                         continue
-                    if _zssd(A, mA, nA, B, mB, nB, v, u, ur, r) <= flat_mse:
+                    if zssd(A, mA, nA, B, mB, nB, v, u, ur, r) <= flat_mse:
                         best_d = dd          # the parent's disparity first: continuity
                         break
             if best_d < 0:

@@ -1,11 +1,10 @@
 """The propagation stereo method and its stages, on synthetic pairs with known disparity and on Middlebury."""
-import json
-
 import cv2
 import numpy as np
 import pytest
 
 from recon.correlation import CRITERIA, WindowStats, window_cost
+from recon.evaluate import read_ground_truth, read_scene, scene_max_disparity, score
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, adaptive_threshold, detect_harris
 from recon.propagation import PropagationConfig, match_propagation
@@ -129,27 +128,12 @@ def test_config_table_rejects_unknown_and_bad_keys():
         PropagationConfig.from_table({"seeds": {"criterion": "sad"}})
 
 
-def _middlebury(scene_dir):
-    s = json.loads((scene_dir / "scene.json").read_text())
-    f = scene_dir / s["disparity"]
-    if f.suffix == ".npz":
-        g = np.load(f)["arr_0"].astype(np.float32)
-    else:
-        g = cv2.imread(str(f), cv2.IMREAD_UNCHANGED).astype(np.float32)
-        g[g == 0] = np.nan
-        g /= s["disparity_scale"]
-    g[~np.isfinite(g)] = np.nan
-    return cv2.imread(str(scene_dir / s["left"]), 0), cv2.imread(str(scene_dir / s["right"]), 0), g
-
-
 @pytest.mark.parametrize("scene", ["motorcycle", "tsukuba", "venus"])
 def test_middlebury_accuracy_close_to_sgbm(shared_data, scene):
     """A regression guard; the targets (bad-2 <= SGBM's) are measured by benchmarks/stereo_middlebury.py."""
-    L, R, g = _middlebury(shared_data / "stereo" / "middlebury" / scene)
-    nd = int(np.ceil(np.nanmax(g) / 16 + 1) * 16)
-    D = match_propagation(L, R, nd)
-    known = np.isfinite(g)
-    est = known & np.isfinite(D)
-    bad2 = float((np.abs(D - g)[est] > 2).mean())
-    assert est.sum() / known.sum() > 0.75
-    assert bad2 < 0.06
+    folder = read_scene(shared_data / "stereo" / "middlebury" / scene)
+    g = read_ground_truth(folder)
+    L, R = (cv2.imread(str(folder.path(k)), 0) for k in ("left", "right"))
+    result = score(match_propagation(L, R, scene_max_disparity(g)), g)
+    assert result.density > 0.75
+    assert result.bad2 < 0.06
