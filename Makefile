@@ -22,8 +22,9 @@ demo: install
 test: install
 	$(PY) -m pytest -q
 
+# every benchmark writes benchmarks/results/<its name>.json
 bench: install
-	$(PY) benchmarks/stereo_middlebury.py --json benchmarks/results/stereo_middlebury.json
+	set -e; for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b; done
 
 checks: install
 	../shared/checks/run-all

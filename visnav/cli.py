@@ -15,7 +15,16 @@ PACKAGES = ("stereo_rig", "recon", "visnav")
 COMMANDS = {
     "stereo": ("visnav.commands.stereo", "dense stereo of a pair: disparity map and metric, coloured point cloud"),
     "stereo-bench": ("visnav.commands.stereo", "stereo methods against Middlebury ground truth, as JSON"),
-    "demo": ("visnav.commands.demo", "the stereo pipeline on scikit-image's bundled Motorcycle pair"),
+    "demo": ("visnav.commands.demo", "simulate a short dive and run every pipeline stage on it"),
+    "sim": ("visnav.commands.sim", "simulate a dive with ground truth into a dive folder"),
+    "odometry": ("visnav.commands.odometry", "stereo or planar visual odometry: poses and velocities"),
+    "traj": ("visnav.commands.traj", "compare a trajectory with a reference: ATE, RPE, end-point drift"),
+    "nav": ("visnav.commands.nav", "INS aided by GPS, DVL, vision and depth: the dive's trajectory"),
+    "sonar": ("visnav.commands.sonar", "Ping360 logs: export to CSV, live acquisition, sonar mapping"),
+    "capture": ("visnav.commands.capture", "synchronised stereo capture into a dive folder"),
+    "sync": ("visnav.commands.sync", "measure the time offset between the two cameras of a rig"),
+    "rig-design": ("visnav.commands.rig_design", "rig geometry from the ground sample distance wanted"),
+    "calibrate": ("visnav.commands.calibrate", "stereo calibration from checkerboard image pairs"),
 }
 
 
