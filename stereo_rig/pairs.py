@@ -1,0 +1,123 @@
+"""The stereo part of a dive folder: `stereo/left/NNNNNN.png`, `stereo/right/NNNNNN.png`, `stereo/frames.csv`.
+
+frames.csv has the header `index,t_left_s,t_right_s,exposure_s` (Unix seconds, exposure in seconds) and one
+line per completed pair. A pair is written atomically: both images go to temporary names and are renamed, then
+its line is appended and flushed, so a recorder killed at any moment leaves every listed pair readable, and a
+new session continues the numbering after the last listed pair.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+FRAMES_HEADER = "index,t_left_s,t_right_s,exposure_s"
+
+
+class PairsError(ValueError):
+    """A stereo folder that cannot be read: the message names the file and line."""
+
+
+@dataclass(frozen=True)
+class PairRecord:
+    """One line of frames.csv: pair `index`, the two capture times (Unix s) and the exposure (s)."""
+
+    index: int
+    t_left_s: float
+    t_right_s: float
+    exposure_s: float
+
+
+def image_name(index: int) -> str:
+    """File name of pair `index` inside left/ and right/."""
+    return f"{index:06d}.png"
+
+
+def _parse_line(line: str, path: Path, number: int) -> PairRecord:
+    fields = line.strip().split(",")
+    if len(fields) != 4:
+        raise PairsError(f"{path}:{number}: expected 4 fields ({FRAMES_HEADER}), found {len(fields)}")
+    try:
+        return PairRecord(int(fields[0]), float(fields[1]), float(fields[2]), float(fields[3]))
+    except ValueError as exc:
+        raise PairsError(f"{path}:{number}: {exc}") from None
+
+
+def read_frames(stereo_dir: str | os.PathLike) -> list[PairRecord]:
+    """The pairs listed in `stereo_dir/frames.csv`, in file order. A last line cut mid-write is ignored."""
+    path = Path(stereo_dir) / "frames.csv"
+    if not path.is_file():
+        raise PairsError(f"{path}: no such file (a dive's stereo folder needs frames.csv)")
+    text = path.read_text()
+    lines = text.splitlines()
+    if not lines or lines[0].strip() != FRAMES_HEADER:
+        raise PairsError(f"{path}:1: header must be '{FRAMES_HEADER}'")
+    if not text.endswith("\n"):
+        lines = lines[:-1]  # the recorder was stopped while writing this line
+    return [_parse_line(line, path, n) for n, line in enumerate(lines[1:], start=2) if line.strip()]
+
+
+class PairReader:
+    """Random access to the pairs of a stereo folder."""
+
+    def __init__(self, stereo_dir: str | os.PathLike):
+        self.folder = Path(stereo_dir)
+        self.records = read_frames(self.folder)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def load(self, i: int, flags: int = cv2.IMREAD_UNCHANGED) -> tuple[np.ndarray, np.ndarray]:
+        """Images (left, right) of the i-th listed pair, as stored (or as `flags` asks)."""
+        name = image_name(self.records[i].index)
+        images = []
+        for side in ("left", "right"):
+            path = self.folder / side / name
+            image = cv2.imread(str(path), flags)
+            if image is None:
+                raise PairsError(f"{path}: missing or unreadable image (pair {self.records[i].index})")
+            images.append(image)
+        return images[0], images[1]
+
+
+class PairWriter:
+    """Appends pairs to a stereo folder, continuing after the last complete pair already there."""
+
+    def __init__(self, stereo_dir: str | os.PathLike):
+        self.folder = Path(stereo_dir)
+        for side in ("left", "right"):
+            (self.folder / side).mkdir(parents=True, exist_ok=True)
+        self._csv = self.folder / "frames.csv"
+        if self._csv.is_file():
+            records = read_frames(self.folder)
+            self._repair_last_line()
+        else:
+            records = []
+            self._csv.write_text(FRAMES_HEADER + "\n")
+        self.next_index = records[-1].index + 1 if records else 0
+
+    def _repair_last_line(self) -> None:
+        """Drop a line cut mid-write by an earlier session, so appended lines start on their own line."""
+        text = self._csv.read_text()
+        if not text.endswith("\n"):
+            self._csv.write_text(text[: text.rfind("\n") + 1])
+
+    def write(self, left: np.ndarray, right: np.ndarray, t_left_s: float, t_right_s: float,
+              exposure_s: float) -> int:
+        """Write one pair atomically; returns its index."""
+        index, name = self.next_index, image_name(self.next_index)
+        for side, image in (("left", left), ("right", right)):
+            final = self.folder / side / name
+            temp = final.with_name(f".{name}.tmp.png")
+            if not cv2.imwrite(str(temp), image):
+                raise PairsError(f"{temp}: could not write the {side} image of pair {index}")
+            os.replace(temp, final)
+        with open(self._csv, "a") as f:
+            f.write(f"{index},{t_left_s:.6f},{t_right_s:.6f},{exposure_s:.6g}\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self.next_index += 1
+        return index

@@ -1,0 +1,101 @@
+"""The shared dive-folder modules: stereo pairs, dive.toml and trajectory files."""
+import numpy as np
+import pytest
+
+from stereo_rig.pairs import PairReader, PairWriter, PairsError, read_frames
+from stereo_rig.config import ConfigError
+from visnav.dive import Dive, DiveInfo, Mount, read_dive_info, rpy_to_matrix, write_dive_info
+from visnav.trajectory import (Trajectory, TrajectoryError, read_kitti_poses, read_tum, write_kitti_poses,
+                               write_tum)
+
+
+def image(value):
+    return np.full((8, 10, 3), value, np.uint8)
+
+
+def test_pairs_round_trip_and_continue_after_restart(tmp_path):
+    writer = PairWriter(tmp_path / "stereo")
+    assert writer.write(image(1), image(2), 10.0, 10.001, 0.004) == 0
+    assert writer.write(image(3), image(4), 10.1, 10.101, 0.005) == 1
+    again = PairWriter(tmp_path / "stereo")  # a new session continues the folder
+    assert again.write(image(5), image(6), 10.2, 10.2, 0.005) == 2
+    reader = PairReader(tmp_path / "stereo")
+    assert [r.index for r in reader.records] == [0, 1, 2]
+    assert reader.records[1].t_right_s == pytest.approx(10.101)
+    left, right = reader.load(2)
+    assert left[0, 0, 0] == 5 and right[0, 0, 0] == 6
+
+
+def test_pair_line_cut_mid_write_is_dropped_and_repaired(tmp_path):
+    writer = PairWriter(tmp_path / "stereo")
+    writer.write(image(1), image(2), 1.0, 1.0, 0.01)
+    with open(tmp_path / "stereo" / "frames.csv", "a") as f:
+        f.write("1,2.0,2.")  # killed while writing
+    assert [r.index for r in read_frames(tmp_path / "stereo")] == [0]
+    assert PairWriter(tmp_path / "stereo").write(image(7), image(8), 3.0, 3.0, 0.01) == 1
+    assert [r.index for r in read_frames(tmp_path / "stereo")] == [0, 1]
+
+
+def test_pairs_bad_input_names_file_and_line(tmp_path):
+    stereo = tmp_path / "stereo"
+    PairWriter(stereo).write(image(1), image(2), 1.0, 1.0, 0.01)
+    (stereo / "right" / "000000.png").unlink()
+    with pytest.raises(PairsError, match="000000.png"):
+        PairReader(stereo).load(0)
+    (stereo / "frames.csv").write_text("index,t_left_s,t_right_s,exposure_s\n0,1.0,x,0.01\n")
+    with pytest.raises(PairsError, match="frames.csv:2"):
+        read_frames(stereo)
+
+
+def test_rpy_convention():
+    # yaw 90 deg: the sensor's x axis points along body y (right)
+    assert np.allclose(rpy_to_matrix([0, 0, 90]) @ [1, 0, 0], [0, 1, 0])
+    # pitch 90 deg: the sensor's x axis points along body -z (up)
+    assert np.allclose(rpy_to_matrix([0, 90, 0]) @ [1, 0, 0], [0, 0, -1])
+    R = rpy_to_matrix([10, 20, 30])
+    assert np.allclose(R, rpy_to_matrix([0, 0, 30]) @ rpy_to_matrix([0, 20, 0]) @ rpy_to_matrix([10, 0, 0]))
+
+
+def test_dive_info_round_trip(tmp_path):
+    info = DiveInfo("harbour-wall-03", 1767225600.0, 1490.0, (43.69, 7.29),
+                    {"stereo": Mount((0.3, 0.0, 0.2), (0.0, 0.0, 90.0)), "sonar": Mount((0.1, 0, -0.2))},
+                    sonar_log_start_time_s=1767225601.5)
+    write_dive_info(tmp_path, info)
+    dive = Dive(tmp_path)
+    assert dive.info == info and dive.info.sonar_log_start == 1767225601.5
+    assert np.allclose(dive.info.sensors["stereo"].T_body_sensor[:3, 3], [0.3, 0, 0.2])
+    assert not dive.has("nav/imu.csv")
+
+
+def test_dive_info_bad_keys_are_named(tmp_path):
+    (tmp_path / "dive.toml").write_text('format = "dive/1"\nstart_time_s = 1.0\n[sensors.dvl]\nposition = [0, 0, 0]\n')
+    with pytest.raises(ConfigError, match=r"sensors.dvl.*'position'"):
+        read_dive_info(tmp_path)
+    (tmp_path / "dive.toml").write_text('format = "dive/1"\n')
+    with pytest.raises(ConfigError, match="start_time_s"):
+        read_dive_info(tmp_path)
+
+
+def test_trajectory_files_and_interpolation(tmp_path):
+    t = np.array([0.0, 1.0, 2.0])
+    q = np.array([[0, 0, 0, 1], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)], [0, 0, 1, 0]])
+    traj = Trajectory(t, [[0, 0, 0], [1, 0, 0], [1, 1, 0]], q)
+    write_tum(tmp_path / "t.tum", traj)
+    back = read_tum(tmp_path / "t.tum")
+    assert np.allclose(back.position_m, traj.position_m) and np.allclose(back.quat_xyzw, q)
+    mid = traj.at(0.5)
+    assert np.allclose(mid.position_m, [[0.5, 0, 0]])
+    assert np.degrees(mid.rotations.magnitude()) == pytest.approx([45.0])
+    write_kitti_poses(tmp_path / "k.txt", traj.poses())
+    assert np.allclose(read_kitti_poses(tmp_path / "k.txt"), traj.poses())
+    with pytest.raises(TrajectoryError, match="outside"):
+        traj.at(3.0)
+
+
+def test_trajectory_file_errors(tmp_path):
+    (tmp_path / "t.tum").write_text("0 0 0 0 0 0 0 1\n0 1 0 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match="does not increase"):
+        read_tum(tmp_path / "t.tum")
+    (tmp_path / "k.txt").write_text("1 0 0 0 0 1 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match="k.txt:1"):
+        read_kitti_poses(tmp_path / "k.txt")

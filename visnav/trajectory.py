@@ -1,0 +1,112 @@
+"""Trajectories and their files: TUM (`t tx ty tz qx qy qz qw`) and KITTI (3x4 row-major pose per line).
+
+A trajectory holds the pose of a moving frame (body or camera) in a world frame: position_m is its origin in
+the world, quat_xyzw rotates its axes into the world's (T_world_frame).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+
+class TrajectoryError(ValueError):
+    """A trajectory file that cannot be read: the message names the file and line."""
+
+
+@dataclass
+class Trajectory:
+    """Poses at times t_s (N,), strictly increasing: positions (N,3) m and unit quaternions (N,4) x y z w."""
+
+    t_s: np.ndarray
+    position_m: np.ndarray
+    quat_xyzw: np.ndarray
+
+    def __post_init__(self):
+        self.t_s = np.asarray(self.t_s, dtype=float)
+        self.position_m = np.asarray(self.position_m, dtype=float).reshape(-1, 3)
+        self.quat_xyzw = np.asarray(self.quat_xyzw, dtype=float).reshape(-1, 4)
+        if not len(self.t_s) == len(self.position_m) == len(self.quat_xyzw):
+            raise TrajectoryError("trajectory: times, positions and quaternions differ in length")
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def rotations(self) -> Rotation:
+        return Rotation.from_quat(self.quat_xyzw)
+
+    def poses(self) -> np.ndarray:
+        """(N,4,4) homogeneous T_world_frame."""
+        T = np.tile(np.eye(4), (len(self), 1, 1))
+        T[:, :3, :3] = self.rotations.as_matrix()
+        T[:, :3, 3] = self.position_m
+        return T
+
+    @classmethod
+    def from_poses(cls, t_s, poses) -> "Trajectory":
+        poses = np.asarray(poses, dtype=float)
+        return cls(t_s, poses[:, :3, 3], Rotation.from_matrix(poses[:, :3, :3]).as_quat())
+
+    def at(self, t_s) -> "Trajectory":
+        """Poses at times `t_s` inside the trajectory's span: linear in position, slerp in attitude."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if len(self) < 2 or t.min() < self.t_s[0] or t.max() > self.t_s[-1]:
+            raise TrajectoryError(f"times {t.min():.3f}..{t.max():.3f} s fall outside the trajectory "
+                                  f"({self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s)")
+        position = np.stack([np.interp(t, self.t_s, self.position_m[:, k]) for k in range(3)], axis=1)
+        return Trajectory(t, position, Slerp(self.t_s, self.rotations)(t).as_quat())
+
+
+def _load_rows(path: Path, columns: int) -> np.ndarray:
+    rows = []
+    with open(path) as f:
+        for number, line in enumerate(f, start=1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            fields = text.replace(",", " ").split()
+            if len(fields) != columns:
+                raise TrajectoryError(f"{path}:{number}: expected {columns} numbers, found {len(fields)}")
+            try:
+                rows.append([float(v) for v in fields])
+            except ValueError as exc:
+                raise TrajectoryError(f"{path}:{number}: {exc}") from None
+    if not rows:
+        raise TrajectoryError(f"{path}: no poses")
+    return np.array(rows)
+
+
+def read_tum(path: str | os.PathLike) -> Trajectory:
+    """A TUM trajectory file (`#` comments allowed); times must increase."""
+    path = Path(path)
+    rows = _load_rows(path, 8)
+    bad = np.flatnonzero(np.diff(rows[:, 0]) <= 0)
+    if len(bad):
+        raise TrajectoryError(f"{path}: time does not increase after pose {bad[0] + 1}")
+    return Trajectory(rows[:, 0], rows[:, 1:4], rows[:, 4:8] / np.linalg.norm(rows[:, 4:8], axis=1, keepdims=True))
+
+
+def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:
+    """Write `traj` as TUM text (times with microsecond precision)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, np.column_stack([traj.t_s, traj.position_m, traj.quat_xyzw]),
+               fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
+
+
+def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
+    """(N,4,4) poses of a KITTI pose file (12 numbers per line, the 3x4 [R|t] row by row)."""
+    rows = _load_rows(Path(path), 12)
+    T = np.tile(np.eye(4), (len(rows), 1, 1))
+    T[:, :3, :] = rows.reshape(-1, 3, 4)
+    return T
+
+
+def write_kitti_poses(path: str | os.PathLike, poses) -> None:
+    """Write (N,4,4) or (N,3,4) poses as KITTI text."""
+    poses = np.asarray(poses, dtype=float)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, poses[:, :3, :].reshape(len(poses), 12), fmt="%.9e")
