@@ -1,0 +1,77 @@
+"""`visnav capture`: synchronised stereo capture into a dive folder (stereo_rig/capture.py)."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from stereo_rig.cameras import OpenCVCamera, VideoFileCamera
+from stereo_rig.capture import CaptureConfig, StereoCapture
+from stereo_rig.config import ConfigError, load_section, read_toml
+from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "capture.toml"
+
+
+def load_capture_config(path: str | None) -> CaptureConfig:
+    """The [capture] section of `path` (default configs/capture.toml, or built-in defaults)."""
+    if path is None and not DEFAULT_CONFIG.is_file():
+        return CaptureConfig()
+    path = Path(path or DEFAULT_CONFIG)
+    doc = read_toml(path)
+    unknown = sorted(set(doc) - {"capture"})
+    if unknown:
+        raise ConfigError(f"{path}: unknown section [{unknown[0]}] (known: capture)")
+    return load_section(CaptureConfig, doc.get("capture"), f"{path}: [capture]")
+
+
+def _device(text: str) -> int | str:
+    return int(text) if text.isdigit() else text
+
+
+def make_cameras(args):
+    """The two cameras the arguments name: V4L2 devices or video files."""
+    if args.left_video or args.right_video:
+        if not (args.left_video and args.right_video):
+            raise ConfigError("--left-video and --right-video go together")
+        return VideoFileCamera(args.left_video, "left"), VideoFileCamera(args.right_video, "right")
+    return OpenCVCamera(_device(args.left), "left camera"), OpenCVCamera(_device(args.right), "right camera")
+
+
+def capture_command(args) -> int:
+    """`visnav capture`: see the sub-command's help."""
+    config = load_capture_config(args.config)
+    if args.rate:
+        config = load_section(CaptureConfig, {**config.__dict__, "rate_hz": args.rate}, "--rate")
+    left, right = make_cameras(args)
+    trigger = SerialTrigger(args.trigger) if args.trigger else SoftwareTrigger()
+    print(f"capturing into {args.out}/stereo ({trigger.name} trigger, {config.rate_hz:g} Hz); Ctrl-C stops")
+    stats = StereoCapture(left, right, trigger, args.out, config).run(args.count, args.duration)
+    report = stats.as_dict()
+    print(f"{stats.pairs} pairs, {stats.unsynced} unsynchronised, lost left {stats.lost['left']} "
+          f"right {stats.lost['right']}; T_acq = {1e3 / stats.max_frame_rate_hz if stats.max_frame_rate_hz else 0:.1f} ms "
+          f"-> at most {stats.max_frame_rate_hz:.1f} pairs/s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0
+
+
+def add_capture(parser: argparse.ArgumentParser) -> None:
+    """Arguments of `visnav capture`."""
+    parser.epilog = ("example:\n  visnav capture --out dives/harbour-03 --left 0 --right 2 --trigger /dev/ttyUSB0 --rate 5\n"
+                     "  visnav capture --out dives/test --left-video left.mp4 --right-video right.mp4 --count 100")
+    parser.add_argument("--out", required=True, metavar="DIVE_DIR", help="dive folder; pairs go to DIVE_DIR/stereo")
+    parser.add_argument("--left", default="0", help="left camera: V4L2 index or device path (default: %(default)s)")
+    parser.add_argument("--right", default="1", help="right camera: V4L2 index or device path (default: %(default)s)")
+    parser.add_argument("--left-video", metavar="FILE", help="read the left camera from a video file")
+    parser.add_argument("--right-video", metavar="FILE", help="read the right camera from a video file")
+    parser.add_argument("--trigger", metavar="PORT", help="trigger board serial port (default: software trigger)")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="pairs per second (overrides the config)")
+    parser.add_argument("--count", type=int, metavar="N", help="stop after N acquisitions")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--config", metavar="FILE", help="capture settings TOML (default: configs/capture.toml)")
+    parser.add_argument("--json", metavar="FILE", help="write the run's statistics as JSON")
+    parser.set_defaults(run=capture_command)
+
+
+PARSERS = {"capture": add_capture}
