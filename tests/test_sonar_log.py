@@ -1,0 +1,231 @@
+"""Ping Viewer logs: the real sector log read whole, written back byte for byte, damaged copies recovered,
+`visnav sonar export` to CSV (and a fan image) with its skip report."""
+import csv
+import struct
+
+import numpy as np
+import pytest
+
+from visnav.cli import main
+from visnav.sonar import protocol as P
+from visnav.sonar.fan import fan_image
+from visnav.sonar.viewer_log import (ScanLineReader, ViewerLogError, ViewerLogReader, ViewerLogWriter,
+                                     format_timestamp, parse_timestamp, read_viewer_log)
+
+REAL_LOG = "sonar/ping360_viewer_log/ping360_sector.bin"
+
+
+def independent_records(raw: bytes):
+    """(record offset, message offset, message bytes, timestamp) of a clean log, parsed here without our code."""
+    pos, out = 0, []
+
+    def qstring():
+        nonlocal pos
+        n = struct.unpack_from(">I", raw, pos)[0]
+        pos += 4 + n
+        return raw[pos - n:pos]
+    qstring()
+    pos += 4
+    for _ in range(5):
+        qstring()
+    pos += 8
+    while pos < len(raw):
+        start = pos
+        stamp = qstring().decode("utf-16-be")
+        n = struct.unpack_from(">I", raw, pos)[0]
+        out.append((start, pos + 4, raw[pos + 4:pos + 4 + n], stamp))
+        pos += 4 + n
+    return out
+
+
+@pytest.fixture
+def real_log(shared_data):
+    path = shared_data / REAL_LOG
+    return path, path.read_bytes()
+
+
+def test_real_log_every_message_verifies(real_log):
+    path, raw = real_log
+    expected = independent_records(raw)
+    header, records, issues = read_viewer_log(path)
+    assert issues == []
+    assert header.sensor_type == 2 and header.version == 1
+    assert [(r.offset, r.frame.offset) for r in records] == [(s, m) for s, m, _, _ in expected]
+    for record, (_, _, message, stamp) in zip(records, expected):
+        assert sum(message[:-2]) % 65536 == struct.unpack("<H", message[-2:])[0]
+        assert record.frame.to_bytes() == message
+        assert abs(record.time_s - parse_timestamp(stamp)) < 1e-9
+    lines = [P.decode_device_data(r.frame) for r in records]
+    assert all(200 <= line.angle_grad <= 252 and line.number_of_samples == len(line.data) for line in lines)
+    assert np.all(np.diff([r.time_s for r in records]) >= 0)
+
+
+def test_writer_reproduces_the_real_log_byte_for_byte(real_log, tmp_path):
+    path, raw = real_log
+    header, records, _ = read_viewer_log(path)
+    out = tmp_path / "copy.bin"
+    with ViewerLogWriter(out, hash=header.hash, date=header.date, tag=header.tag, os_name=header.os_name,
+                         os_version=header.os_version) as writer:
+        for record in records:
+            writer.write(record.time_s, record.frame.to_bytes())
+    assert out.read_bytes() == raw
+
+
+def damage(raw: bytes, records):
+    """The real log with a flipped data byte, a record whose length field lies, garbage between two records
+    and its last record cut in half; returns the damaged bytes and the offsets of the damaged records."""
+    data = bytearray(raw)
+    data[records[10][1] + 100] ^= 0xFF                              # bad checksum in record 10
+    struct.pack_into(">I", data, records[30][1] - 4, 5000)           # record 30 claims 5000 message bytes
+    mid = records[50][0]
+    cut = records[-1][1] + len(records[-1][2]) // 2
+    data = data[:mid] + bytes(range(50)) + data[mid:cut]
+    return bytes(data), mid
+
+
+@pytest.mark.parametrize("chunk", [64, 1 << 20])
+def test_damaged_copy_keeps_every_intact_message(real_log, tmp_path, chunk):
+    path, raw = real_log
+    expected = independent_records(raw)
+    data, mid = damage(raw, expected)
+    bad = tmp_path / "damaged.bin"
+    bad.write_bytes(data)
+    reader = ViewerLogReader(bad, chunk_bytes=chunk)
+    got = list(reader)
+    shift = lambda off: off + 50 if off >= mid else off
+    intact = [shift(s) for k, (s, _, _, _) in enumerate(expected) if k not in (10, 30, len(expected) - 1)]
+    assert [r.offset for r in got] == intact
+    kinds = {(i.kind, i.offset) for i in reader.issues}
+    assert ("bad checksum", expected[10][0]) in kinds
+    assert ("garbage", mid) in kinds
+    assert ("truncated", shift(expected[-1][0])) in kinds
+    assert any(i.offset == expected[30][0] for i in reader.issues)
+    used = sum(r.frame.offset - r.offset + len(r.frame.payload) + 10 for r in got)
+    assert used + sum(i.size for i in reader.issues) == len(data) - reader._data_offset
+
+
+def test_scan_line_checks_in_a_log(tmp_path):
+    log = tmp_path / "bad_lines.bin"
+    good = P.encode_device_data(10, np.arange(20, dtype=np.uint8))
+    angle_bad = bytearray(good)
+    struct.pack_into("<H", angle_bad, 10, 400)
+    angle_bad[-2:] = struct.pack("<H", P.checksum(angle_bad[:-2]))
+    with ViewerLogWriter(log) as writer:
+        writer.write(0.0, good)
+        writer.write(0.1, bytes(angle_bad))
+        writer.write(0.2, P.encode_device_data(11, np.zeros(0, np.uint8)))
+        writer.write(0.3, P.encode_motor_off())
+        writer.write(0.4, P.encode_device_data(12, np.arange(20, dtype=np.uint8)))
+    reader = ScanLineReader(log)
+    lines = list(reader)
+    assert [(line.time_s, line.data.angle_grad) for line in lines] == [(0.0, 10), (0.4, 12)]
+    assert reader.counts() == {"angle out of range": 1, "zero samples": 1}
+    assert reader.other == {"motor_off": 1}
+    offsets = [r.offset for r in ViewerLogReader(log)]
+    assert [i.offset for i in reader.issues] == offsets[1:3]
+
+
+def test_not_a_log_is_a_clear_error(tmp_path):
+    path = tmp_path / "x.bin"
+    path.write_bytes(b"\x00\x00\x00\x04\x00h\x00i" + bytes(40))
+    with pytest.raises(ViewerLogError, match="not a Ping Viewer log"):
+        ViewerLogReader(path)
+    path.write_bytes(b"")
+    with pytest.raises(ViewerLogError, match="header ends"):
+        ViewerLogReader(path)
+
+
+def test_timestamps_round_trip():
+    for t in (0.0, 0.001, 59.999, 3600 * 5 + 61.25):
+        assert abs(parse_timestamp(format_timestamp(t)) - t) < 5e-4
+    with pytest.raises(ValueError):
+        format_timestamp(-1)
+
+
+def read_csv(path):
+    rows = list(csv.reader(open(path)))
+    return rows[0], rows[1:]
+
+
+def test_export_cli_on_the_real_log(real_log, tmp_path, capsys):
+    path, raw = real_log
+    out, png = tmp_path / "log.csv", tmp_path / "fan.png"
+    assert main(["sonar", "export", str(path), "--csv", str(out), "--png", str(png)]) == 0
+    header, rows = read_csv(out)
+    expected = [P.decode_device_data(P.decode_frame(m)) for _, _, m, _ in independent_records(raw)]
+    assert header[:8] == ["time", "angle_grad", "gain", "transmit_duration_us", "sample_period_ticks",
+                          "transmit_frequency_khz", "number_of_samples", "range_m"]
+    assert len(rows) == len(expected)
+    for row, line in zip(rows, expected):
+        assert int(row[1]) == line.angle_grad and int(row[6]) == line.number_of_samples
+        assert abs(float(row[7]) - line.sample_period_ticks * 25e-9 * line.number_of_samples * 1500 / 2) < 1e-4
+        assert [int(v) for v in row[8:]] == line.data.tolist()
+    assert f"{len(expected)} scan lines exported" in capsys.readouterr().out
+    assert png.stat().st_size > 1000
+
+
+def test_export_cli_reports_damage_with_offsets(real_log, tmp_path, capsys):
+    path, raw = real_log
+    expected = independent_records(raw)
+    data, mid = damage(raw, expected)
+    bad = tmp_path / "damaged.bin"
+    bad.write_bytes(data)
+    assert main(["sonar", "export", str(bad), "--csv", str(tmp_path / "d.csv")]) == 0
+    _, rows = read_csv(tmp_path / "d.csv")
+    assert len(rows) == len(expected) - 3
+    text = capsys.readouterr().out
+    assert f"byte {expected[10][0]}: bad checksum" in text and f"byte {mid}: garbage (50 bytes" in text
+
+
+def test_export_cli_error_for_a_file_that_is_not_a_log(tmp_path, capsys):
+    path = tmp_path / "x.bin"
+    path.write_bytes(bytes(100))
+    assert main(["sonar", "export", str(path), "--csv", str(tmp_path / "x.csv")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "x.bin" in err[0]
+
+
+def test_map_without_its_module_says_so(tmp_path, capsys, monkeypatch):
+    import visnav.commands.sonar as sonar_command
+    monkeypatch.setattr(sonar_command, "MAP_MODULE", "visnav.sonar.absent_map_module")
+    assert main(["sonar", "map", str(tmp_path), "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not available yet" in err[0]
+
+
+def test_fan_image_puts_echoes_at_their_angle_and_range():
+    step_m = P.range_m(100, 1, 1500.0)
+    lines = []
+    for angle in range(0, 400, 2):
+        data = np.zeros(200, np.uint8)
+        data[150 if angle == 100 else 50] = 255       # 100 grad = +y (right): a far echo there
+        lines.append(P.DeviceData(1, 0, angle, 10, 100, 750, 200, data))
+    image, m_per_px = fan_image(lines, size_px=401, crop=False)
+    rows, cols = np.nonzero(image == 255)
+    x_m, y_m = (200 - rows) * m_per_px, (cols - 200) * m_per_px
+    r = np.hypot(x_m, y_m)
+    far = r > 100 * step_m
+    assert far.any() and np.all(np.abs(np.degrees(np.arctan2(y_m[far], x_m[far])) - 90) < 2)
+    assert np.allclose(r[far], 150.5 * step_m, atol=2 * m_per_px)
+    assert np.allclose(r[~far], 50.5 * step_m, atol=2 * m_per_px)
+
+
+def test_a_log_written_with_default_header_parses_independently(tmp_path):
+    path = tmp_path / "new.bin"
+    frames = [P.encode_device_data(a, np.full(30, a // 2, np.uint8)) for a in range(0, 400, 40)]
+    with ViewerLogWriter(path, flush_each=False) as writer:
+        for k, frame in enumerate(frames):
+            writer.write(0.25 * k, frame)
+    records = independent_records(path.read_bytes())
+    assert [m for _, _, m, _ in records] == frames
+    assert [parse_timestamp(s) for _, _, _, s in records] == [0.25 * k for k in range(len(frames))]
+
+
+def test_times_go_on_past_a_day(tmp_path):
+    path = tmp_path / "long.bin"
+    times = [86399.5, 86400.25, 90000.0]               # the stamps read 23:59:59.500, 00:00:00.250, 01:00:00.000
+    with ViewerLogWriter(path) as writer:
+        for t in times:
+            writer.write(t, P.encode_device_data(1, np.ones(5, np.uint8)))
+    assert [format_timestamp(t) for t in times][1] == "00:00:00.250"
+    assert [r.time_s for r in ViewerLogReader(path)] == times

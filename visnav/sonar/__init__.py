@@ -1,0 +1,1 @@
+"""Mechanical scanning sonar (Blue Robotics Ping360): protocol, logs, live acquisition and mapping."""

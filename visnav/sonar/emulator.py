@@ -1,0 +1,150 @@
+"""An emulated Ping360 for tests and demos: answers transducer commands with device_data, on a pseudo-terminal
+pair (what a USB serial adapter looks like) or on UDP loopback (what an Ethernet bridge looks like).
+
+The echo at each angle comes from a callable `echo(angle_grad, ranges_m) -> intensities (0..255)`; the default
+is a circular tank wall off-centre from the head. `fault(reply_index, frame_bytes) -> bytes` may damage
+replies to test the host's recovery.
+"""
+from __future__ import annotations
+
+import os
+import select
+import socket
+import threading
+import tty
+from typing import Callable
+
+import numpy as np
+
+from visnav.sonar.protocol import (ACK, DEVICE_ID, GRAD_PER_TURN, MOTOR_OFF, NACK, RESET, SOUND_SPEED_M_S,
+                                   TRANSDUCER, Frame, StreamParser, decode_transducer, encode_device_data,
+                                   encode_frame, range_m)
+
+Echo = Callable[[int, np.ndarray], np.ndarray]
+Fault = Callable[[int, bytes], bytes]
+
+
+def tank_echo(angle_grad: int, ranges_m: np.ndarray, wall_radius_m: float = 3.0,
+              head_offset_m: tuple[float, float] = (0.8, -0.4)) -> np.ndarray:
+    """Echo of a circular wall of radius `wall_radius_m` around a head at `head_offset_m` (x, y) from the
+    tank's centre, seen at `angle_grad`: a bright peak at the wall's range on a weak, range-decaying floor."""
+    theta = angle_grad * 2 * np.pi / GRAD_PER_TURN
+    u = np.array([np.cos(theta), np.sin(theta)])
+    p = np.asarray(head_offset_m)
+    b = p @ u                                            # |p + r u| = R  ->  r = -b + sqrt(b^2 - |p|^2 + R^2)
+    wall_m = -b + np.sqrt(b * b - p @ p + wall_radius_m ** 2)
+    peak = 220 * np.exp(-0.5 * ((ranges_m - wall_m) / 0.03) ** 2)
+    floor = 30 * np.exp(-ranges_m / 2.0)
+    return np.clip(peak + floor, 0, 255).astype(np.uint8)
+
+
+class Ping360Emulator:
+    """The device side of the protocol. `respond(bytes) -> bytes` is the whole behaviour; `serve_pty` and
+    `serve_udp` run it on a thread behind a pseudo-terminal or a UDP socket until `close()`."""
+
+    def __init__(self, echo: Echo = tank_echo, *, device_id: int = DEVICE_ID, fault: Fault | None = None,
+                 sound_speed_m_s: float = SOUND_SPEED_M_S):
+        self.echo, self.device_id, self.fault = echo, device_id, fault
+        self.sound_speed_m_s = sound_speed_m_s
+        self.angle_grad = 0
+        self.commands: list[Frame] = []
+        self.replies_sent = 0
+        self._parser = StreamParser()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._fds: list[int] = []
+        self._sock: socket.socket | None = None
+
+    # ---------------------------------------------------------------------------------------- behaviour
+    def respond(self, data: bytes) -> bytes:
+        """The bytes the device sends back after receiving `data`."""
+        out = b""
+        for frame in self._parser.feed(data):
+            self.commands.append(frame)
+            reply = self._reply(frame)
+            if reply:
+                if self.fault is not None:
+                    reply = self.fault(self.replies_sent, reply)
+                self.replies_sent += 1
+                out += reply
+        return out
+
+    def _reply(self, frame: Frame) -> bytes:
+        if frame.message_id == TRANSDUCER:
+            cmd = decode_transducer(frame)
+            self.angle_grad = cmd.angle_grad % GRAD_PER_TURN
+            if not cmd.transmit:
+                return b""
+            step_m = range_m(cmd.sample_period_ticks, 1, self.sound_speed_m_s)
+            ranges = (np.arange(cmd.number_of_samples) + 0.5) * step_m
+            return encode_device_data(self.angle_grad, self.echo(self.angle_grad, ranges), mode=cmd.mode,
+                                      gain_setting=cmd.gain_setting, transmit_duration_us=cmd.transmit_duration_us,
+                                      sample_period_ticks=cmd.sample_period_ticks,
+                                      transmit_frequency_khz=cmd.transmit_frequency_khz, src_id=self.device_id,
+                                      dst_id=frame.src_id)
+        if frame.message_id in (MOTOR_OFF, RESET):
+            return encode_frame(ACK, frame.message_id.to_bytes(2, "little"), self.device_id, frame.src_id)
+        text = b"not emulated\x00"
+        return encode_frame(NACK, frame.message_id.to_bytes(2, "little") + text, self.device_id, frame.src_id)
+
+    # ---------------------------------------------------------------------------------------- transports
+    def serve_pty(self) -> str:
+        """Serve on a new pseudo-terminal pair; returns the path of the terminal a host opens (pyserial)."""
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self._fds = [master, slave]             # the slave stays open here so the master never sees a hang-up
+        self._start(self._pty_loop, master)
+        return os.ttyname(slave)
+
+    def serve_udp(self, host: str = "127.0.0.1", port: int = 0) -> tuple[str, int]:
+        """Serve on a UDP socket, replying to each datagram's sender; returns the bound (host, port)."""
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind((host, port))
+        self._sock.settimeout(0.05)
+        self._start(self._udp_loop, self._sock)
+        return self._sock.getsockname()
+
+    def _start(self, loop, arg) -> None:
+        self._thread = threading.Thread(target=loop, args=(arg,), daemon=True, name="ping360-emulator")
+        self._thread.start()
+
+    def _pty_loop(self, master: int) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([master], [], [], 0.05)
+            if not ready:
+                continue
+            try:
+                reply = self.respond(os.read(master, 4096))
+            except OSError:
+                return
+            while reply:
+                reply = reply[os.write(master, reply):]
+
+    def _udp_loop(self, sock: socket.socket) -> None:
+        while not self._stop.is_set():
+            try:
+                data, sender = sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            reply = self.respond(data)
+            if reply:
+                sock.sendto(reply, sender)
+
+    def close(self) -> None:
+        """Stop serving and release the terminal or socket."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = []
+        if self._sock is not None:
+            self._sock.close()
+
+    def __enter__(self) -> "Ping360Emulator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
