@@ -1,0 +1,58 @@
+"""NMEA GPS reader and the shared line splitter."""
+import math
+
+import pytest
+
+from visnav.devices.nmea import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
+from visnav.devices.stream_stats import LineBuffer
+
+GGA = "$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47"
+RMC = "$GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,230394,003.1,W*6A"
+
+
+def test_parse_textbook_sentences():
+    gga = parse_sentence(GGA)
+    assert gga["lat_deg"] == pytest.approx(48 + 7.038 / 60) and gga["lon_deg"] == pytest.approx(11 + 31 / 60)
+    assert gga["alt_m"] == 545.4 and gga["satellites"] == 8 and gga["valid"]
+    rmc = parse_sentence(RMC)
+    assert rmc["valid"] and rmc["lat_deg"] == pytest.approx(gga["lat_deg"])
+    south = gga_sentence(0.0, -33.5, -70.25, 12.0)
+    fields = parse_sentence(south)
+    assert fields["lat_deg"] == pytest.approx(-33.5) and fields["lon_deg"] == pytest.approx(-70.25)
+
+
+def test_gps_file_bad_lines_counted(tmp_path):
+    no_fix = "GPGGA,123520,,,,,0,00,,,M,,M,,"
+    lines = [f"100.0,{GGA}", f"101.0,{GGA[:-2]}00", "102.0,garbage", f"99.0,{GGA}",
+             f"103.0,${no_fix}*{nmea_checksum(no_fix):02X}", f"104.0,{RMC}", f"x,{GGA}"]
+    path = tmp_path / "gps.nmea"
+    path.write_text("\n".join(lines) + "\n")
+    log = read_gps_nmea(path)
+    assert [f.t_s for f in log.fixes] == [100.0, 103.0, 104.0]
+    assert [f.valid for f in log.fixes] == [True, False, True] and math.isnan(log.fixes[1].lat_deg)
+    assert log.stats.counts == {"bad_checksum": 1, "garbage": 1, "time_not_increasing": 1, "bad_time_field": 1}
+    assert log.stats.first("bad_checksum").line == 2
+    assert log.stats.first("bad_checksum").byte_offset == len(lines[0]) + 1
+
+
+def test_line_buffer_endings_split_anywhere():
+    data = b"a1\r\nb22\rc333\n\nd4"
+    whole = LineBuffer()
+    expected = whole.feed(data) + whole.flush()
+    assert [(l, n, o) for l, n, o in expected] == [(b"a1", 1, 0), (b"b22", 2, 4), (b"c333", 3, 8), (b"", 4, 13),
+                                                   (b"d4", 5, 14)]
+    for cut in range(1, len(data)):
+        buf = LineBuffer()
+        assert buf.feed(data[:cut]) + buf.feed(data[cut:]) + buf.flush() == expected, cut
+
+
+def test_device_modules_stay_light():
+    import subprocess
+    import sys
+
+    code = ("import sys, visnav.devices.dvl_a50, visnav.devices.imu, visnav.devices.depth, visnav.devices.mag, "
+            "visnav.devices.nmea, visnav.devices.pool_run, visnav.devices.transports, visnav.devices.emulators, "
+            "visnav.devices.mavlink_out; "
+            "heavy = [m for m in ('open3d', 'torch', 'cv2', 'matplotlib') if m in sys.modules]; print(heavy)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -1,0 +1,31 @@
+"""Magnetometer: the dive's ``nav/mag.csv``, ``t_s,mx,my,mz``, body FRD (after the [sensors.mag] mount),
+any consistent unit (the heading uses the direction only). Bad rows are counted like every CSV stream."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from visnav.devices.csv_table import read_csv_stream
+from visnav.devices.stream_stats import StreamStats
+
+COLUMNS = ("t_s", "mx", "my", "mz")
+
+
+@dataclasses.dataclass(eq=False)
+class MagSamples:
+    """t_s (N,) Unix s, field (N,3) in the magnetometer frame, unit as recorded."""
+
+    t_s: np.ndarray
+    field: np.ndarray
+    stats: StreamStats
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+def read_mag_csv(path) -> MagSamples:
+    """A dive's ``nav/mag.csv``."""
+    stream = read_csv_stream(path, (COLUMNS,))
+    t, v = stream.arrays()
+    return MagSamples(t, v, stream.stats)

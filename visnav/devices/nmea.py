@@ -1,0 +1,130 @@
+"""NMEA 0183 GPS: GGA and RMC sentences, checksum checked; the dive's ``nav/gps.nmea`` (``t_s,$..GGA,...``).
+
+The checksum is the XOR of every byte between ``$`` and ``*``, two hex digits. GGA gives position,
+fix quality (0 = no fix), satellites, HDOP and altitude above mean sea level (m); RMC gives position
+with status A (valid) or V (void). A fix is `valid` when GGA quality > 0 or RMC status is A; a
+sentence without a fix is kept as an invalid fix (lat/lon NaN), like an invalid DVL report.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import reduce
+
+from visnav.devices.stream_stats import StreamStats, read_lines
+
+
+@dataclasses.dataclass(frozen=True)
+class GpsFix:
+    """One GGA or RMC fix: degrees (north, east positive), altitude m (NaN for RMC), fix validity."""
+
+    t_s: float
+    kind: str
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    quality: int
+    satellites: int
+    hdop: float
+    valid: bool
+    line: int
+    byte_offset: int
+
+
+@dataclasses.dataclass
+class GpsLog:
+    fixes: list[GpsFix]
+    stats: StreamStats
+
+
+class NmeaError(ValueError):
+    """A sentence that cannot be used (the reason is the first word of the message)."""
+
+
+def nmea_checksum(body: str) -> int:
+    """XOR of the characters between ``$`` and ``*``."""
+    return reduce(lambda a, c: a ^ ord(c), body, 0)
+
+
+def _angle(value: str, hemisphere: str, degree_digits: int) -> float:
+    if not value:
+        return math.nan
+    deg = float(value[:degree_digits]) + float(value[degree_digits:]) / 60.0
+    return -deg if hemisphere in ("S", "W") else deg
+
+
+def parse_sentence(sentence: str) -> dict:
+    """The fields of a GGA or RMC sentence (NmeaError naming the problem otherwise)."""
+    sentence = sentence.strip()
+    if not sentence.startswith("$"):
+        raise NmeaError("garbage: no '$' sentence start")
+    body, star, checksum = sentence[1:].partition("*")
+    if not star or len(checksum) != 2:
+        raise NmeaError("missing_checksum")
+    try:
+        if int(checksum, 16) != nmea_checksum(body):
+            raise NmeaError(f"bad_checksum: *{checksum}, computed {nmea_checksum(body):02X}")
+    except ValueError:
+        raise NmeaError(f"bad_checksum: *{checksum} is not hex") from None
+    fields = body.split(",")
+    kind = fields[0][-3:]
+    try:
+        if kind == "GGA" and len(fields) >= 10:
+            quality = int(fields[6] or 0)
+            return {"kind": kind, "lat_deg": _angle(fields[2], fields[3], 2),
+                    "lon_deg": _angle(fields[4], fields[5], 3),
+                    "quality": quality, "satellites": int(fields[7] or 0), "hdop": float(fields[8] or "nan"),
+                    "alt_m": float(fields[9] or "nan"), "valid": quality > 0}
+        if kind == "RMC" and len(fields) >= 7:
+            return {"kind": kind, "lat_deg": _angle(fields[3], fields[4], 2),
+                    "lon_deg": _angle(fields[5], fields[6], 3),
+                    "quality": 1 if fields[2] == "A" else 0, "satellites": 0, "hdop": math.nan, "alt_m": math.nan,
+                    "valid": fields[2] == "A"}
+    except ValueError as e:
+        raise NmeaError(f"bad_field: {e}") from None
+    raise NmeaError(f"ignored_sentence: {fields[0]}")
+
+
+def read_gps_nmea(path) -> GpsLog:
+    """A dive's ``nav/gps.nmea``: lines ``t_s,<sentence>``; bad lines counted with their positions."""
+    stats = StreamStats(str(path))
+    fixes: list[GpsFix] = []
+    for raw, line, offset in read_lines(path):
+        text = raw.decode("ascii", "replace").strip()
+        if not text:
+            continue
+        t_text, _, sentence = text.partition(",")
+        try:
+            try:
+                t = float(t_text)
+            except ValueError:
+                raise NmeaError(f"bad_time_field: {t_text[:20]!r}") from None
+            if fixes and not t > fixes[-1].t_s:
+                raise NmeaError(f"time_not_increasing: {t} after {fixes[-1].t_s}")
+            f = parse_sentence(sentence)
+        except NmeaError as e:
+            reason, _, detail = str(e).partition(": ")
+            stats.skip(reason, line, offset, detail)
+            continue
+        if not f["valid"]:
+            f["lat_deg"] = f["lon_deg"] = f["alt_m"] = math.nan
+        fixes.append(GpsFix(t, f["kind"], f["lat_deg"], f["lon_deg"], f["alt_m"], f["quality"], f["satellites"],
+                            f["hdop"], f["valid"], line, offset))
+        stats.kept += 1
+    return GpsLog(fixes, stats)
+
+
+def gga_sentence(t_s: float, lat_deg: float, lon_deg: float, alt_m: float = 0.0, quality: int = 1,
+                 satellites: int = 8, hdop: float = 1.0) -> str:
+    """A GGA sentence for a fix (UTC time of day from `t_s`), with its checksum; for simulators and tests."""
+    hms = t_s % 86400.0
+    hh, mm, ss = int(hms // 3600), int(hms % 3600 // 60), hms % 60
+
+    def dm(value: float, digits: int) -> str:
+        a = abs(value)
+        return f"{int(a):0{digits}d}{(a - int(a)) * 60:07.4f}"
+
+    body = (f"GPGGA,{hh:02d}{mm:02d}{ss:05.2f},{dm(lat_deg, 2)},{'N' if lat_deg >= 0 else 'S'},"
+            f"{dm(lon_deg, 3)},{'E' if lon_deg >= 0 else 'W'},{quality},{satellites:02d},{hdop:.1f},"
+            f"{alt_m:.1f},M,0.0,M,,")
+    return f"${body}*{nmea_checksum(body):02X}"
