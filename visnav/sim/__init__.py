@@ -1,0 +1,1 @@
+"""The dive simulator: world, rendering of cameras and sonar, vehicle and sensors."""
