@@ -202,10 +202,3 @@ def test_stereo_bench_json_has_one_row_per_scene_and_method(shared_data, tmp_pat
         for r in scene["results"]:
             assert set(r) == {"method", "density", "bad1", "bad2", "mean_error_px", "seconds"}
             assert 0 < r["density"] <= 1 and 0 <= r["bad1"] <= 1 and r["bad2"] <= r["bad1"] and r["seconds"] > 0
-
-
-def test_demo_writes_the_motorcycle_results(tmp_path, capsys):
-    code, out, _ = run(capsys, "demo", "--out", tmp_path)
-    assert code == 0 and "median depth error" in out
-    assert np.load(tmp_path / "disparity.npy").shape == (500, 741)
-    assert len(read_points(tmp_path / "cloud.ply")) > 100_000

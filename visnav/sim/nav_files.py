@@ -1,0 +1,122 @@
+"""Writers of a dive's navigation files (docs/dive-format.md), in the formats the real devices produce.
+
+Times passed in are Unix seconds. `nav/imu.csv` (t_s,ax,ay,az,gx,gy,gz), `nav/depth.csv` (t_s,depth_m or
+t_s,pressure_pa), `nav/mag.csv` (t_s,mx,my,mz), `nav/dvl.jsonl` (Water Linked A50 json_v3 velocity reports
+plus `host_time_s`), `nav/gps.nmea` (`t_s,` then a GGA or RMC sentence with its checksum), and
+`truth/events.csv` (t_s,event,detail).
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from visnav.devices.dvl_a50 import Beam, velocity_message
+from visnav.devices.nmea import gga_sentence, nmea_checksum
+from visnav.sim.nav_sensors import DvlReports
+
+WGS84_A_M = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+KNOTS_PER_M_S = 1.0 / 0.514444
+SERIAL_S_PER_CHAR = 10 / 9600  # a GPS receiver's serial line: 9600 baud, 10 bits per character
+
+
+def _open(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return open(path, "w", newline="\n")
+
+
+def write_csv(path: Path, header: str, t_s: np.ndarray, values: np.ndarray, fmt: str = "%.7f") -> None:
+    """A CSV with `header`: t_s with microseconds, then the columns of `values` (N,K)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = np.column_stack([t_s, np.reshape(values, (len(t_s), -1))])
+    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt=["%.6f"] + [fmt] * (data.shape[1] - 1))
+
+
+def dvl_messages(reports: DvlReports, t0_s: float, cfg) -> list[dict]:
+    """A50 json_v3 velocity reports (as the device sends them) with the added host receive time."""
+    out, cos_b = [], math.cos(math.radians(cfg.beam_angle_deg))
+    since = np.diff(reports.t_s, prepend=reports.t_s[:1])
+    for k, t in enumerate(reports.t_s):
+        beams = tuple(Beam(i, float(reports.beam_velocity_m_s[k, i]), float(reports.beam_range_m[k, i]),
+                           _rssi_dbm(reports.beam_range_m[k, i] * cos_b) if reports.beam_valid[k, i] else -95.0,
+                           -88.0, bool(reports.beam_valid[k, i])) for i in range(4))
+        message = velocity_message(t0_s + t, reports.velocity_m_s[k], bool(reports.valid[k]),
+                                   float(reports.altitude_m[k]), float(reports.fom_m_s[k]),
+                                   np.eye(3) * reports.fom_m_s[k] ** 2 / 3.0, beams, float(since[k]),
+                                   cfg.processing_latency_s)
+        message["host_time_s"] = round(t0_s + t + cfg.processing_latency_s + cfg.host_latency_s, 6)
+        out.append(message)
+    return out
+
+
+def _rssi_dbm(altitude_m: float) -> float:
+    """A plausible echo strength: weaker with distance (spherical spreading)."""
+    return -30.0 - 20.0 * math.log10(max(altitude_m, 0.05) + 1.0)
+
+
+def write_jsonl(path: Path, messages: list[dict]) -> None:
+    with _open(path) as f:
+        for m in messages:
+            f.write(json.dumps(m, separators=(",", ":")) + "\n")
+
+
+# --------------------------------------------------------------------------------------------------- NMEA
+
+def ned_to_lat_lon(north_m, east_m, origin_lat_lon: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Latitude and longitude (deg) of local NED offsets about the origin (WGS84 radii at the origin)."""
+    lat0 = math.radians(origin_lat_lon[0])
+    s2 = math.sin(lat0) ** 2
+    r_n = WGS84_A_M * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5
+    r_e = WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2)
+    return (origin_lat_lon[0] + np.degrees(np.asarray(north_m) / r_n),
+            origin_lat_lon[1] + np.degrees(np.asarray(east_m) / (r_e * math.cos(lat0))))
+
+
+def _sentence(body: str) -> str:
+    return f"${body}*{nmea_checksum(body):02X}"
+
+
+def _angle(value_deg: float, width: int, hemispheres: str) -> str:
+    """ddmm.mmmmmm (width 2) or dddmm.mmmmmm (width 3), then the hemisphere letter."""
+    a = abs(value_deg)
+    return f"{int(a):0{width}d}{(a - int(a)) * 60.0:09.6f},{hemispheres[0] if value_deg >= 0 else hemispheres[1]}"
+
+
+def gps_sentences(t_s: float, lat_deg: float, lon_deg: float, fix: bool, speed_m_s: float, course_deg: float,
+                  satellites: int, hdop: float) -> tuple[str, str]:
+    """A GGA and an RMC sentence at Unix time t_s; without a fix, the empty fields a receiver sends."""
+    centis = round(t_s * 100)
+    g = time.gmtime(centis // 100)
+    hms = f"{g.tm_hour:02d}{g.tm_min:02d}{g.tm_sec:02d}.{centis % 100:02d}"
+    date = f"{g.tm_mday:02d}{g.tm_mon:02d}{g.tm_year % 100:02d}"
+    if not fix:
+        return _sentence(f"GPGGA,{hms},,,,,0,00,99.9,,M,,M,,"), _sentence(f"GPRMC,{hms},V,,,,,,,{date},,,N")
+    rmc = (f"GPRMC,{hms},A,{_angle(lat_deg, 2, 'NS')},{_angle(lon_deg, 3, 'EW')},"
+           f"{speed_m_s * KNOTS_PER_M_S:.2f},{course_deg % 360:.1f},{date},,,A")
+    return gga_sentence(t_s, lat_deg, lon_deg, 0.0, 1, satellites, hdop), _sentence(rmc)
+
+
+def write_nmea(path: Path, t_s: np.ndarray, position_m: np.ndarray, velocity_m_s: np.ndarray, fix: np.ndarray,
+               origin_lat_lon: tuple[float, float], satellites: int, hdop: float) -> None:
+    """A GGA then an RMC line per epoch (fix time t_s), each stamped when its last byte arrived at 9600 baud."""
+    lat, lon = ned_to_lat_lon(position_m[:, 0], position_m[:, 1], origin_lat_lon)
+    with _open(path) as f:
+        for k, t in enumerate(t_s):
+            speed = float(np.hypot(velocity_m_s[k, 0], velocity_m_s[k, 1]))
+            course = math.degrees(math.atan2(velocity_m_s[k, 1], velocity_m_s[k, 0]))
+            received = t
+            for sentence in gps_sentences(t, lat[k], lon[k], bool(fix[k]), speed, course, satellites, hdop):
+                received += (len(sentence) + 2) * SERIAL_S_PER_CHAR
+                f.write(f"{received:.6f},{sentence}\n")
+
+
+def write_events(path: Path, events: list[tuple[float, str, str]]) -> None:
+    """truth/events.csv: t_s,event,detail, in time order."""
+    with _open(path) as f:
+        f.write("t_s,event,detail\n")
+        for t, event, detail in sorted(events):
+            f.write(f"{t:.6f},{event},{detail}\n")
