@@ -1,0 +1,139 @@
+"""Stereo visual odometry on real KITTI snippets against a plain frame-to-frame SIFT + PnP baseline.
+
+For each sequence folder (default: ../shared/data/vo/kitti_seq_*) and each variant -- all frames, every 2nd
+and every 3rd frame (faster motion, larger rotations between frames) and the sequence reversed -- both
+methods run in the same process, one after the other (on all frames also the fast setting,
+SIFT on the half-size image, and the Harris + Lucas-Kanade option), and are scored with visnav.trajectory_metrics
+(end-point error % of distance, rotation drift deg/m, ATE). Speed: frame pairs per second, measured here
+(the machine may be shared: compare the ratio) and
+CPU seconds per pair (all threads; less sensitive to other load than wall time). Writes benchmarks/results/vo_kitti.json.
+usage: python benchmarks/vo_kitti.py [SEQ_DIR ...] [--variants all,step2,step3,reversed] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from visnav.odometry.features import match_descriptors              # noqa: E402
+from visnav.odometry.pipeline import run_odometry                    # noqa: E402
+from visnav.odometry.sequences import read_kitti                     # noqa: E402
+from visnav.odometry.features import FeatureConfig                   # noqa: E402
+from visnav.odometry.stereo import StereoOdometry, StereoOdometryConfig, fast_config  # noqa: E402
+from visnav.trajectory import read_kitti_poses                        # noqa: E402
+from visnav.trajectory_metrics import compare                        # noqa: E402
+
+VARIANTS = {"all": (1, False), "step2": (2, False), "step3": (3, False), "reversed": (1, True)}
+
+
+class SiftPnpBaseline:
+    """Plain frame-to-frame stereo VO: SIFT in both images, left-right descriptor matches on the same row,
+    triangulation, SIFT matches to the next left image, cv2.solvePnPRansac; no refinement."""
+
+    def __init__(self, camera):
+        self.cam = camera
+        self.K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])
+        self.sift = cv2.SIFT_create(nfeatures=2000)
+
+    def frame(self, left, right):
+        kl, dl = self.sift.detectAndCompute(left, None)
+        kr, dr = self.sift.detectAndCompute(right, None)
+        pl, pr = cv2.KeyPoint_convert(kl), cv2.KeyPoint_convert(kr)
+        i, j = match_descriptors(dl, dr, 0.8)
+        d = pl[i, 0] - pr[j, 0]
+        ok = (np.abs(pl[i, 1] - pr[j, 1]) < 2) & (d > 1)
+        i, d = i[ok], d[ok]
+        return pl[i], dl[i], self.cam.triangulate(pl[i].astype(np.float64), d)
+
+    def motion(self, prev, curr, right=None):
+        from visnav.odometry.stereo import Motion, invalid_motion
+        ia, ib = match_descriptors(prev[1], curr[1], 0.8)
+        if len(ia) < 6:
+            return invalid_motion(len(ia), 0, "too few matches")
+        ok, rv, tv, inl = cv2.solvePnPRansac(prev[2][ia], curr[0][ib].astype(np.float64), self.K, None,
+                                             reprojectionError=2.0, iterationsCount=200)
+        if not ok or inl is None:
+            return invalid_motion(len(ia), 0, "PnP failed")
+        T_c_p = np.eye(4)
+        T_c_p[:3, :3], T_c_p[:3, 3] = cv2.Rodrigues(rv)[0], tv.ravel()
+        return Motion(np.linalg.inv(T_c_p), np.eye(6) * 1e-6, len(inl), len(ia), 0.0, True, 1.0)
+
+
+def run(method, seq, idx):
+    """(poses, seconds) of `method` over frames `idx` of `seq`."""
+    t = seq.t_s[idx] if np.all(np.diff(seq.t_s[idx]) > 0) else seq.t_s[idx[::-1]]
+    start, cpu = time.perf_counter(), time.process_time()
+
+    def prepare(k):
+        left, right = seq.load(idx[k])
+        return method.frame(left, right), right
+    result = run_odometry(len(idx), t, prepare, lambda p, c: method.motion(p[0], c[0], c[1]))
+    return (result.poses, time.perf_counter() - start, time.process_time() - cpu,
+            sum(not r.valid for r in result.rows))
+
+
+def evaluate(folder: Path, variants) -> list[dict]:
+    seq = read_kitti(folder)
+    gt = read_kitti_poses(folder / "poses.txt")
+    out = []
+    for name in variants:
+        step, reverse = VARIANTS[name]
+        idx = np.arange(0, len(seq), step)
+        if reverse:
+            idx = idx[::-1]
+        entry = {"sequence": folder.name, "variant": name, "frames": len(idx)}
+        methods = {"ours": lambda: StereoOdometry(seq.camera), "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera)}
+        if name == "all":
+            methods.update({"ours_fast": lambda: StereoOdometry(seq.camera, fast_config()),
+                            "ours_harris": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(
+                                features=FeatureConfig(detector="harris")))})
+        for label, make in methods.items():
+            method = make()
+            method.frame(*seq.load(0))                     # warm-up (numba compilation, OpenCV buffers)
+            poses, seconds, cpu_s, invalid = run(method, seq, idx)
+            e = compare(poses, gt[idx])
+            entry[label] = {"end_error_percent": round(e.end_error_percent, 3),
+                            "rotation_drift_deg_per_m": round(e.rotation_drift_deg_per_m, 5),
+                            "ate_rmse_m": round(e.ate_rmse_m, 3), "rpe_rot_rmse_deg": round(e.rpe_rot_rmse_deg, 4),
+                            "invalid_motions": invalid, "pairs_per_s": round((len(idx) - 1) / seconds, 2),
+                            "cpu_s_per_pair": round(cpu_s / (len(idx) - 1), 4)}
+            if len(idx) > 13 and not reverse and step == 1:
+                late = compare(poses[12:], gt[idx][12:])   # see docs/odometry.md: reference frames 0-11
+                entry[label]["from_frame_12"] = {"end_error_percent": round(late.end_error_percent, 3),
+                                                 "rotation_drift_deg_per_m": round(late.rotation_drift_deg_per_m, 5)}
+        for label in methods:
+            if label.startswith("ours"):
+                entry[label]["speed_ratio_to_baseline"] = round(entry[label]["pairs_per_s"]
+                                                                / entry["baseline_sift_pnp"]["pairs_per_s"], 2)
+        print(json.dumps(entry), flush=True)
+        out.append(entry)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sequences", nargs="*", type=Path)
+    parser.add_argument("--variants", default="all,step2,step3,reversed")
+    parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "vo_kitti.json")
+    args = parser.parse_args()
+    seqs = args.sequences or sorted((ROOT.parent / "shared" / "data" / "vo").glob("kitti_seq_*"))
+    variants = [v for v in args.variants.split(",") if v]
+    results = [r for s in seqs for r in evaluate(s, variants)]
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({"machine": f"{platform.processor() or platform.machine()}, "
+                                                f"{__import__('os').cpu_count()} cores",
+                                     "results": results}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""`visnav odometry` on a short real KITTI sequence, and its bad-input behaviour."""
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+from visnav.cli import main
+
+
+def _kitti_copy(shared_data, tmp_path, n=5, start=10):
+    """A KITTI folder of n frames (images linked from ../shared) with its own calib.txt."""
+    src = shared_data / "vo" / "kitti_seq_a"
+    seq = tmp_path / "seq"
+    for cam in ("image_0", "image_1"):
+        (seq / cam).mkdir(parents=True)
+        for i in range(n):
+            (seq / cam / f"{i:06d}.png").symlink_to(src / cam / f"{start + i:06d}.png")
+    shutil.copy(src / "calib.txt", seq / "calib.txt")
+    return seq
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_odometry_writes_poses_and_velocities(shared_data, tmp_path, capsys):
+    seq = _kitti_copy(shared_data, tmp_path)
+    out, vel = tmp_path / "poses.txt", tmp_path / "vel.csv"
+    assert main(["odometry", str(seq), "--format", "kitti", "--out", str(out), "--velocities", str(vel)]) == 0
+    poses = np.loadtxt(out).reshape(-1, 3, 4)
+    assert len(poses) == 5 and np.allclose(poses[0], np.eye(4)[:3])
+    assert 4.0 < poses[-1][2, 3] < 6.0                    # about 1.2 m per frame, forward (+z)
+    rows = _rows(vel)
+    assert len(rows) == 4 and all(r["valid"] == "1" and r["pose_source"] == "measured" for r in rows)
+    assert all(10 < float(r["vz"]) < 14 and float(r["var_vz"]) > 0 for r in rows)     # ~12 m/s at 10 Hz
+    assert all(0 < float(r["quality"]) <= 1 and int(r["inliers"]) > 50 for r in rows)
+
+
+def test_corrupt_frame_is_skipped_and_reported(shared_data, tmp_path, capsys):
+    seq = _kitti_copy(shared_data, tmp_path)
+    bad = seq / "image_0" / "000002.png"
+    bad.unlink()
+    bad.write_bytes(b"not a png")
+    out, vel = tmp_path / "poses.txt", tmp_path / "vel.csv"
+    assert main(["odometry", str(seq), "--out", str(out), "--velocities", str(vel)]) == 0
+    err = capsys.readouterr().err
+    assert "frame 2 skipped" in err and "000002.png" in err and "constant velocity" in err
+    poses = np.loadtxt(out).reshape(-1, 3, 4)
+    assert len(poses) == 5 and 1.8 < poses[2][2, 3] < 3.0          # predicted from the last velocity
+    rows = _rows(vel)
+    assert rows[1]["valid"] == "0" and rows[1]["vx"] == "nan" and rows[1]["pose_source"] == "constant_velocity"
+    assert rows[2]["valid"] == "1" and "spans frames 1-3" in rows[2]["note"]
+    assert abs(float(rows[2]["t_s"]) - 0.2) < 1e-6                 # midpoint of frames 1 and 3 at 10 Hz
+
+
+@pytest.mark.parametrize("case,message", [
+    ("one_frame", "at least 2"), ("no_calib", "calib.txt"), ("no_baseline", "baseline"),
+    ("no_folder", "no such sequence folder"), ("all_mismatched", "could be read")])
+def test_bad_sequences_give_clear_errors(shared_data, tmp_path, capsys, case, message):
+    seq = _kitti_copy(shared_data, tmp_path, n=1 if case == "one_frame" else 3)
+    if case == "no_calib":
+        (seq / "calib.txt").unlink()
+    elif case == "no_baseline":
+        p0 = (seq / "calib.txt").read_text().splitlines()[0]
+        (seq / "calib.txt").write_text(p0 + "\n" + p0.replace("P0", "P1") + "\n")
+    elif case == "no_folder":
+        seq = tmp_path / "absent"
+    elif case == "all_mismatched":
+        import cv2
+        for p in (seq / "image_1").glob("*.png"):
+            img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+            p.unlink()
+            cv2.imwrite(str(p), img[:, :-10])
+    assert main(["odometry", str(seq), "--out", str(tmp_path / "p.txt")]) == 1
+    err = capsys.readouterr().err
+    assert "visnav odometry: error:" in err and message in err
+    if case == "all_mismatched":
+        assert "1216x370" in err

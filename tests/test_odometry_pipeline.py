@@ -1,0 +1,57 @@
+"""The pose chain: constant-velocity prediction over invalid motions, skipped frames, bad times."""
+import numpy as np
+import pytest
+
+from visnav.odometry.pipeline import run_odometry
+from visnav.odometry.sequences import FrameError, SequenceError
+from visnav.odometry.stereo import Motion, invalid_motion
+from visnav.odometry.velocity import write_velocities
+
+
+def _step(dz):
+    T = np.eye(4)
+    T[2, 3] = dz
+    return T
+
+
+def _measure(bad_pairs=()):
+    def measure(prev, curr):
+        if curr in bad_pairs:
+            return invalid_motion(5, 0, "5 matches")
+        return Motion(_step(0.5 * (curr - prev)), np.eye(6) * 1e-4, 100, 120, 0.3, True, 0.8)
+    return measure
+
+
+def test_invalid_motion_is_predicted_at_constant_velocity(tmp_path):
+    t = np.arange(5) * 0.5
+    r = run_odometry(5, t, lambda i: i, _measure(bad_pairs=(2,)))
+    assert np.allclose(r.poses[:, 2, 3], [0, 0.5, 1.0, 1.5, 2.0])      # frame 2 predicted at 1 m/s
+    assert r.predicted == [2]
+    row = r.rows[1]
+    assert not row.valid and np.all(np.isnan(row.velocity)) and row.pose_source == "constant_velocity"
+    assert r.rows[0].velocity[2] == pytest.approx(1.0) and r.rows[0].variance[2] == pytest.approx(4e-4)
+    write_velocities(tmp_path / "v.csv", r.rows)
+    lines = (tmp_path / "v.csv").read_text().splitlines()
+    assert len(lines) == 5 and ",nan," in lines[2] and ",0,0.000,constant_velocity," in lines[2]
+
+
+def test_skipped_frame_is_spanned_and_reported():
+    notes = []
+
+    def prepare(i):
+        if i == 2:
+            raise FrameError("frame 2: corrupt")
+        return i
+    r = run_odometry(5, np.arange(5) * 0.5, prepare, _measure(), report=notes.append)
+    assert r.skipped == [(2, "frame 2: corrupt")] and any("skipped" in n for n in notes)
+    assert np.allclose(r.poses[:, 2, 3], [0, 0.5, 1.0, 1.5, 2.0])
+    assert len(r.rows) == 4 and r.rows[2].valid and "spans frames 1-3" in r.rows[2].note
+
+
+def test_repeated_time_holds_the_pose_and_one_frame_is_an_error():
+    r = run_odometry(3, np.array([0.0, 0.5, 0.5]), lambda i: i, _measure())
+    assert not r.rows[1].valid and "does not follow" in r.rows[1].note and r.poses[2, 2, 3] == r.poses[1, 2, 3]
+    with pytest.raises(SequenceError, match="at least 2"):
+        run_odometry(1, np.zeros(1), lambda i: i, _measure())
+    with pytest.raises(SequenceError, match="could be read"):
+        run_odometry(3, np.arange(3.0), lambda i: (_ for _ in ()).throw(FrameError("x")), _measure())

@@ -1,0 +1,79 @@
+"""`visnav odometry`: stereo or planar visual odometry of a KITTI folder or a dive, poses and velocities."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from visnav.odometry.sequences import SequenceError
+
+
+def note(message: str) -> None:
+    print(f"visnav odometry: {message}", file=sys.stderr)
+
+
+def _progress(n: int, every_s: float = 5.0):
+    """A progress callback printing to stderr at most every `every_s` seconds."""
+    start = last = time.perf_counter()
+
+    def show(i: int) -> None:
+        nonlocal last
+        now = time.perf_counter()
+        if now - last >= every_s:
+            last = now
+            note(f"frame {i + 1}/{n} ({(i + 1) / (now - start):.1f} frames/s)")
+    return show
+
+
+def odometry_command(args) -> int:
+    from visnav.odometry.pipeline import run_odometry
+    from visnav.odometry.velocity import write_velocities
+    from visnav.trajectory import write_kitti_poses
+    sequence = Path(args.sequence)
+    if args.mode == "planar":
+        if args.format != "dive":
+            raise SequenceError("--mode planar needs --format dive (a downward camera with DVL or depth altitude)")
+        from visnav.odometry.planar import open_planar
+        n, t_s, prepare, measure = open_planar(sequence, args.features)
+    else:
+        from visnav.odometry.stereo import open_stereo
+        n, t_s, prepare, measure = open_stereo(sequence, args.format, args.features, args.fast)
+    start = time.perf_counter()
+    result = run_odometry(n, t_s, prepare, measure, report=note, progress=_progress(n))
+    seconds = time.perf_counter() - start
+    write_kitti_poses(args.out, result.poses)
+    if args.velocities:
+        write_velocities(args.velocities, result.rows)
+    valid = sum(r.valid for r in result.rows)
+    note(f"{n} frames in {seconds:.1f} s ({(n - 1) / seconds:.1f} pairs/s); {valid}/{len(result.rows)} motions "
+         f"measured, {len(result.predicted)} poses predicted at constant velocity, {len(result.skipped)} frames skipped; "
+         f"poses -> {args.out}" + (f", velocities -> {args.velocities}" if args.velocities else ""))
+    return 0
+
+
+def add_odometry(parser: argparse.ArgumentParser) -> None:
+    """Arguments of `visnav odometry`."""
+    parser.epilog = ("example:\n  visnav odometry ../shared/data/vo/kitti_seq_a --format kitti --out out/poses.txt "
+                     "--velocities out/vel.csv\n"
+                     "  visnav odometry DIVE --format dive --mode planar --out out/poses.txt --velocities out/vel.csv")
+    parser.add_argument("sequence", metavar="SEQUENCE", help="a KITTI odometry folder (image_0/, image_1/, calib.txt) "
+                        "or a dive folder (stereo/, calibration.yaml)")
+    parser.add_argument("--out", required=True, metavar="POSES.txt",
+                        help="camera-to-world poses, KITTI format, one line per input frame (frame 0 identity)")
+    parser.add_argument("--format", choices=("kitti", "dive"), default="kitti", help="input layout (default: %(default)s)")
+    parser.add_argument("--mode", choices=("stereo", "planar"), default="stereo",
+                        help="stereo: 6-DoF from both cameras; planar: left camera looking down, altitude from "
+                             "the dive's DVL (vx, vy, yaw rate) (default: %(default)s)")
+    parser.add_argument("--velocities", metavar="VEL.csv", help="also write one velocity row per frame pair "
+                        "(camera frame; columns in docs/odometry.md)")
+    parser.add_argument("--features", choices=("sift", "harris"), default="sift",
+                        help="sift (descriptor matching) or harris (adaptive Harris + Lucas-Kanade, cheaper) "
+                             "(default: %(default)s)")
+    parser.add_argument("--fast", action="store_true",
+                        help="stereo with SIFT: detect on the half-size image (about half the CPU time, fewer "
+                             "matches when the motion between frames is large)")
+    parser.set_defaults(run=odometry_command)
+
+
+PARSERS = {"odometry": add_odometry}

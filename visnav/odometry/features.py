@@ -1,0 +1,112 @@
+"""Interest points of one grey image and their association across time.
+
+Two detectors: SIFT (Lowe 2004; points with descriptors, matched across time by
+descriptor distance, as in Ahmad et al.'s ROV motion paper) and the project's
+adaptive-threshold Harris (`recon.harris`, the cheap option: no descriptors, points
+are followed across time by pyramidal Lucas-Kanade tracking instead).
+Pixel coordinates are (x right, y down) in px, float32.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from stereo_rig.config import field
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Detector and temporal matching settings."""
+    detector: Literal["sift", "harris"] = "sift"
+    max_features: int = field(1500, lambda v: v >= 20, "at least 20")
+    ratio: float = field(0.8, lambda v: 0 < v <= 1, "in (0, 1]: Lowe's ratio test on descriptor distances")
+    track_window_px: int = field(21, lambda v: v >= 5, "at least 5 px (Lucas-Kanade window, Harris mode)")
+    track_levels: int = field(3, lambda v: 0 <= v <= 6, "0 to 6 pyramid levels (Harris mode)")
+    track_check_px: float = field(0.5, lambda v: v > 0, "positive px: forward-backward tracking tolerance")
+    # Local contrast equalisation (CLAHE) before detection: murky, low-contrast underwater images keep
+    # their features; matching and tracking still use the images as they are.
+    equalize: bool = False
+    # SIFT on the image resized by this factor (0.5: detection as without SIFT's initial doubling, about
+    # three times cheaper); positions are returned in full-resolution pixels.
+    sift_scale: float = field(1.0, lambda v: 0.25 <= v <= 1, "0.25 to 1")
+    sift_contrast: float = field(0.04, lambda v: 0 < v < 1, "in (0, 1): SIFT's contrast threshold")
+
+
+@dataclass(frozen=True)
+class Features:
+    """Points `xy` (N x 2 float32, px) of an image, SIFT `descriptors` (N x 128 float32) or None."""
+    xy: np.ndarray
+    descriptors: np.ndarray | None
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+    def subset(self, keep: np.ndarray) -> "Features":
+        """The features selected by the index or mask `keep`."""
+        return Features(self.xy[keep], None if self.descriptors is None else self.descriptors[keep])
+
+
+class Detector:
+    """Detects features in grey uint8 images with one configuration (holds the OpenCV object)."""
+
+    def __init__(self, cfg: FeatureConfig = FeatureConfig()):
+        self.cfg = cfg
+        self._sift = cv2.SIFT_create(nfeatures=cfg.max_features, contrastThreshold=cfg.sift_contrast) if cfg.detector == "sift" else None
+        self._clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)) if cfg.equalize else None
+
+    def __call__(self, gray: np.ndarray) -> Features:
+        if self._clahe is not None:
+            gray = self._clahe.apply(gray)
+        if self._sift is not None:
+            scale = self.cfg.sift_scale
+            small = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            keypoints, desc = self._sift.detectAndCompute(small, None)
+            if not keypoints:
+                return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
+            xy = cv2.KeyPoint_convert(keypoints).astype(np.float32)
+            return Features((xy + 0.5) / scale - 0.5 if scale != 1 else xy, desc)
+        from recon.harris import HarrisConfig, detect_harris
+        n = self.cfg.max_features
+        xy = detect_harris(gray, HarrisConfig(min_points=max(1, n // 2), max_points=n))[:n]
+        return Features(xy.astype(np.float32), None)
+
+
+def match_descriptors(a: np.ndarray, b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (ia, ib) of mutual nearest neighbours between descriptor sets (N x D float) that pass
+    Lowe's ratio test (best distance below `ratio` times the second best)."""
+    if len(a) < 2 or len(b) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    a, b = np.asarray(a, np.float32), np.asarray(b, np.float32)
+    d2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
+    two = np.argpartition(d2, 1, axis=1)[:, :2]
+    rows = np.arange(len(a))
+    first, second = d2[rows, two[:, 0]], d2[rows, two[:, 1]]
+    swap = second < first
+    best = np.where(swap, two[:, 1], two[:, 0])
+    d_best, d_second = np.minimum(first, second), np.maximum(first, second)
+    mutual = np.argmin(d2, axis=0)[best] == rows
+    keep = mutual & (np.sqrt(np.maximum(d_best, 0)) < ratio * np.sqrt(np.maximum(d_second, 0)))
+    return rows[keep].astype(np.int64), best[keep].astype(np.int64)
+
+
+def track_points(prev: np.ndarray, curr: np.ndarray, xy: np.ndarray, cfg: FeatureConfig,
+                 guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Positions in `curr` (N x 2 float32) of points `xy` of `prev` by pyramidal Lucas-Kanade, and a mask of
+    those that track back to within `track_check_px` of where they started. `guess`: initial positions."""
+    if len(xy) == 0:
+        return xy.copy(), np.zeros(0, bool)
+    win, levels = (cfg.track_window_px, cfg.track_window_px), cfg.track_levels
+    p0 = xy.reshape(-1, 1, 2).astype(np.float32)
+    flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
+    init = None if guess is None else guess.reshape(-1, 1, 2).astype(np.float32).copy()
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, curr, p0, init, winSize=win, maxLevel=levels, flags=flags)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(curr, prev, p1, p0.copy(), winSize=win, maxLevel=levels,
+                                            flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm((back - p0).reshape(-1, 2), axis=1) < cfg.track_check_px)
+    h, w = curr.shape[:2]
+    p1 = p1.reshape(-1, 2)
+    ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+    return p1, ok

@@ -1,0 +1,195 @@
+"""Stereo visual odometry between consecutive rectified pairs.
+
+Per pair: features are detected once in the left image and matched along the
+rectified rows of the right image (sub-pixel), giving 3D points in the left camera
+frame. Between consecutive pairs the features are associated (SIFT descriptors, or
+Lucas-Kanade tracking for Harris points); RANSAC on minimal Arun SVD solutions of the
+3D-3D matches picks the inliers, scored by stereo reprojection error in both pairs so
+that far points with poor depth are judged where they are accurate (in the image);
+minimal samples are drawn from near points only. The motion is then refined by
+Gauss-Newton on the reprojection errors of all inliers, far points included, which
+constrain the rotation (`refine.py`).
+"""
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field as dc_field
+
+import numpy as np
+
+from recon.correlation import WindowStats
+from stereo_rig.config import field
+from visnav.odometry.camera import StereoCamera
+from visnav.odometry.features import Detector, FeatureConfig, Features, match_descriptors, track_points
+from visnav.odometry.refine import refine_motion
+from visnav.odometry.rigid import RigidError, ransac_rigid
+from visnav.odometry.stereo_match import StereoMatchConfig, match_rows
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Motion estimation settings."""
+    ransac_iterations: int = field(300, lambda v: v >= 10, "at least 10")
+    ransac_threshold_px: float = field(2.0, lambda v: v > 0, "positive px")
+    sample_depth_baselines: float = field(40.0, lambda v: v > 0, "positive: samples use points nearer than this many baselines")
+    max_depth_baselines: float = field(400.0, lambda v: v > 0, "positive: points farther are ignored")
+    huber_px: float = field(1.0, lambda v: v > 0, "positive px")
+    min_inliers: int = field(20, lambda v: v >= 4, "at least 4")
+    good_inliers: int = field(150, lambda v: v >= 1, "inlier count at which the quality score saturates")
+    # Variance inflation for what the per-match error model leaves out (correlated matching errors,
+    # calibration): without it, errors on simulated dives were 1.6-2.1 sigma RMS.
+    covariance_scale: float = field(4.0, lambda v: v >= 1, "at least 1")
+
+
+@dataclass(frozen=True)
+class StereoOdometryConfig:
+    """Settings of the stereo odometry: features, row matching, motion estimation."""
+    features: FeatureConfig = dc_field(default_factory=FeatureConfig)
+    stereo: StereoMatchConfig = dc_field(default_factory=StereoMatchConfig)
+    motion: MotionConfig = dc_field(default_factory=MotionConfig)
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    """One processed pair: left image, its features, disparities (px, NaN unmatched) and 3D points (m)."""
+    left: np.ndarray
+    features: Features
+    disparity: np.ndarray
+    points: np.ndarray
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Estimated motion between two frames. T_p_c maps points of the later frame into the earlier one
+    (so it is the later camera's pose in the earlier camera's frame); covariance: 6x6 of the left
+    perturbation xi = (translation m, rotation vector rad) in the earlier frame; inliers: match count used;
+    matches: candidates; rms_px: inlier reprojection RMS; valid: usable; score: quality in [0, 1];
+    observed: which of (vx, vy, vz, wx, wy, wz) the method measures (the others are NaN in the velocities)."""
+    T_p_c: np.ndarray
+    covariance: np.ndarray
+    inliers: int
+    matches: int
+    rms_px: float
+    valid: bool
+    score: float
+    reason: str = ""
+    observed: tuple[bool, ...] = (True,) * 6
+
+
+def invalid_motion(matches: int, inliers: int, reason: str) -> Motion:
+    """A motion that could not be estimated (identity placeholder, infinite covariance, score 0)."""
+    return Motion(np.eye(4), np.full((6, 6), np.inf), inliers, matches, float("nan"), False, 0.0, reason)
+
+
+class StereoOdometry:
+    """Frame-to-frame stereo motion estimator: `frame(left, right)` prepares a pair, `motion(prev, curr)`
+    gives the Motion between two prepared pairs."""
+
+    def __init__(self, camera: StereoCamera, cfg: StereoOdometryConfig = StereoOdometryConfig()):
+        self.camera, self.cfg = camera, cfg
+        self.detector = Detector(cfg.features)
+        self._pool = ThreadPoolExecutor(max_workers=1)
+
+    def frame(self, left: np.ndarray, right: np.ndarray) -> StereoFrame:
+        """Detect features in the left image (while the right image's window statistics are computed in a
+        second thread) and match them along the rows of the right image."""
+        r = self.cfg.stereo.radius_px
+        stats = self._pool.submit(lambda: (WindowStats.of(left, r), WindowStats.of(right, r)))
+        feats = self.detector(left)
+        disp = match_rows(left, right, feats.xy, self.cfg.stereo, stats.result())
+        return self._stereo_frame(left, feats, disp)
+
+    def _usable(self, disp: np.ndarray) -> np.ndarray:
+        """Mask of matched disparities nearer than max_depth_baselines."""
+        return np.isfinite(disp) & (disp > self.camera.fx / self.cfg.motion.max_depth_baselines)
+
+    def _stereo_frame(self, left, feats: Features, disp: np.ndarray) -> StereoFrame:
+        keep = self._usable(disp)
+        feats, disp = feats.subset(keep), disp[keep]
+        return StereoFrame(left, feats, disp, self.camera.triangulate(feats.xy, disp))
+
+    def associate(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None = None):
+        """Index pairs (i_prev, i_curr) of matched features; in Harris mode, `curr` is replaced by the
+        tracked points (their stereo match needs the `right` image), returned as the third value."""
+        if prev.features.descriptors is not None:
+            ip, ic = match_descriptors(prev.features.descriptors, curr.features.descriptors, self.cfg.features.ratio)
+            return ip, ic, curr
+        if right is None:
+            raise ValueError("Harris features are tracked into the current frame: motion() needs its right image")
+        xy, ok = track_points(prev.left, curr.left, prev.features.xy, self.cfg.features)
+        ip = np.flatnonzero(ok)
+        disp = match_rows(curr.left, right, xy[ip], self.cfg.stereo)
+        tracked = self._stereo_frame(curr.left, Features(xy[ip].astype(np.float32), None), disp)
+        good = np.flatnonzero(self._usable(disp))
+        return ip[good], np.arange(len(good)), tracked
+
+    def motion(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None = None) -> Motion:
+        """The Motion from `prev` to `curr` (`right`: curr's right image, needed in Harris mode)."""
+        ip, ic, curr = self.associate(prev, curr, right)
+        cfg, cam = self.cfg.motion, self.camera
+        n = len(ip)
+        if n < cfg.min_inliers:
+            return invalid_motion(n, 0, f"{n} matches (fewer than {cfg.min_inliers})")
+        X_p, X_c = prev.points[ip], curr.points[ic]
+        m_p = cam.measure(prev.features.xy[ip], prev.disparity[ip])
+        m_c = cam.measure(curr.features.xy[ic], curr.disparity[ic])
+
+        def residual(R, t):       # R (K,3,3), t (K,3): T_p_c hypotheses; both reprojection directions
+            fwd = cam.project(np.einsum("kij,nj->kni", R, X_c) + t[:, None, :]) - m_p
+            bwd = cam.project(np.einsum("kji,knj->kni", R, X_p[None] - t[:, None, :])) - m_c
+            return np.maximum(np.abs(fwd).max(axis=-1), np.abs(bwd).max(axis=-1))
+
+        near = np.maximum(X_p[:, 2], X_c[:, 2]) < cfg.sample_depth_baselines * cam.baseline_m
+        if near.sum() < 3:
+            near = None
+        try:
+            R, t, inl = ransac_rigid(X_c, X_p, residual, cfg.ransac_threshold_px, cfg.ransac_iterations,
+                                     sample_mask=near)
+        except RigidError as exc:
+            return invalid_motion(n, 0, str(exc))
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        sel = np.flatnonzero(inl)
+        T, cov, err = refine_motion(T, cam, X_c[sel], m_c[sel], X_p[sel], m_p[sel], cfg.huber_px)
+        # re-select inliers with the refined motion and refine once more on them
+        R, t = T[None, :3, :3], T[None, :3, 3]
+        sel = np.flatnonzero(residual(R, t)[0] < cfg.ransac_threshold_px)
+        if len(sel) < cfg.min_inliers:
+            return invalid_motion(n, len(sel), f"{len(sel)} inliers (fewer than {cfg.min_inliers})")
+        T, cov, err = refine_motion(T, cam, X_c[sel], m_c[sel], X_p[sel], m_p[sel], cfg.huber_px)
+        rms = float(np.sqrt(np.mean(err ** 2)))
+        score = min(1.0, len(sel) / cfg.good_inliers) * len(sel) / n
+        return Motion(T, cov * cfg.covariance_scale, len(sel), n, rms, bool(np.all(np.isfinite(cov))), float(score))
+
+
+def fast_config(equalize: bool = False) -> StereoOdometryConfig:
+    """About half the CPU time: SIFT on the half-size image (as SIFT without its initial doubling) with a lower
+    contrast threshold to keep the point count up; fewer matches at large motions than the default."""
+    return StereoOdometryConfig(features=FeatureConfig(sift_scale=0.5, sift_contrast=0.01, max_features=2000,
+                                                       equalize=equalize))
+
+
+def open_sequence(path, fmt: str):
+    """The StereoSequence of a KITTI folder (`fmt` 'kitti') or a dive folder ('dive')."""
+    from visnav.odometry.sequences import read_dive_stereo, read_kitti
+    return read_kitti(path) if fmt == "kitti" else read_dive_stereo(path)
+
+
+def open_stereo(path, fmt: str, detector: str = "sift", fast: bool = False):
+    """(frame count, frame times s, prepare(i), measure(prev, curr)) for `pipeline.run_odometry`; `fast`:
+    see fast_config (SIFT only). Dive images are contrast-equalised before detection."""
+    seq = open_sequence(path, fmt)
+    underwater = fmt == "dive"
+    if fast and detector == "sift":
+        cfg = fast_config(underwater)
+    else:
+        cfg = StereoOdometryConfig(features=FeatureConfig(detector=detector, equalize=underwater))
+    vo = StereoOdometry(seq.camera, cfg)
+
+    def prepare(i):
+        left, right = seq.load(i)
+        return vo.frame(left, right), right
+
+    def measure(prev, curr):
+        return vo.motion(prev[0], curr[0], curr[1])
+    return len(seq), seq.t_s, prepare, measure
