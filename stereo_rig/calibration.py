@@ -37,6 +37,7 @@ class StereoCalibration:
     Q: np.ndarray | None = None
     rectified_input: bool = False
     source: str = ""
+    medium: str = ""             # where it was calibrated: "water", "air" or "" (not recorded)
 
     @property
     def baseline(self) -> float:
@@ -121,7 +122,7 @@ def load_calibration(path, image_size: tuple[int, int] | None = None) -> StereoC
 
 def write_calibration_yaml(calib: StereoCalibration, path) -> None:
     """Write the project layout (image_width, image_height, K1, D1, K2, D2, R, T as 3x1,
-    rectified_input, and R1, R2, P1, P2, Q when present) with cv2.FileStorage."""
+    rectified_input, and R1, R2, P1, P2, Q and medium when present) with cv2.FileStorage."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     if not fs.isOpened():
         raise CalibrationError(f"{path}: cannot open for writing")
@@ -133,6 +134,8 @@ def write_calibration_yaml(calib: StereoCalibration, path) -> None:
             shape = (-1, 1) if key == "T" else (1, -1) if key.startswith("D") else value.shape
             fs.write(key, np.asarray(value, np.float64).reshape(shape))
     fs.write("rectified_input", int(calib.rectified_input))
+    if calib.medium:
+        fs.write("medium", calib.medium)
     fs.release()
 
 
@@ -199,8 +202,10 @@ def _from_filestorage(fs: cv2.FileStorage, path: Path, image_size) -> StereoCali
     elif size is not None:
         values = [size.at(i).real() for i in range(size.size())] if size.isSeq() else size.mat().ravel()
         image_size = tuple(values)[:2]
-    rect = node("rectified_input")
-    return _build(path, image_size, arrays, bool(rect is not None and rect.real()))
+    rect, medium = node("rectified_input"), node("medium")
+    calib = _build(path, image_size, arrays, bool(rect is not None and rect.real()))
+    calib.medium = medium.string() if medium is not None and medium.isString() else ""
+    return calib
 
 
 def _read_stereopi(path: Path, image_size) -> StereoCalibration:
