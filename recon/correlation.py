@@ -85,3 +85,23 @@ def zssd(A, mA, nA, B, mB, nB, y, xa, xb, r):
     """Mean squared difference of two zero-mean windows on the same row (offset-invariant), grey levels^2."""
     cross = _centred_cross(A, mA, B, mB, y, xa, y, xb, r)
     return (nA[y, xa] ** 2 + nB[y, xb] ** 2 - 2.0 * cross) / ((2 * r + 1) * (2 * r + 1))
+
+
+@nb.njit(cache=True, inline="always")
+def zncc3(A, mA, nA, B, mB, nB, y, xa, xb, r, out):
+    """NCC of the window at (xa, y) in A against (xb + 1, y), (xb, y), (xb - 1, y) in B, into out[0:3].
+
+    For xb = xa - d these are the disparities d - 1, d, d + 1, in one pass over the window; -1
+    where a window is flat. Needs r < xb < width - r - 1.
+    """
+    s0 = sm = sp = 0.0
+    for i in range(-r, r + 1):
+        for j in range(-r, r + 1):
+            a = A[y + i, xa + j]
+            sm += a * B[y + i, xb + 1 + j]
+            s0 += a * B[y + i, xb + j]
+            sp += a * B[y + i, xb - 1 + j]
+    n = (2 * r + 1) * (2 * r + 1)
+    for k, (acc, x) in enumerate(((sm, xb + 1), (s0, xb), (sp, xb - 1))):
+        den = nA[y, xa] * nB[y, x]
+        out[k] = (acc - n * mA[y, xa] * mB[y, x]) / den if den > 1e-6 else -1.0

@@ -10,9 +10,11 @@ The method of the shallow-water rig paper, on a rectified grey pair:
    and the right pixel is still free (uniqueness). Each accepted match is a new
    seed. Growth is limited to `radius_px` around the initial seeds, so no depth is
    invented in textureless water;
-5. sub-pixel refinement by a parabola through the ZNCC at d-1, d, d+1, and a
-   left-right consistency check against the same propagation run from the right
-   image.
+5. sub-pixel refinement by a parabola through the ZNCC at d-1, d, d+1; near depth steps
+   each pixel is re-decided between the surfaces that meet there with adaptive support
+   weights (`refine.py`: no foreground fattening); a left-right consistency check against
+   the same propagation run from the right image; speckles removed and small enclosed holes
+   filled (`refine.py`).
 Disparity follows x_right = x_left - d, NaN where there is no match.
 """
 from __future__ import annotations
@@ -25,9 +27,10 @@ import cv2
 import numba as nb
 import numpy as np
 
-from recon.correlation import WindowStats, zncc, zssd
+from recon.correlation import WindowStats, zncc, zncc3, zssd
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, detect_harris
+from recon.refine import fill_small_holes, redecide_steps, step_band, support_lut
 from recon.seed_matching import SeedMatchConfig, match_seeds
 from stereo_rig.config import field, load_section
 
@@ -46,11 +49,22 @@ class PropagationConfig:
     unique: bool = False
     left_right_check: bool = True
     left_right_tolerance_px: float = field(2.0, lambda v: v >= 0, "non-negative")
-    speckle_size_px: int = field(200, lambda v: v >= 0, "non-negative (0: off)")
+    speckle_size_px: int = field(100, lambda v: v >= 0, "non-negative (0: off)")
     speckle_range_px: float = field(1.0, lambda v: v > 0, "positive")
     # Matches within this many px (along the row) of a disparity step that lie on its near
     # side are dropped: a correlation window straddling an occlusion edge fattens the foreground.
-    edge_trim_px: int = field(2, lambda v: v >= 0, "non-negative (0: off)")
+    edge_trim_px: int = field(0, lambda v: v >= 0, "non-negative (0: off)")
+    # Near disparity steps (more than step_px within step_band_px) each pixel is re-decided
+    # between the surfaces that meet there by ZNCC with adaptive support weights
+    # (recon/refine.py): a (2 support_radius + 1)^2 window whose pixels count by
+    # exp(-|grey difference to the centre| / support_gamma) in each image.
+    step_band_px: int = field(4, lambda v: v >= 0, "non-negative (0: off)")
+    step_px: int = field(2, lambda v: v >= 1, "at least 1")
+    support_radius: int = field(3, lambda v: 1 <= v <= 10, "1 to 10 px")
+    support_gamma: float = field(3.5, lambda v: v > 0, "grey levels, positive")
+    # Enclosed holes up to fill_max_area_px whose border spans <= fill_max_range_px are filled.
+    fill_max_area_px: int = field(200, lambda v: v >= 0, "non-negative (0: off)")
+    fill_max_range_px: float = field(4.0, lambda v: v >= 0, "non-negative")
     harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
     seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
     flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)
@@ -77,10 +91,13 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
     pixel may still continue its parent's surface (its disparity first, then d -+ 1)
     if the zero-mean windows agree within flat_mse (grey levels^2; an offset between
     the cameras does not matter); such matches enter at level 0, after every
-    well-correlated one.
+    well-correlated one. Also returns, per pixel, the NCC at d-1, d, d+1 of its accepted
+    disparity d where the growth computed them (NaN elsewhere), for the sub-pixel step.
     """
     h, w = A.shape
     disp = np.full((h, w), -1, np.int32)
+    curve = np.full((h, w, 3), np.nan, np.float32)
+    cs = np.empty(3, np.float64)
     taken = np.zeros((h, w), np.bool_)
     cap = h * w + 1
     qx, qy, qd = np.empty(cap, np.int32), np.empty(cap, np.int32), np.empty(cap, np.int32)
@@ -113,16 +130,15 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
             if u < r or u >= w - r or v < r or v >= h - r or disp[v, u] >= 0 or not allowed[v, u]:
                 continue
             best, best_d = min_ncc, -1
-            if nA[v, u] >= min_norm:
+            cs[:] = np.nan                  # NCC at d-1, d, d+1
+            if nA[v, u] >= min_norm and r < u - d < w - r - 1:
+                zncc3(A, mA, nA, B, mB, nB, v, u, u - d, r, cs)
                 for step in range(3):
                     dd = d + (0, -1, 1)[step]
-                    ur = u - dd
-                    if dd < d_min or dd > d_max or ur < r or ur >= w - r or (unique and taken[v, ur]):
+                    if dd < d_min or dd > d_max or (unique and taken[v, u - dd]) or nB[v, u - dd] < min_norm:
                         continue
-                    if nB[v, ur] >= min_norm:
-                        c = zncc(A, mA, nA, B, mB, nB, v, u, ur, r)
-                        if c > best:
-                            best, best_d = c, dd
+                    if cs[dd - d + 1] > best:
+                        best, best_d = cs[dd - d + 1], dd
             level = min(N_LEVELS - 1, 1 + int((best - min_ncc) * scale))
             if best_d < 0:
                 level = 0
@@ -138,17 +154,24 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
                 continue
             disp[v, u] = best_d
             taken[v, u - best_d] = True
+            for j in range(3):
+                e = best_d - d + j          # index in cs of best_d - 1 + j
+                if 0 <= e <= 2:
+                    curve[v, u, j] = cs[e]
             b = level
             qx[n], qy[n], qd[n], nxt[n] = u, v, best_d, head[b]
             head[b] = n
             n += 1
             top = max(top, b)
-    return disp
+    return disp, curve
 
 
 @nb.njit(cache=True, nogil=True)
-def _subpixel(A, mA, nA, B, mB, nB, r, disp):
-    """Float disparity: parabola through the NCC at d-1, d, d+1 (NaN where disp < 0)."""
+def _subpixel(A, mA, nA, B, mB, nB, r, disp, curve):
+    """Float disparity: parabola through the NCC at d-1, d, d+1 (NaN where disp < 0).
+
+    curve: NCC at d-1, d, d+1 already known from the growth (NaN: compute it here).
+    """
     h, w = disp.shape
     out = np.full((h, w), np.nan, np.float32)
     for y in range(h):
@@ -159,9 +182,13 @@ def _subpixel(A, mA, nA, B, mB, nB, r, disp):
             out[y, x] = d
             if x - d - 1 < r or x - d + 1 >= w - r:
                 continue
-            c0 = zncc(A, mA, nA, B, mB, nB, y, x, x - d, r)
-            cm = zncc(A, mA, nA, B, mB, nB, y, x, x - d + 1, r)
-            cp = zncc(A, mA, nA, B, mB, nB, y, x, x - d - 1, r)
+            cm, c0, cp = curve[y, x, 0], curve[y, x, 1], curve[y, x, 2]
+            if np.isnan(c0):
+                c0 = zncc(A, mA, nA, B, mB, nB, y, x, x - d, r)
+            if np.isnan(cm):
+                cm = zncc(A, mA, nA, B, mB, nB, y, x, x - d + 1, r)
+            if np.isnan(cp):
+                cp = zncc(A, mA, nA, B, mB, nB, y, x, x - d - 1, r)
             den = cm - 2.0 * c0 + cp
             if den < 0:
                 out[y, x] = d + min(0.5, max(-0.5, 0.5 * (cm - cp) / den))
@@ -181,22 +208,28 @@ def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d
     x, y, d, s = x[order], y[order], d[order], s[order]
     allowed = _reach(sa.image.shape, x, y, cfg.radius_px)
     min_norm = cfg.min_texture_std * (2 * cfg.window_radius + 1)
-    disp = _grow(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius,
-                 x, y, d, s.astype(np.float64), allowed, d_min, d_max, cfg.min_ncc, min_norm,
-                 cfg.flat_max_rms ** 2, cfg.unique)
-    return _subpixel(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, disp)
+    disp, curve = _grow(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius,
+                        x, y, d, s.astype(np.float64), allowed, d_min, d_max, cfg.min_ncc, min_norm,
+                        cfg.flat_max_rms ** 2, cfg.unique)
+    sub = _subpixel(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, disp, curve)
+    if cfg.step_band_px == 0:
+        return sub
+    lo, hi = step_band(disp, cfg.step_band_px)
+    return redecide_steps(sa.image, sb.image, disp, lo, hi, sub, cfg.step_px, cfg.support_radius,
+                          support_lut(cfg.support_gamma), d_min, d_max)
 
 
-def _left_right_consistent(dl: np.ndarray, dr: np.ndarray, tolerance_px: float) -> np.ndarray:
+@nb.njit(cache=True, nogil=True)
+def _left_right_consistent(dl, dr, tolerance_px):
     """Mask of left pixels whose match in the right map points back within tolerance."""
     h, w = dl.shape
-    ys, xs = np.nonzero(np.isfinite(dl))
-    xr = np.rint(xs - dl[ys, xs]).astype(np.int64)
-    ok = (xr >= 0) & (xr < w)
-    back = np.full(len(xs), np.nan, np.float32)
-    back[ok] = dr[ys[ok], xr[ok]]
-    mask = np.zeros((h, w), bool)
-    mask[ys, xs] = np.abs(back - dl[ys, xs]) <= tolerance_px
+    mask = np.zeros((h, w), np.bool_)
+    for y in range(h):
+        for x in range(w):
+            d = dl[y, x]
+            if np.isfinite(d):
+                xr = int(np.rint(x - d))
+                mask[y, x] = 0 <= xr < w and abs(dr[y, xr] - d) <= tolerance_px
     return mask
 
 
@@ -226,15 +259,20 @@ def match_propagation(left: np.ndarray, right: np.ndarray, max_disparity: int,
     x, y, d, s = seed_matches(stats_l, stats_r, min_disparity, max_disparity, cfg)
     grow = partial(_propagate_one_way, d=d, s=s, d_min=min_disparity, d_max=max_disparity, cfg=cfg)
     if not cfg.left_right_check:
-        return trim_edges(remove_speckles(grow(stats_l, stats_r, x, y), cfg.speckle_size_px, cfg.speckle_range_px),
-                          cfg.edge_trim_px)
+        return _clean(grow(stats_l, stats_r, x, y), cfg)
     w = left.shape[1]
     with ThreadPoolExecutor(2) as pool:      # the numba kernels release the GIL: one core each
         right_run = pool.submit(grow, stats_r.mirrored(), stats_l.mirrored(), w - 1 - (x - d), y)
         dl = grow(stats_l, stats_r, x, y)
         dr = right_run.result()[:, ::-1]
     dl[~_left_right_consistent(dl, dr, cfg.left_right_tolerance_px)] = np.nan
-    return trim_edges(remove_speckles(dl, cfg.speckle_size_px, cfg.speckle_range_px), cfg.edge_trim_px)
+    return _clean(dl, cfg)
+
+
+def _clean(disp: np.ndarray, cfg: PropagationConfig) -> np.ndarray:
+    """Speckles removed, edges trimmed, small enclosed holes filled."""
+    disp = trim_edges(remove_speckles(disp, cfg.speckle_size_px, cfg.speckle_range_px), cfg.edge_trim_px)
+    return fill_small_holes(disp, cfg.fill_max_area_px, cfg.fill_max_range_px)
 
 
 def remove_speckles(disp: np.ndarray, size_px: int, range_px: float) -> np.ndarray:

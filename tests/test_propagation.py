@@ -1,13 +1,16 @@
 """The propagation stereo method and its stages, on synthetic pairs with known disparity and on Middlebury."""
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 
-from recon.correlation import CRITERIA, WindowStats, window_cost
+from recon.correlation import CRITERIA, WindowStats, window_cost, zncc, zncc3
 from recon.evaluate import read_ground_truth, read_scene, scene_max_disparity, score
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, adaptive_threshold, detect_harris
 from recon.propagation import PropagationConfig, match_propagation
+from recon.refine import fill_small_holes, support_lut, support_ncc
 from recon.seed_matching import SeedMatchConfig, match_seeds
 from stereo_rig.config import ConfigError
 
@@ -52,6 +55,62 @@ def test_subpixel_disparity_of_a_fractional_shift():
     assert np.median(err) < 0.15
 
 
+def test_high_contrast_foreground_does_not_fatten_into_its_background():
+    """A textured box over a faint background: plain windows drag the box's disparity outwards."""
+    h, w = 160, 240
+    truth = np.full((h, w), 6.0, np.float32)
+    truth[50:110, 90:170] = 18.0
+    box = truth > 10
+    faint, strong = 0.15 * texture(h, w, seed=1) + 100, texture(h, w, seed=2)
+    right = strong.copy()
+    right[:, :72], right[:, 152:], right[:50], right[110:] = faint[:, :72], faint[:, 152:], faint[:50], faint[110:]
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    warp = lambda img, d: cv2.remap(img, xs - d, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    left = np.where(box, warp(strong, 18), warp(faint, 6))
+    left, right = np.uint8(np.clip(left, 0, 255)), np.uint8(np.clip(right, 0, 255))
+    ring = cv2.dilate(np.uint8(box), np.ones((9, 9), np.uint8)).astype(bool) & ~box   # background next to the box
+
+    def fattened(cfg):
+        D = match_propagation(left, right, 32, cfg)
+        return int((np.isfinite(D) & ring & (np.abs(D - truth) > 1)).sum()), D
+
+    plain, _ = fattened(replace(PropagationConfig(), step_band_px=0, fill_max_area_px=0))
+    refined, D = fattened(PropagationConfig())
+    assert plain > 200                    # the effect is there without the refinement
+    assert refined < 0.25 * plain
+    bad1, density = bad(D[:, 24:], truth[:, 24:], 1.0)
+    assert density > 0.9 and bad1 < 0.01
+
+
+def test_support_weighted_ncc_is_zncc_with_uniform_weights():
+    a, b = texture(30, 30, seed=3), texture(30, 30, seed=4)
+    b[:, 5:] = 0.5 * a[:, :-5] + 40 + b[:, 5:] * 0.05      # b resembles a shifted by 5 px
+    sa, sb = WindowStats.of(a, 3), WindowStats.of(b, 3)
+    ones = np.ones(256, np.float32)
+    wa = np.ones(49, np.float32)
+    for xb in (10, 15, 20):
+        plain = 1 - window_cost(CRITERIA["zncc"], sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, 15, 15, 15, xb, 3)
+        got = support_ncc(sa.image, sb.image, sb.image.astype(np.int32), wa, 15, 15, xb, 3, ones)
+        assert got == pytest.approx(plain, abs=1e-4)
+    lut = support_lut(5.0)
+    assert lut[0] == 1.0 and lut[5] == pytest.approx(np.exp(-1.0)) and np.all(np.diff(lut) < 0)
+
+
+def test_small_enclosed_holes_are_filled_and_others_are_not():
+    ys, xs = np.mgrid[0:80, 0:120].astype(np.float32)
+    plane = 10 + 0.05 * xs + 0.02 * ys
+    D = plane.copy()
+    D[20:25, 30:34] = np.nan                    # small hole inside one surface: filled
+    D[50:70, 40:80] = np.nan                    # 800 px: too large
+    D[0:6, 100:106] = np.nan                    # touches the image border
+    D[30:34, 90:94] = np.nan
+    D[30:34, 94:100] += 8                       # a hole between two surfaces 8 px apart
+    out = fill_small_holes(D.copy(), max_area_px=200, max_range_px=4.0)
+    assert np.allclose(out[20:25, 30:34], plane[20:25, 30:34], atol=0.2)
+    assert np.isnan(out[50:70, 40:80]).all() and np.isnan(out[0:6, 100:106]).all() and np.isnan(out[30:34, 90:94]).all()
+    assert np.array_equal(np.isfinite(fill_small_holes(D.copy(), 0, 4.0)), np.isfinite(D))
+
+
 def test_no_depth_is_invented_far_from_texture():
     truth = np.full((120, 400), 10.0, np.float32)
     left, right = shifted_pair(truth, seed=5)
@@ -73,6 +132,16 @@ def test_zncc_ignores_gain_and_offset_and_ssd_does_not():
     other = WindowStats.of(texture(20, 20, seed=2), 2)
     args2 = (sa.image, sa.mean, sa.norm, other.image, other.mean, other.norm, 10, 10, 10, 10, 2)
     assert window_cost(CRITERIA["znssd"], *args2) == pytest.approx(2 * window_cost(CRITERIA["zncc"], *args2), rel=1e-5)
+
+
+def test_three_disparities_in_one_pass_equal_three_single_scores():
+    a, b = texture(20, 30, seed=5), texture(20, 30, seed=6)
+    sa, sb = WindowStats.of(a, 2), WindowStats.of(b, 2)
+    args = (sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm)
+    out = np.empty(3)
+    zncc3(*args, 10, 20, 12, 2, out)                       # disparities 7, 8, 9
+    single = [zncc(*args, 10, 20, xb, 2) for xb in (13, 12, 11)]
+    assert out == pytest.approx(single, abs=1e-9)
 
 
 def test_harris_threshold_adapts_to_contrast_but_not_to_noise():
@@ -135,5 +204,5 @@ def test_middlebury_accuracy_close_to_sgbm(shared_data, scene):
     g = read_ground_truth(folder)
     L, R = (cv2.imread(str(folder.path(k)), 0) for k in ("left", "right"))
     result = score(match_propagation(L, R, scene_max_disparity(g)), g)
-    assert result.density > 0.75
-    assert result.bad2 < 0.06
+    assert result.density > 0.8
+    assert result.bad2 < 0.035
