@@ -72,10 +72,15 @@ class _CameraWorker:
 
     def _run(self) -> None:
         while (trigger := self.triggers.get()) is not None:
+            started = time.perf_counter()
             try:
-                self.results.put((self.side, trigger.seq, self.camera.grab(trigger)))
+                frame = self.camera.grab(trigger)
             except CameraError as exc:
                 self.results.put((self.side, trigger.seq, exc))
+                continue
+            # a triggered grab lasts the exposure plus the transfer (and any processing of the back-end)
+            frame.transfer_s = max(frame.transfer_s, time.perf_counter() - started - frame.exposure_s)
+            self.results.put((self.side, trigger.seq, frame))
 
     def stop(self) -> None:
         self.triggers.put(None)

@@ -1,4 +1,6 @@
 """The capture loop with simulated cameras and an emulated trigger board on a pseudo-terminal pair."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -143,3 +145,15 @@ def test_capture_command_bad_inputs_are_one_line_errors(tmp_path, capsys):
     (tmp_path / "c.toml").write_text("[capture]\nrate_hz = 0\n")
     assert main(["capture", "--out", str(tmp_path / "d"), "--config", str(tmp_path / "c.toml")]) == 1
     assert "rate_hz" in capsys.readouterr().err
+
+
+def test_capture_with_the_simulators_cameras(tmp_path, capsys):
+    from stereo_rig.calibration import load_calibration
+    from visnav.cli import main
+    out = tmp_path / "dive"
+    assert main(["capture", "--out", str(out), "--sim", str(Path(__file__).parents[1] / "configs" / "scenarios" / "demo.toml"), "--count", "2", "--rate", "50"]) == 0
+    reader = PairReader(out / "stereo")
+    calib = load_calibration(out / "calibration.yaml")
+    left, right = reader.load(1)
+    assert len(reader) == 2 and left.shape[1::-1] == tuple(calib.image_size) == right.shape[1::-1]
+    assert left.std() > 5 and not np.array_equal(left, right)  # a textured seabed seen from two places

@@ -30,7 +30,16 @@ def _device(text: str) -> int | str:
 
 
 def make_cameras(args):
-    """The two cameras the arguments name: V4L2 devices or video files."""
+    """The two cameras the arguments name: the simulator's, video files or V4L2 devices."""
+    if args.sim:
+        from stereo_rig.calibration import write_calibration_yaml
+        from visnav.sim.rig_cameras import simulated_rig
+        from visnav.sim.scenario import load_scenario
+
+        left, right, calib = simulated_rig(load_scenario(args.sim))
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        write_calibration_yaml(calib, Path(args.out) / "calibration.yaml")
+        return left, right
     if args.left_video or args.right_video:
         if not (args.left_video and args.right_video):
             raise ConfigError("--left-video and --right-video go together")
@@ -59,12 +68,15 @@ def capture_command(args) -> int:
 def add_capture(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav capture`."""
     parser.epilog = ("example:\n  visnav capture --out dives/harbour-03 --left 0 --right 2 --trigger /dev/ttyUSB0 --rate 5\n"
-                     "  visnav capture --out dives/test --left-video left.mp4 --right-video right.mp4 --count 100")
+                     "  visnav capture --out dives/test --left-video left.mp4 --right-video right.mp4 --count 100\n"
+                     "  visnav capture --out dives/dry-run --sim configs/scenarios/demo.toml --count 10")
     parser.add_argument("--out", required=True, metavar="DIVE_DIR", help="dive folder; pairs go to DIVE_DIR/stereo")
     parser.add_argument("--left", default="0", help="left camera: V4L2 index or device path (default: %(default)s)")
     parser.add_argument("--right", default="1", help="right camera: V4L2 index or device path (default: %(default)s)")
     parser.add_argument("--left-video", metavar="FILE", help="read the left camera from a video file")
     parser.add_argument("--right-video", metavar="FILE", help="read the right camera from a video file")
+    parser.add_argument("--sim", metavar="SCENARIO", help="the simulator's cameras for a scenario TOML "
+                        "(writes its calibration.yaml too)")
     parser.add_argument("--trigger", metavar="PORT", help="trigger board serial port (default: software trigger)")
     parser.add_argument("--rate", type=float, metavar="HZ", help="pairs per second (overrides the config)")
     parser.add_argument("--count", type=int, metavar="N", help="stop after N acquisitions")
