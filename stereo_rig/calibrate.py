@@ -313,9 +313,9 @@ def calibrate_stereo(files: list[tuple[str, str]], board: Board, medium: str = "
 
 
 def medium_warning(calib: StereoCalibration, underwater: bool = True) -> str | None:
-    """A warning when a calibration made in air (or of unknown medium) is used on an underwater dive."""
-    if not underwater or calib.medium == "water":
+    """A warning when a calibration recorded as made in air is used on an underwater dive (a calibration
+    that does not record its medium, like most files from other tools, is taken as it is)."""
+    if not underwater or calib.medium != "air":
         return None
-    made = "in air" if calib.medium == "air" else "without saying where (no medium key)"
-    return (f"{calib.source}: calibration made {made} used under water: refraction at a flat port multiplies "
+    return (f"{calib.source}: calibration made in air used under water: refraction at a flat port multiplies "
             "the focal length by about 1.33 and changes the distortion; calibrate under water")

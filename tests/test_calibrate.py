@@ -129,6 +129,8 @@ def test_in_air_calibration_is_flagged_on_a_dive(board_set, tmp_path):
     water = load_calibration(tmp_path / "air.yaml")
     water.medium = "water"
     assert medium_warning(water) is None
+    water.medium = ""  # not recorded (files from other tools): no warning
+    assert medium_warning(water) is None
 
 
 def test_stereopi_set_is_as_consistent_as_its_reference(shared_data):
