@@ -7,8 +7,10 @@ cost of a lens-distortion warp of one image), so `ratio` = pair time / remap tim
 1200 samples over 10 m in a 4 x 2 m tank. Times are medians over the repeats after a warm-up
 call (numba compiles or loads its cache on the first); wall and CPU time (all threads) are both
 given, with the machine's load average, since a shared machine makes wall times erratic.
+First run: a fresh process with an empty numba cache (a new machine) builds the world and
+renders one pair; its CPU times include compiling the kernels (`--no-first-run` skips it).
 
-usage: python benchmarks/sim_render.py [--repeats N] [--json PATH]
+usage: python benchmarks/sim_render.py [--repeats N] [--json PATH] [--no-first-run]
 """
 from __future__ import annotations
 
@@ -16,6 +18,9 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -78,14 +83,44 @@ def sonar_case(repeats: int) -> dict:
     return {"ping_1200_samples_s": per_ping, "ping_1200_samples_cpu_s": per_ping_cpu}
 
 
+FIRST_RUN = """
+import time
+import numpy as np
+from stereo_rig.calibration import StereoCalibration
+from visnav.sim.camera_render import WaterConfig, render_pair
+from visnav.sim.world import WorldConfig, make_world
+c0 = time.process_time()
+world = make_world(WorldConfig())
+c1 = time.process_time()
+K = np.array([[480.0, 0, 320], [0, 480, 240], [0, 0, 1]])
+calib = StereoCalibration((640, 480), K, np.zeros(5), K, np.zeros(5), np.eye(3), np.array([-0.12, 0.0, 0.0]))
+T = np.eye(4)
+T[:3, 3] = [0.0, 3.0, 8.0]
+render_pair(world, T, calib, WaterConfig(), 0.2, 0.008, np.random.default_rng(0))
+print(c1 - c0, time.process_time() - c1)
+"""
+
+
+def first_run_case() -> dict:
+    """CPU time of building the world and of the first pair in a process with an empty numba
+    cache (compiling every kernel), as on a fresh machine."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        out = subprocess.run([sys.executable, "-c", FIRST_RUN], env=env, check=True, capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parents[1]).stdout.split()
+    return {"first_run_world_cpu_s": float(out[-2]), "first_run_pair_cpu_s": float(out[-1])}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", type=Path, default=RESULTS)
+    ap.add_argument("--no-first-run", action="store_true", help="skip the fresh-cache first run")
     args = ap.parse_args()
     result = {"benchmark": "sim_render", "machine": platform.machine(), "cpus": os.cpu_count(),
               "load_average_1min": os.getloadavg()[0], "repeats": args.repeats,
-              **stereo_case(args.repeats), **sonar_case(args.repeats)}
+              **stereo_case(args.repeats), **sonar_case(args.repeats),
+              **({} if args.no_first_run else first_run_case())}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))

@@ -8,7 +8,8 @@ import pytest
 
 from stereo_rig.calibration import StereoCalibration
 from stereo_rig.config import ConfigError, load_section
-from visnav.sim.camera_render import WaterConfig, pixel_rays, render_pair, render_view
+from visnav.sim.camera_render import (BLUR_LEVELS_PX, WaterConfig, _attenuation_table, _blur_by_range, _sensor,
+                                      _transmission, pixel_rays, render_pair, render_view)
 from visnav.sim.sonar_sim import (SonarSimError, ping360_samples, sample_period_ticks_for_range,
                                   sample_ranges_m, transmit_duration_us_for_range)
 from visnav.sim.world import WorldConfig, make_world
@@ -200,3 +201,44 @@ def test_ping360_sample_period_follows_the_protocol():
     with pytest.raises(SonarSimError, match="gain"):
         ping360_samples(make_world(WorldConfig(size_m=(4.0, 4.0))), np.eye(4), 0, 1200, 100, 1500.0,
                         np.random.default_rng(0), gain=3)
+
+
+def test_render_depth_matches_the_world_ray_cast(seabed):
+    # the fused render kernel casts the same rays as World.raycast
+    pose = down_looking(0.3, -0.2, 3.2)
+    pose[:3, :3] = pose[:3, :3] @ cv2.Rodrigues(np.radians([25.0, 10.0, 0.0]))[0]  # oblique
+    _, depth = render_view(seabed, pose, HALF @ K1, D1, (160, 120), WaterConfig(), 0.0, 0.005,
+                           np.random.default_rng(0))
+    assert np.isfinite(depth).mean() > 0.9
+    rays = pixel_rays(HALF @ K1, D1, (160, 120))
+    r, _ = seabed.raycast(pose[:3, 3], rays @ pose[:3, :3].T, WaterConfig().max_range_m)
+    np.testing.assert_allclose(depth.ravel(), (r * rays[:, 2]).astype(np.float32), rtol=1e-6)
+
+
+def test_range_blur_blends_only_the_levels_it_needs():
+    rng = np.random.default_rng(3)
+    image = rng.random((40, 50, 3)).astype(np.float32)
+    for lo, hi in [(0.0, 0.0), (0.2, 1.0), (1.5, 2.5), (3.0, 9.0)]:
+        sigma = rng.uniform(lo, hi, (40, 50)).astype(np.float32)
+        s = np.clip(sigma, 0, BLUR_LEVELS_PX[-1])
+        # every level, weighted by its hat function of sigma
+        expected = sum((image if level == 0 else cv2.GaussianBlur(image, (0, 0), level))
+                       * np.interp(s, BLUR_LEVELS_PX, np.eye(len(BLUR_LEVELS_PX))[i])[..., None]
+                       for i, level in enumerate(BLUR_LEVELS_PX))
+        np.testing.assert_allclose(_blur_by_range(image, sigma), expected, atol=1e-5)
+
+
+def test_noiseless_sensor_is_the_gamma_curve_within_a_count():
+    water = replace(NOISELESS, gamma=2.2)
+    radiance = np.linspace(0.0, 1.2, 3000, dtype=np.float32).reshape(1000, 1, 3)
+    code = _sensor(radiance, water.full_scale_exposure_s, water, np.random.default_rng(0)).astype(int)
+    exact = np.rint(255 * np.clip(radiance, 0, 1) ** (1 / 2.2))
+    assert np.abs(code - exact).max() <= 1 and (code == exact).mean() > 0.95
+    assert code.max() == 255 and code.min() == 0
+
+
+def test_attenuation_table_follows_the_exponential():
+    beta, _, _ = WaterConfig().at_turbidity(1.0)
+    table, per_step = _attenuation_table(beta, 30.0)
+    for x in np.concatenate([np.linspace(0.0, 65.0, 4001), [1e3]]):  # beyond the table: exact
+        np.testing.assert_allclose(_transmission(beta, table, per_step, x), np.exp(-beta * x), rtol=2e-4)

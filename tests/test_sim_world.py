@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from stereo_rig.config import ConfigError, load_section
+from visnav.sim.noise import fractal_noise
 from visnav.sim.world import ROCK, SAND, STRUCTURE, WALL, WorldConfig, make_world
 
 FLAT = {"undulation_m": 0.0, "ripple_height_m": 0.0, "rocks_per_100m2": 0.0, "wreck": False,
@@ -117,6 +118,22 @@ def test_texture_has_fine_detail_filtered_by_footprint():
     assert fine > 0.01
     coarse = np.abs(np.diff(w.reflectance(pts, footprint_m=0.05).mean(axis=1)[::5])).mean()
     assert coarse < 0.5 * fine
+
+
+def test_floor_texture_is_planar_and_walls_vary_with_depth():
+    w = world(TANK)
+    ne = np.column_stack([np.linspace(-1.5, 1.5, 200), np.linspace(-0.7, 0.7, 200)])
+    floor = w.reflectance(np.column_stack([ne, np.full(200, 2.0)]))
+    assert (w.material_at(np.column_stack([ne, np.full(200, 2.0)])) == SAND).all()
+    # planar noise: a function of north and east only, so the floor has no seams or stretch
+    planar = fractal_noise(np.column_stack([ne, np.zeros(200)]), 0.5, 0.01, 0.85, 7, planar=True)
+    np.testing.assert_array_equal(planar, fractal_noise(np.column_stack([ne, np.full(200, 3.3)]), 0.5, 0.01,
+                                                        0.85, 7, planar=True))
+    # the east wall in 3D: its texture changes down the wall at a fixed north
+    down = np.column_stack([np.full(200, 0.5), np.full(200, 1.0), np.linspace(0.2, 1.8, 200)])
+    assert (w.material_at(down) == WALL).all()
+    wall = w.reflectance(down).mean(axis=1)
+    assert np.abs(np.diff(wall)).mean() > 0.005 and floor.std() > 0.02
 
 
 def test_soft_patches_cover_the_configured_fraction():

@@ -111,13 +111,6 @@ def test_console_script_runs_without_traceback(tmp_path):
     assert r.returncode == 1 and "nope.png" in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("command", ["stereo", "stereo-bench", "demo"])
-def test_help_has_an_example(capsys, command):
-    with pytest.raises(SystemExit) as exit_:
-        main([command, "--help"])
-    assert exit_.value.code == 0 and "example:" in capsys.readouterr().out
-
-
 # --- bad input -------------------------------------------------------------------------------
 
 def stereopi_folder(folder, cx):

@@ -1,16 +1,18 @@
 """Camera images of the simulated world with underwater image formation.
 
-Per pixel (pinhole camera with OpenCV distortion, rays precomputed once per K, D and size):
+Per pixel, in one numba kernel that casts the ray, textures and lights the hit (pinhole camera
+with OpenCV distortion, rays precomputed once per K, D and size):
   radiance_c = albedo_c * E_c * exp(-beta_c r) + B_c (1 - exp(-beta_c r))
 with r the range along the ray, beta_c the attenuation per colour channel, E_c the irradiance
 at the surface point (down-welling daylight attenuated over its depth, plus the vehicle's lamps:
 cos^k beam pattern, inverse-square fall-off and attenuation over the lamp-to-point path,
 Lambert incidence) and B_c the veiling light of the water (backscatter colour and strength,
-lit by daylight at the camera's depth and by the lamps). Forward scattering blurs with a
-Gaussian whose sigma grows with range. The sensor converts radiance x exposure to electrons
-(shot noise), adds read noise, and encodes with a gamma to 8 bits. Turbidity in [0, 1]
-raises attenuation, backscatter and blur (0: the clear-water values, 1: cameras nearly
-useless). After Jaffe (1990) and Akkaynak & Treibitz (2018, the revised formation model), much
+lit by daylight at the camera's depth and by the lamps); exp(-beta x) comes from a table
+(2 cm steps, relative error about 1e-4). Forward scattering blurs with a Gaussian whose sigma
+grows with range. The sensor converts radiance x exposure to electrons (shot noise), adds read
+noise, and encodes with a gamma to 8 bits (a 16-bit table). Turbidity in [0, 1] raises
+attenuation, backscatter and blur (0: the clear-water values, 1: cameras nearly useless).
+After Jaffe (1990) and Akkaynak & Treibitz (2018, the revised formation model), much
 simplified: no shadows, single scattering only.
 """
 from __future__ import annotations
@@ -23,9 +25,13 @@ import numba as nb
 import numpy as np
 
 from stereo_rig.config import field
+from visnav.sim.raycast import HIT_NONE, HIT_STRUCTURE, HIT_TERRAIN, cast_one
+from visnav.sim.noise import FAST
+from visnav.sim.texture import STRUCTURE, WALL, albedo_at, terrain_material
 from visnav.sim.threads import run_rows
 
 BLUR_LEVELS_PX = (0.0, 0.7, 1.4, 2.8, 5.6)  # Gaussian sigmas blended per pixel by range
+ATTENUATION_STEP_M = 0.02  # spacing of the exp(-beta x) table (relative error about 1e-4)
 
 
 def _rgb(v):
@@ -100,20 +106,18 @@ def render_view(world, T_world_cam, calib_K, calib_D, size_wh, water: WaterConfi
     w, h = int(size_wh[0]), int(size_wh[1])
     rays_cam = pixel_rays(calib_K, calib_D, (w, h))
     T_wc = np.asarray(T_world_cam, np.float64)
-    origin = T_wc[:3, 3]
-    R = T_wc[:3, :3]
-    dirs = rays_cam[:, :1] * R[:, 0] + rays_cam[:, 1:2] * R[:, 1] + rays_cam[:, 2:] * R[:, 2]  # R @ ray, fast
-    rng_m, normal = world.raycast(origin[None, :], dirs, water.max_range_m)
-    hit = np.isfinite(rng_m)
+    origin = np.ascontiguousarray(T_wc[:3, 3])
     fx = float(np.mean(np.asarray(calib_K)[[0, 1], [0, 1]]))
-    radiance = _radiance(world, origin, dirs, rng_m, normal, hit, fx, water, turbidity,
-                         T_wc if T_world_body is None else np.asarray(T_world_body, np.float64))
-    _, _, blur_per_m = water.at_turbidity(turbidity)
-    sigma_px = np.where(hit, rng_m, water.max_range_m) * blur_per_m
-    image = _blur_by_range(radiance.reshape(h, w, 3), sigma_px.reshape(h, w))
-    image = _sensor(image, exposure_s, water, rng)
-    depth = np.where(hit, rng_m * rays_cam[:, 2], np.inf).astype(np.float32).reshape(h, w)
-    return image[:, :, ::-1].copy(), depth
+    beta, veil_inf, lamps, axis = _lighting(origin, water, turbidity,
+                                            T_wc if T_world_body is None else np.asarray(T_world_body, np.float64))
+    radiance_bgr = np.empty((h * w, 3), np.float32)
+    sigma_px, depth = np.empty(h * w, np.float32), np.empty(h * w, np.float32)
+    run_rows(_render_rows, h * w, origin, np.ascontiguousarray(T_wc[:3, :3]), rays_cam, float(water.max_range_m),
+             *world.geometry, world.material, world.texture, fx, beta, *_attenuation_table(beta, water.max_range_m),
+             veil_inf, float(water.daylight), lamps, axis, float(water.lamp_power), float(water.lamp_beam_exponent),
+             float(water.at_turbidity(turbidity)[2]), radiance_bgr, sigma_px, depth)
+    image = _blur_by_range(radiance_bgr.reshape(h, w, 3), sigma_px.reshape(h, w))
+    return _sensor(image, exposure_s, water, rng), depth.reshape(h, w)
 
 
 def render_pair(world, T_world_left, calib, water: WaterConfig, turbidity: float, exposure_s: float,
@@ -130,76 +134,140 @@ def render_pair(world, T_world_left, calib, water: WaterConfig, turbidity: float
     return left, right, depth
 
 
-def _radiance(world, origin, dirs, rng_m, normal, hit, fx, water, turbidity, T_world_body) -> np.ndarray:
-    """Linear RGB radiance (N, 3) reaching the camera along each ray."""
+def _lighting(origin, water, turbidity, T_world_body):
+    """(beta_rgb 1/m, B_inf rgb, lamp positions (L, 3) world NED, unit lamp axis in the world)."""
     beta, veil, _ = water.at_turbidity(turbidity)
     lamps = np.asarray(water.lamp_positions_m, np.float64).reshape(-1, 3) @ T_world_body[:3, :3].T + T_world_body[:3, 3]
     axis = T_world_body[:3, :3] @ np.asarray(water.lamp_axis, np.float64)
-    axis /= np.linalg.norm(axis)
     # B_inf: the water column lit by daylight at the camera's depth and by the lamps.
     veil_inf = veil * (water.daylight * np.exp(-beta * max(origin[2], 0.0)) + 0.25 * water.lamp_power * len(lamps))
-    albedo = np.zeros((len(dirs), 3))
-    if hit.any():
-        r = rng_m[hit]
-        albedo[hit] = world.reflectance(origin + dirs[hit] * r[:, None], footprint_m=r / fx)
-    out = np.empty((len(dirs), 3), np.float32)
-    run_rows(_shade_rows, len(dirs), origin, dirs, rng_m, normal, albedo, beta, veil_inf, water.daylight, lamps,
-             axis, water.lamp_power, water.lamp_beam_exponent, out)
-    return out
+    return beta, veil_inf, np.ascontiguousarray(lamps), axis / np.linalg.norm(axis)
 
 
-@nb.njit(cache=True, nogil=True)
-def _shade_rows(lo, hi, origin, dirs, rng_m, normal, albedo, beta, veil_inf, daylight, lamps, axis, power,
-                exponent, out):
-    """Rows lo..hi: albedo * irradiance * transmission + B_inf * (1 - transmission) into out (N, 3)."""
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def _render_rows(lo, hi, origin, R, rays, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
+                 boxes, cylinders, walls, has_walls, z_top, material, tex, fx, beta, atten, per_step, veil_inf,
+                 daylight, lamps, axis, power, exponent, blur_per_m, out_bgr, sigma_px, depth):
+    """Pixels lo..hi: cast the ray, texture and light the hit, write linear BGR radiance, blur
+    sigma (px) and z-depth (inf: no hit)."""
+    o = (origin[0], origin[1], origin[2])
     for i in range(lo, hi):  # scalars only: no array allocation per pixel
-        r = rng_m[i]
-        if not np.isfinite(r):
+        x, y, z = rays[i, 0], rays[i, 1], rays[i, 2]
+        d = (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z, R[1, 0] * x + R[1, 1] * y + R[1, 2] * z,
+             R[2, 0] * x + R[2, 1] * y + R[2, 2] * z)
+        r, nn, ne, nz, what = cast_one(o, d, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
+                                       boxes, cylinders, walls, has_walls, z_top)
+        if what == HIT_NONE:
             for c in range(3):
-                out[i, c] = veil_inf[c]
+                out_bgr[i, 2 - c] = veil_inf[c]
+            sigma_px[i], depth[i] = max_range * blur_per_m, np.inf
             continue
-        pn, pe, pz = origin[0] + r * dirs[i, 0], origin[1] + r * dirs[i, 1], origin[2] + r * dirs[i, 2]
-        nn, ne, nz = normal[i, 0], normal[i, 1], normal[i, 2]
-        sun = daylight * max(-nz, 0.0)
-        lamp_r = lamp_g = lamp_b = 0.0
-        for k in range(lamps.shape[0]):
-            vn, ve, vz = pn - lamps[k, 0], pe - lamps[k, 1], pz - lamps[k, 2]
-            dl = np.sqrt(vn * vn + ve * ve + vz * vz)
-            cos_in = -(nn * vn + ne * ve + nz * vz) / dl
-            cos_ax = (axis[0] * vn + axis[1] * ve + axis[2] * vz) / dl
-            if cos_in > 0 and cos_ax > 0:
-                e = power * cos_ax ** exponent * cos_in / max(dl, 0.05) ** 2
-                lamp_r += e * np.exp(-beta[0] * dl)
-                lamp_g += e * np.exp(-beta[1] * dl)
-                lamp_b += e * np.exp(-beta[2] * dl)
-        depth = max(pz, 0.0)
-        for c, lamp in ((0, lamp_r), (1, lamp_g), (2, lamp_b)):
-            t = np.exp(-beta[c] * r)
-            irr = sun * np.exp(-beta[c] * depth) + lamp
-            out[i, c] = albedo[i, c] * irr * t + veil_inf[c] * (1.0 - t)
+        pn, pe, pz = o[0] + r * d[0], o[1] + r * d[1], o[2] + r * d[2]
+        if what == HIT_TERRAIN:
+            m = terrain_material(material, n0, e0, spacing, pn, pe)
+        else:
+            m = STRUCTURE if what == HIT_STRUCTURE else WALL
+        albedo = albedo_at(pn, pe, pz, r / fx, m, what == HIT_TERRAIN, tex)
+        irr = _irradiance(pn, pe, pz, nn, ne, nz, beta, atten, per_step, daylight, lamps, axis, power, exponent)
+        t = _transmission(beta, atten, per_step, r)
+        for c in range(3):
+            out_bgr[i, 2 - c] = albedo[c] * irr[c] * t[c] + veil_inf[c] * (1.0 - t[c])
+        sigma_px[i], depth[i] = r * blur_per_m, r * z
+
+
+def _attenuation_table(beta, max_range_m: float) -> tuple[np.ndarray, float]:
+    """(exp(-beta x) (n, 3) at x = k * ATTENUATION_STEP_M up to twice max_range_m, 1 / step),
+    the table `_transmission` interpolates."""
+    x = np.arange(int(2 * max_range_m / ATTENUATION_STEP_M) + 8) * ATTENUATION_STEP_M
+    return np.exp(-x[:, None] * np.asarray(beta, np.float64)), 1.0 / ATTENUATION_STEP_M
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _transmission(beta, atten, per_step, x):
+    """exp(-beta_c x) (r, g, b) for a path of x metres: linear in the table atten (rows at
+    x = k / per_step), exact beyond it."""
+    u = x * per_step
+    k = int(u)
+    if k >= atten.shape[0] - 1:
+        return np.exp(-beta[0] * x), np.exp(-beta[1] * x), np.exp(-beta[2] * x)
+    a = u - k
+    return (atten[k, 0] + a * (atten[k + 1, 0] - atten[k, 0]), atten[k, 1] + a * (atten[k + 1, 1] - atten[k, 1]),
+            atten[k, 2] + a * (atten[k + 1, 2] - atten[k, 2]))
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath=FAST)
+def _irradiance(pn, pe, pz, nn, ne, nz, beta, atten, per_step, daylight, lamps, axis, power, exponent):
+    """(r, g, b) irradiance at a surface point with normal (nn, ne, nz): daylight attenuated
+    over the depth, plus the lamps (cos^k beam, inverse square, attenuated, Lambert)."""
+    sun = daylight * max(-nz, 0.0)
+    t = _transmission(beta, atten, per_step, max(pz, 0.0))
+    out_r, out_g, out_b = sun * t[0], sun * t[1], sun * t[2]
+    for k in range(lamps.shape[0]):
+        vn, ve, vz = pn - lamps[k, 0], pe - lamps[k, 1], pz - lamps[k, 2]
+        dl = np.sqrt(vn * vn + ve * ve + vz * vz)
+        cos_in = -(nn * vn + ne * ve + nz * vz) / dl
+        cos_ax = (axis[0] * vn + axis[1] * ve + axis[2] * vz) / dl
+        if cos_in > 0 and cos_ax > 0:
+            beam = cos_ax * cos_ax if exponent == 2.0 else cos_ax ** exponent
+            e = power * beam * cos_in / max(dl, 0.05) ** 2
+            t = _transmission(beta, atten, per_step, dl)
+            out_r += e * t[0]
+            out_g += e * t[1]
+            out_b += e * t[2]
+    return out_r, out_g, out_b
 
 
 def _blur_by_range(image: np.ndarray, sigma_px: np.ndarray) -> np.ndarray:
     """Per-pixel Gaussian blur of sigma_px: images blurred at BLUR_LEVELS_PX, blended with
-    piecewise-linear (hat) weights in sigma."""
+    piecewise-linear (hat) weights in sigma; only the levels some pixel needs are blurred."""
     levels = BLUR_LEVELS_PX
-    s = np.clip(sigma_px, 0, levels[-1]).astype(np.float32)
+    h, w = sigma_px.shape
+    s_min, s_max = float(sigma_px.min()), float(sigma_px.max())
     out = np.zeros_like(image)
     for i, level in enumerate(levels):
         lo, hi = levels[max(i - 1, 0)], levels[min(i + 1, len(levels) - 1)]
-        below = (s - lo) / (level - lo) if level > lo else (s <= level).astype(np.float32)
-        above = (hi - s) / (hi - level) if hi > level else (s >= level).astype(np.float32)
-        weight = np.clip(np.where(s <= level, below, above), 0, 1)
-        if weight.any():
+        if (s_max > lo and s_min < hi) or s_min <= level <= s_max or (i == len(levels) - 1 and s_max >= level):
             blurred = image if level == 0 else cv2.GaussianBlur(image, (0, 0), level)
-            out += blurred * weight[:, :, None]
+            run_rows(_add_weighted, h * w, out.reshape(-1, 3), blurred.reshape(-1, 3), sigma_px.reshape(-1), lo, level,
+                     hi, levels[-1])
     return out
 
 
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def _add_weighted(first, last, out, blurred, sigma_px, lo, level, hi, top):
+    """Pixels first..last: out += blurred x the hat weight of `level` (neighbours lo, hi) at sigma_px."""
+    for i in range(first, last):
+        s = min(max(sigma_px[i], 0.0), top)
+        if s <= level:
+            w = (s - lo) / (level - lo) if level > lo else 1.0
+        else:
+            w = (hi - s) / (hi - level) if hi > level else 1.0
+        w = min(max(w, 0.0), 1.0)
+        if w > 0.0:
+            for c in range(3):
+                out[i, c] += w * blurred[i, c]
+
+
+@lru_cache(maxsize=4)
+def _gamma_lut(gamma: float) -> np.ndarray:
+    """8-bit code of each of 65536 equal steps of linear signal in [0, 1]."""
+    return np.rint(255 * np.linspace(0.0, 1.0, 65536) ** (1.0 / gamma)).astype(np.uint8)
+
+
 def _sensor(radiance: np.ndarray, exposure_s: float, water: WaterConfig, rng) -> np.ndarray:
-    """8-bit image from linear radiance: exposure, shot and read noise, gamma."""
-    signal = np.clip(radiance * (exposure_s / water.full_scale_exposure_s), 0, None)
-    noise = np.sqrt(signal / water.full_well_e + water.read_noise ** 2)
-    signal = signal + noise * rng.standard_normal(signal.shape, dtype=np.float32)
-    encoded = np.clip(signal, 0, 1) ** (1.0 / water.gamma)
-    return np.rint(encoded * 255).astype(np.uint8)
+    """8-bit image from linear radiance: exposure, shot and read noise, gamma (a 16-bit table)."""
+    noise = rng.standard_normal(radiance.shape, dtype=np.float32)
+    out = np.empty(radiance.shape, np.uint8)
+    run_rows(_sensor_rows, radiance.size, radiance.reshape(-1), noise.reshape(-1),
+             exposure_s / water.full_scale_exposure_s, 1.0 / water.full_well_e, water.read_noise ** 2,
+             _gamma_lut(float(water.gamma)), out.reshape(-1))
+    return out
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def _sensor_rows(lo, hi, radiance, noise, gain, per_electron, read_var, lut, out):
+    """Values lo..hi: out = lut[signal + sqrt(signal / full well + read noise^2) x noise], clipped to [0, 1]."""
+    for i in range(lo, hi):
+        s = max(radiance[i] * gain, 0.0)
+        s = min(max(s + np.sqrt(s * per_electron + read_var) * noise[i], 0.0), 1.0)
+        out[i] = lut[int(s * 65535.0 + 0.5)]

@@ -5,13 +5,15 @@ The height field is z_down (H, W) on a regular north-east grid (row i at north0 
 column j at east0 + j*spacing), bilinear between nodes and flat at `outside_z` beyond the grid.
 The march is accelerated by two tile maps: for each tile of `tile` x `tile` cells, the
 shallowest z and the steepest slope of the tile and its 8 neighbours. Above that depth a ray may
-advance one tile horizontally (or down to that depth) without meeting the floor; below it, it
-advances by its height above the floor over the fastest rate at which that height can shrink
-(the slope bound), at least half a cell, and refines a crossing by regula falsi (Illinois).
+advance one tile horizontally (or down to that depth, or to the shallowest z of the whole
+field) without meeting the floor; below it, it advances by its height above the floor over the
+fastest rate at which that height can shrink (the slope bound), at least half a cell, and
+refines a crossing by regula falsi (Illinois) to 0.1 um.
 Boxes (rows: north, east, cos heading, sin heading, half length, half width, z top, z bottom)
 and cylinders (rows: north, east, radius, z top, z bottom) are intersected exactly, so their
-edges stay straight and sharp. Kernels are compiled with nogil and run over row ranges in
-threads (`visnav.sim.threads`).
+edges stay straight and sharp. `cast_one` (one ray, numba callable) also says what was hit, for
+the camera's fused kernel. Kernels are compiled with nogil and run over row ranges in threads
+(`visnav.sim.threads`).
 """
 from __future__ import annotations
 
@@ -20,12 +22,15 @@ import numpy as np
 
 from visnav.sim.threads import run_rows
 
+HIT_NONE, HIT_TERRAIN, HIT_STRUCTURE, HIT_WALL = range(4)  # what a ray hit (cast_one)
 
-@nb.njit(cache=True)
+
+@nb.njit(cache=True, error_model="numpy")
 def height(grid, n0, e0, spacing, outside_z, north, east):
     """z_down of the bilinear height field at (north, east) metres."""
-    u = (north - n0) / spacing
-    v = (east - e0) / spacing
+    inv = 1.0 / spacing
+    u = (north - n0) * inv
+    v = (east - e0) * inv
     h, w = grid.shape
     if u < 0.0 or v < 0.0 or u > h - 1 or v > w - 1:
         return outside_z
@@ -36,7 +41,7 @@ def height(grid, n0, e0, spacing, outside_z, north, east):
             + a * ((1 - b) * grid[i + 1, j] + b * grid[i + 1, j + 1]))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def up_normal(grid, n0, e0, spacing, north, east):
     """Unit normal (n, e, z), facing up (z < 0), of the bilinear height field at (north, east);
     straight up beyond the grid."""
@@ -55,7 +60,7 @@ def up_normal(grid, n0, e0, spacing, north, east):
     return gn * s, ge * s, -s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def heights(grid, n0, e0, spacing, outside_z, north, east):
     """Vectorised `height` over arrays north, east (same shape, flattened)."""
     out = np.empty(north.size)
@@ -89,7 +94,7 @@ def tile_maps(grid: np.ndarray, tile: int, outside_z: float) -> tuple[np.ndarray
     return out_top, out_slope
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _walls_hit(o, d, walls):
     """(range, inward normal n, e) of the first of the 4 vertical walls north in [walls[0],
     walls[1]], east in [walls[2], walls[3]] seen from inside."""
@@ -107,7 +112,7 @@ def _walls_hit(o, d, walls):
     return best, nn, ne
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _slab(o, d, lo, hi):
     """(t entry, t exit, sign of the entry face's outward normal) of a ray against lo <= x <= hi."""
     if abs(d) < 1e-12:
@@ -116,7 +121,7 @@ def _slab(o, d, lo, hi):
     return (ta, tb, -1.0) if d > 0 else (tb, ta, 1.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _box_hit(o, d, boxes, k):
     """(range, normal n, e, z) of the ray against an upright box, row k of `boxes`, seen from outside."""
     c, s = boxes[k, 2], boxes[k, 3]
@@ -134,7 +139,7 @@ def _box_hit(o, d, boxes, k):
     return t0, c * lx - s * ly, s * lx + c * ly, 0.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _cylinder_hit(o, d, cylinders, k):
     """(range, normal n, e, z) of the ray against an upright cylinder, row k of `cylinders`, from
     outside."""
@@ -159,104 +164,119 @@ def _cylinder_hit(o, d, cylinders, k):
     return best, nn, ne, nz
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
+def _refine(o, d, a, fa, b, fb, grid, n0, e0, spacing, outside_z):
+    """Range of the floor crossing in the bracket [a, b] (heights above the floor fa > 0 > fb),
+    by regula falsi (Illinois), to 0.1 um or 4 steps."""
+    side = 0
+    for _k in range(4):
+        m = a + fa / (fa - fb) * (b - a)
+        fm = height(grid, n0, e0, spacing, outside_z, o[0] + m * d[0], o[1] + m * d[1]) - (o[2] + m * d[2])
+        if abs(fm) < 1e-7:
+            return m
+        if fm > 0.0:
+            a, fa = m, fm
+            fb = 0.5 * fb if side == 1 else fb
+            side = 1
+        else:
+            b, fb = m, fm
+            fa = 0.5 * fa if side == -1 else fa
+            side = -1
+    return a + fa / (fa - fb) * (b - a) if fa != fb else b
+
+
+@nb.njit(cache=True, error_model="numpy")
 def _march(o, d, t_end, grid, n0, e0, spacing, outside_z, tiles, slopes, tile, z_top):
     """Range to the height field along the ray within t_end, inf where not hit."""
     tile_m = tile * spacing
+    per_tile = 1.0 / tile_m
+    per_cell = 1.0 / spacing
     fine = 0.5 * spacing
     th, tw = tiles.shape
     dh = np.sqrt(d[0] * d[0] + d[1] * d[1])
-    t_prev, f_prev = 0.0, height(grid, n0, e0, spacing, outside_z, o[0], o[1]) - o[2]
-    if f_prev <= 0.0:
-        return np.inf  # starts inside the ground
-    t = 0.0
+    per_dh = 1.0 / dh if dh > 1e-9 else np.inf
+    per_dz = 1.0 / d[2] if d[2] > 1e-9 else np.inf
+    t, f = 0.0, np.nan  # above all the field, f at the start is needed only for a crossing
+    if o[2] >= z_top:
+        f = height(grid, n0, e0, spacing, outside_z, o[0], o[1]) - o[2]
+        if f <= 0.0:
+            return np.inf  # starts inside the ground
     for _ in range(1000000):
+        if t >= t_end:
+            return np.inf
         pn, pe, pz = o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]
         if d[2] <= 0.0 and pz < z_top:
             return np.inf  # above everything and not descending
-        f = height(grid, n0, e0, spacing, outside_z, pn, pe) - pz
-        if f == 0.0:
-            return t
-        if f < 0.0:
-            a, fa, b, fb = t_prev, f_prev, t, f
-            side = 0
-            for _k in range(4):  # regula falsi (Illinois) on the bracket [a, b]
-                m = a + fa / (fa - fb) * (b - a)
-                fm = height(grid, n0, e0, spacing, outside_z, o[0] + m * d[0], o[1] + m * d[1]) - (o[2] + m * d[2])
-                if fm == 0.0:
-                    return m
-                if fm > 0.0:
-                    a, fa = m, fm
-                    fb = 0.5 * fb if side == 1 else fb
-                    side = 1
-                else:
-                    b, fb = m, fm
-                    fa = 0.5 * fa if side == -1 else fa
-                    side = -1
-            return a + fa / (fa - fb) * (b - a) if fa != fb else b
-        if t >= t_end:
-            return np.inf
-        t_prev, f_prev = t, f
-        ti = min(max(int((pn - n0) / tile_m), 0), th - 1)
-        tj = min(max(int((pe - e0) / tile_m), 0), tw - 1)
+        ti = min(max(int((pn - n0) * per_tile), 0), th - 1)
+        tj = min(max(int((pe - e0) * per_tile), 0), tw - 1)
         top = tiles[ti, tj]
-        big = tile_m / dh if dh > 1e-9 else np.inf
+        big = tile_m * per_dh
         if pz < top:  # above everything near: down to the top or a tile across
             if d[2] > 1e-9:
-                big = min(big, (top - pz) / d[2])
+                # or down to the shallowest z of all, anywhere
+                big = max(min(big, (top - pz) * per_dz), (z_top - pz) * per_dz)
         else:  # the height above the floor, f, shrinks at most this fast per metre of ray
-            rate = slopes[ti, tj] / spacing * dh + d[2]
+            rate = slopes[ti, tj] * per_cell * dh + d[2]
             big = min(big, f / rate) if rate > 1e-9 else big
+        t_prev, f_prev = t, f
         t = min(t + max(fine, big), t_end)
+        f = height(grid, n0, e0, spacing, outside_z, o[0] + t * d[0], o[1] + t * d[1]) - (o[2] + t * d[2])
+        if f <= 0.0:
+            if f == 0.0:
+                return t
+            if np.isnan(f_prev):
+                f_prev = height(grid, n0, e0, spacing, outside_z, o[0], o[1]) - o[2]
+            return _refine(o, d, t_prev, f_prev, t, f, grid, n0, e0, spacing, outside_z)
     return np.inf
 
 
-@nb.njit(cache=True)
-def _cast_one(o, d, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile, boxes, cylinders,
-              walls, has_walls, z_top):
-    """(range, normal n, e, z) of one ray: the nearest of walls, boxes, cylinders and terrain."""
+@nb.njit(cache=True, error_model="numpy")
+def cast_one(o, d, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile, boxes,
+             cylinders, walls, has_walls, z_top):
+    """(range, normal n, e, z, what) of one ray, o and d tuples (d unit): the nearest of walls,
+    boxes, cylinders and terrain; what is HIT_NONE, HIT_TERRAIN, HIT_STRUCTURE or HIT_WALL. z_top: the
+    shallowest z of the height field (min of tiles and outside_z)."""
     best, bn, be, bz = max_range, 0.0, 0.0, 0.0
-    hit = False
+    what = HIT_NONE
     if has_walls:
         t, a, b = _walls_hit(o, d, walls)
         if t <= best:
-            best, bn, be, bz, hit = t, a, b, 0.0, True
+            best, bn, be, bz, what = t, a, b, 0.0, HIT_WALL
     for k in range(boxes.shape[0]):
         t, a, b, c = _box_hit(o, d, boxes, k)
         if t <= best:
-            best, bn, be, bz, hit = t, a, b, c, True
+            best, bn, be, bz, what = t, a, b, c, HIT_STRUCTURE
     for k in range(cylinders.shape[0]):
         t, a, b, c = _cylinder_hit(o, d, cylinders, k)
         if t <= best:
-            best, bn, be, bz, hit = t, a, b, c, True
+            best, bn, be, bz, what = t, a, b, c, HIT_STRUCTURE
     t = _march(o, d, best, grid, n0, e0, spacing, outside_z, tiles, slopes, tile, z_top)
     if t <= best:
-        best, hit = t, True
+        best, what = t, HIT_TERRAIN
         bn, be, bz = up_normal(grid, n0, e0, spacing, o[0] + t * d[0], o[1] + t * d[1])
-    return (best if hit else np.inf), bn, be, bz
+    return (best if what != HIT_NONE else np.inf), bn, be, bz, what
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, error_model="numpy", nogil=True)
 def _cast_rows(lo, hi, origins, dirs, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
-               boxes, cylinders, walls, has_walls, rng_out, nrm_out):
+               boxes, cylinders, walls, has_walls, z_top, rng_out, nrm_out):
     """Rows lo..hi of `cast_rays` into rng_out, nrm_out."""
-    z_top = min(tiles.min(), outside_z)
     for r in range(lo, hi):
         # tuples, not row views: no reference counting per ray
         o = (origins[r, 0], origins[r, 1], origins[r, 2])
         d = (dirs[r, 0], dirs[r, 1], dirs[r, 2])
-        rng_out[r], nrm_out[r, 0], nrm_out[r, 1], nrm_out[r, 2] = _cast_one(
+        rng_out[r], nrm_out[r, 0], nrm_out[r, 1], nrm_out[r, 2], _ = cast_one(
             o, d, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
             boxes, cylinders, walls, has_walls, z_top)
 
 
 def cast_rays(origins, dirs, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
-              boxes, cylinders, walls, has_walls):
+              boxes, cylinders, walls, has_walls, z_top):
     """(range (N,), normal (N, 3)) of rays origins + t * dirs (unit) against the height field,
-    the boxes, the cylinders and, when has_walls, the walls; range inf and normal 0 where
-    nothing is hit within max_range. Normals are unit and face the water."""
+    the boxes, the cylinders and, when has_walls, the walls (z_top as `cast_one`); range inf
+    and normal 0 where nothing is hit within max_range. Normals are unit and face the water."""
     n = len(dirs)
     rng, nrm = np.empty(n), np.empty((n, 3))
     run_rows(_cast_rows, n, origins, dirs, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
-             boxes, cylinders, walls, has_walls, rng, nrm)
+             boxes, cylinders, walls, has_walls, z_top, rng, nrm)
     return rng, nrm

@@ -11,6 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 MIN_ROWS = 20000  # below this, one thread
+CHUNKS_PER_CPU = 4
 
 
 @lru_cache(maxsize=1)
@@ -19,12 +20,14 @@ def _pool() -> ThreadPoolExecutor:
 
 
 def run_rows(kernel, n_rows: int, *args) -> None:
-    """kernel(lo, hi, *args) over [0, n_rows) in chunks, one per CPU, waiting for all."""
+    """kernel(lo, hi, *args) over [0, n_rows) in chunks, CHUNKS_PER_CPU per CPU (so that a
+    costly part of an image does not leave the other threads idle), waiting for all."""
     workers = _pool()._max_workers
     if n_rows < MIN_ROWS or workers == 1:
         kernel(0, n_rows, *args)
         return
-    bounds = [n_rows * k // workers for k in range(workers + 1)]
+    chunks = min(workers * CHUNKS_PER_CPU, n_rows // (MIN_ROWS // 4))
+    bounds = [n_rows * k // chunks for k in range(chunks + 1)]
     futures = [_pool().submit(kernel, lo, hi, *args) for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
     for f in futures:
         f.result()

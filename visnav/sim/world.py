@@ -6,8 +6,8 @@ field z_down(north, east) (seabed: undulation, sand ripples, rocks; tank: flat),
 grid of grid_spacing_m and flat at depth_m beyond it. Structures standing on it (the seabed's
 wreck-like box, configured boxes and upright cylinders) are exact primitives, and a tank has four
 vertical walls at north = +-size_m[0]/2, east = +-size_m[1]/2. Surfaces carry a procedural
-colour texture (multi-octave 3D value noise plus a fine grain, deterministic from the seed) per
-material: sand, rock, soft mud, structure and wall.
+colour texture (`visnav.sim.texture`: multi-octave value noise plus a fine grain, deterministic
+from the seed) per material: sand, rock, soft mud, structure and wall.
 """
 from __future__ import annotations
 
@@ -19,13 +19,10 @@ from typing import Literal
 import numpy as np
 
 from stereo_rig.config import ConfigError, field
-from visnav.sim.raycast import cast_rays, heights, tile_maps
 from visnav.sim.noise import fractal_noise, noise_grid
+from visnav.sim.raycast import cast_rays, heights, tile_maps
+from visnav.sim.texture import MUD, ROCK, SAND, STRUCTURE, WALL, albedo, texture_params  # materials re-exported
 
-SAND, ROCK, MUD, STRUCTURE, WALL = range(5)
-# Linear RGB albedo of each material (index as above).
-ALBEDO_RGB = np.array([[0.62, 0.56, 0.42], [0.36, 0.35, 0.33], [0.30, 0.26, 0.20],
-                       [0.45, 0.28, 0.18], [0.55, 0.55, 0.52]])
 MAX_GRID_SIDE = 2048  # nodes per side at most; the spacing grows for large worlds
 TILE = 8              # cells per tile of the ray-march acceleration map
 
@@ -102,7 +99,9 @@ class World:
     origin_ne_m[0] + i * spacing_m, east = origin_ne_m[1] + j * spacing_m; boxes (M, 8) rows
     [north, east, cos heading, sin heading, half length, half width, z top, z bottom] and
     cylinders (K, 5) rows [north, east, radius, z top, z bottom], exact primitives; walls_ne_m
-    [north min, north max, east min, east max] (tank) or None."""
+    [north min, north max, east min, east max] (tank) or None. For numba kernels: `geometry`,
+    the arguments of `raycast.cast_one` after (origin, direction, max_range), and `texture`,
+    the settings `texture.albedo_at` takes."""
 
     def __init__(self, cfg: WorldConfig, seed: int, terrain_z: np.ndarray, material: np.ndarray,
                  origin_ne_m: tuple[float, float], spacing_m: float, boxes: np.ndarray, cylinders: np.ndarray):
@@ -118,6 +117,12 @@ class World:
         self.walls_ne_m = np.array([-half_n, half_n, -half_e, half_e]) if cfg.kind == "tank" else None
         self._tiles, self._slopes = tile_maps(self.terrain_z, TILE, self.outside_z)
         self._soft_level, self._soft_threshold = _soft_field(cfg, self.seed)
+        self.texture = texture_params(cfg.texture_scale_m, cfg.texture_detail_m, cfg.texture_contrast, self.seed)
+        walls = self.walls_ne_m if self.walls_ne_m is not None else np.zeros(4)
+        # the arguments of raycast.cast_one after (origin, direction, max_range), in order
+        self.geometry = (self.terrain_z, *self.origin_ne_m, self.spacing_m, self.outside_z, self._tiles,
+                         self._slopes, TILE, self.boxes, self.cylinders, walls, self.walls_ne_m is not None,
+                         min(float(self._tiles.min()), self.outside_z))
 
     def seabed_depth_m(self, north_m, east_m) -> np.ndarray:
         """z_down of the floor (terrain, or the top of a structure standing there) at the positions."""
@@ -148,10 +153,7 @@ class World:
         d = np.reshape(np.asarray(dirs_ned, np.float64), (-1, 3))
         d = np.ascontiguousarray(d / np.linalg.norm(d, axis=1, keepdims=True))
         o = np.ascontiguousarray(np.broadcast_to(np.reshape(np.asarray(origins_ned, np.float64), (-1, 3)), d.shape))
-        walls = self.walls_ne_m if self.walls_ne_m is not None else np.zeros(4)
-        return cast_rays(o, d, float(max_range_m), self.terrain_z, *self.origin_ne_m, self.spacing_m,
-                         self.outside_z, self._tiles, self._slopes, TILE, self.boxes, self.cylinders,
-                         walls, self.walls_ne_m is not None)
+        return cast_rays(o, d, float(max_range_m), *self.geometry)
 
     def material_at(self, points_ned) -> np.ndarray:
         """Material index (SAND, ROCK, MUD, STRUCTURE, WALL) of surface points (N, 3)."""
@@ -171,20 +173,11 @@ class World:
 
     def reflectance(self, points_ned, footprint_m=None) -> np.ndarray:
         """Linear RGB albedo (N, 3) in [0, 1] of surface points (N, 3): the material's colour
-        modulated by fine multi-octave noise (luminance) and a coarse tint. `footprint_m`
-        (scalar or (N,)): the size a pixel covers there; finer texture is filtered out."""
+        modulated by fine multi-octave noise (luminance) and a coarse tint (`visnav.sim.texture`;
+        the floor's texture is planar, structures' and walls' 3D). `footprint_m` (scalar or
+        (N,)): the size a pixel covers there; finer texture is filtered out."""
         p = np.ascontiguousarray(np.reshape(points_ned, (-1, 3)), np.float64)
-        c = self.cfg
-        seed = self.seed * 31
-        luma = fractal_noise(p, c.texture_scale_m, c.texture_detail_m, 0.85, seed + 1, footprint_m)
-        grain = fractal_noise(p, 4 * c.texture_detail_m, c.texture_detail_m, 0.6, seed + 6, footprint_m)
-        tint = fractal_noise(p, 8 * c.texture_scale_m, 4 * c.texture_scale_m, 0.5, seed + 2)
-        spots = np.clip((grain - 0.62) / 0.06, 0.0, 1.0)  # pebbles, shell grit
-        gain = np.clip(1.0 + 2.0 * c.texture_contrast * (luma - 0.5), 0.1, 2.0)
-        gain *= 1.0 - 0.5 * c.texture_contrast * spots
-        shade = 1.0 + 0.8 * (tint - 0.5)
-        base = ALBEDO_RGB[self.material_at(p)]
-        return np.clip(base * (gain * shade)[:, None], 0.0, 1.0)
+        return albedo(p, 0.0 if footprint_m is None else footprint_m, self.material_at(p), self.texture)
 
     def is_soft(self, north_m, east_m) -> np.ndarray:
         """True where the floor is soft mud (a DVL loses bottom lock there): the noise patches
@@ -195,7 +188,7 @@ class World:
             return soft
         if self._soft_level is not None:
             pts = np.stack([n.ravel(), e.ravel(), np.zeros(n.size)], axis=1)
-            level = fractal_noise(pts, *self._soft_level, 0.5, self.seed * 31 + 3)
+            level = fractal_noise(pts, *self._soft_level, 0.5, self.seed * 31 + 3, planar=True)
             soft |= (level > self._soft_threshold).reshape(n.shape)
         for cn, ce, radius in self.cfg.soft_patches:
             soft |= np.hypot(n - cn, e - ce) <= radius
