@@ -1,0 +1,148 @@
+"""INS aiding on simulated runs with truth (issue 7): a 200 m near-seabed transect whose DVL is out of range for
+a third of the time, and a 4 m x 2 m tank run compared with the SSF paper's EKF (0.38 +- 0.22 m).
+
+usage: python benchmarks/nav_sim.py [--json FILE] [--seeds N] [--transect-dive DIR [--velocities VEL.csv]]
+                                    [--tank-dive DIR | --no-sim-tank]
+Transect (visnav.nav.synthetic: exact truth, sensor errors as SensorGrade says; vision velocities simulated
+with the odometry's kind of noise): the same run with `--aiding auto` (vision through the DVL gap) and with
+`--aiding dvl` (inertial + depth through the gap, the baseline): final horizontal error as % of the distance,
+3-sigma containment and NEES, the position correction at each switch against the filter's 3 sigma.
+`--transect-dive` adds a dive of `visnav sim configs/scenarios/transect.toml` (vision from VEL.csv or its pairs),
+evaluated up to its resurfacing; "drift" there is the error's growth since GPS aiding ended.
+Tank: a dive of `visnav sim configs/scenarios/tank.toml` (made here unless --tank-dive; --no-sim-tank uses the
+synthetic tank instead): mean +- std of the horizontal error, start aligned (no GPS indoors).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+
+from visnav.nav.evaluate import evaluate, submerged_end_s
+from visnav.nav.filter_config import FilterConfig, load_filter_config
+from visnav.nav.navigate import navigate
+from visnav.nav.synthetic import SensorGrade, matched_config, simulate, tank_motion, transect_motion
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_TANK_M = (0.38, 0.22)
+TARGET_PERCENT, TARGET_CONTAINMENT = 0.5, 0.95
+
+
+def _figures(ev: dict) -> dict:
+    keys = ("t_end_s", "distance_m", "final_horizontal_error_m", "final_error_percent_of_distance",
+            "drift_since_last_fix_m", "distance_since_last_fix_m", "drift_percent_of_distance",
+            "horizontal_error_mean_m", "horizontal_error_std_m", "horizontal_error_max_m", "containment_3sigma",
+            "nees_mean", "switch_jumps")
+    return {k: ev[k] for k in keys}
+
+
+def _pair(res_auto, res_dvl, truth_t, truth_p, align: bool) -> dict:
+    """auto against dvl on the same run, each evaluated up to the end of its submerged part."""
+    out = {}
+    for name, res in (("vision_aided", res_auto), ("inertial_through_gap", res_dvl)):
+        ev = evaluate(res, truth_t, truth_p, align, submerged_end_s(res))
+        out[name] = {**_figures(ev), "time_per_source_s": res.durations_s, "rejected": res.rejected,
+                     "forced": res.forced, "realtime_factor_cpu": round(res.realtime_factor_cpu, 1)}
+    v, b = out["vision_aided"], out["inertial_through_gap"]
+    out["baseline_over_vision_final_error"] = b["final_horizontal_error_m"] / max(v["final_horizontal_error_m"], 1e-9)
+    out["targets"] = {
+        "final_error_percent_le_0.5": v["final_error_percent_of_distance"] <= TARGET_PERCENT,
+        # the same without the error the run started from (a GPS fix at the surface is good to a metre or so)
+        "drift_since_last_fix_percent_le_0.5": v["drift_percent_of_distance"] <= TARGET_PERCENT,
+        "containment_ge_0.95": v["containment_3sigma"]["all_axes"] >= TARGET_CONTAINMENT,
+        "switch_jumps_within_3sigma": all(j["within"] for j in v["switch_jumps"])}
+    return out
+
+
+def synthetic_transect(seed: int) -> dict:
+    run = simulate(transect_motion(length_m=200.0), 20.0, SensorGrade(), seed=seed,
+                   sensors=("dvl", "vision", "depth", "mag"))
+    cfg = matched_config()
+    res = {mode: navigate(run.streams, run.mounts, cfg, mode) for mode in ("auto", "dvl")}
+    dvl = run.streams.dvl
+    return {"seed": seed, "dvl_invalid_share": float(1 - dvl.valid.mean()),
+            **_pair(res["auto"], res["dvl"], run.truth_t_s, run.truth_p_n, False)}
+
+
+def dive_pair(folder: Path, config: FilterConfig, velocities=None) -> dict:
+    """auto and dvl modes on a simulated dive folder with truth."""
+    from visnav.nav.run import load_input
+    from visnav.trajectory import read_tum
+
+    nav_input = load_input(folder, config, velocities)
+    truth = read_tum(nav_input.truth_path)
+    res = {m: navigate(nav_input.streams, nav_input.mounts, config, m, nav_input.latitude_deg) for m in ("auto", "dvl")}
+    return {"dive": str(folder), "vision_reports": 0 if nav_input.streams.vision is None else
+            int(nav_input.streams.vision.valid.sum()),
+            **_pair(res["auto"], res["dvl"], truth.t_s, truth.position_m, nav_input.streams.gps is None)}
+
+
+def tank(folder: Path | None, config: FilterConfig) -> dict:
+    """Mean +- std horizontal error of the tank run against the paper's EKF."""
+    if folder is None:
+        run = simulate(tank_motion(), 2.0, SensorGrade(), seed=4, sensors=("dvl", "depth"))
+        res, truth_t, truth_p, source = navigate(run.streams, run.mounts, matched_config(), "auto"), \
+            run.truth_t_s, run.truth_p_n, "synthetic tank (visnav.nav.synthetic.tank_motion)"
+    else:
+        from visnav.nav.run import load_input
+        from visnav.trajectory import read_tum
+        nav_input = load_input(folder, config)
+        res = navigate(nav_input.streams, nav_input.mounts, config, "auto", nav_input.latitude_deg)
+        truth = read_tum(nav_input.truth_path)
+        truth_t, truth_p, source = truth.t_s, truth.position_m, str(folder)
+    ev = evaluate(res, truth_t, truth_p, align_start=True)
+    mean, std = ev["horizontal_error_mean_m"], ev["horizontal_error_std_m"]
+    return {"source": source, **_figures(ev), "paper_ekf_mean_std_m": PAPER_TANK_M,
+            "mean_error_over_paper": mean / PAPER_TANK_M[0], "better_than_paper": mean < PAPER_TANK_M[0]}
+
+
+def simulate_tank(out: Path) -> Path | None:
+    """`visnav sim configs/scenarios/tank.toml --out out`; None when the simulator fails."""
+    cmd = [sys.executable, "-m", "visnav.cli", "sim", str(ROOT / "configs/scenarios/tank.toml"), "--out", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if not (out / "nav/imu.csv").exists():
+        print(f"tank simulation failed ({done.stderr.strip()[-200:]}); using the synthetic tank", file=sys.stderr)
+        return None
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "nav_sim.json"))
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--config", default=str(ROOT / "configs" / "nav_sim.toml"),
+                        help="filter settings for the simulator's dives (default: %(default)s)")
+    parser.add_argument("--transect-dive", type=Path, help="a dive of `visnav sim configs/scenarios/transect.toml`")
+    parser.add_argument("--velocities", type=Path, help="its vision velocities (VEL.csv)")
+    parser.add_argument("--tank-dive", type=Path, help="a dive of `visnav sim configs/scenarios/tank.toml`")
+    parser.add_argument("--no-sim-tank", action="store_true", help="tank from the synthetic generator instead")
+    args = parser.parse_args(argv)
+    config = load_filter_config(args.config)
+    doc = {"transect_synthetic": [synthetic_transect(seed) for seed in range(args.seeds)]}
+    if args.transect_dive:
+        doc["transect_sim"] = dive_pair(args.transect_dive, config, args.velocities)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.tank_dive or (None if args.no_sim_tank else simulate_tank(Path(tmp) / "tank"))
+        doc["tank"] = tank(folder, config)
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    for r in doc["transect_synthetic"] + ([doc["transect_sim"]] if "transect_sim" in doc else []):
+        v, b = r["vision_aided"], r["inertial_through_gap"]
+        print(f"transect {r.get('seed', 'sim')}: vision-aided {v['final_error_percent_of_distance']:.3f} % of "
+              f"{v['distance_m']:.0f} m, drift {v['drift_percent_of_distance']:.3f} % since the last fix "
+              f"(3-sigma containment {v['containment_3sigma']['all_axes']:.3f}, NEES "
+              f"{v['nees_mean']:.2f}); inertial through the gap {b['final_error_percent_of_distance']:.1f} % "
+              f"({r['baseline_over_vision_final_error']:.0f}x the vision-aided error); targets {r['targets']}")
+    t = doc["tank"]
+    print(f"tank: {t['horizontal_error_mean_m']:.3f} +- {t['horizontal_error_std_m']:.3f} m "
+          f"(paper EKF {PAPER_TANK_M[0]} +- {PAPER_TANK_M[1]} m; ratio {t['mean_error_over_paper']:.2f})")
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""Scan formation, the SSF loop on a synthetic tank, and `visnav sonar map` with its bad-input cases."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from visnav.cli import main
+from stereo_rig.config import ConfigError
+from visnav.sonar.map_dive import DEFAULT_CONFIG, beam_yaw_body, load_mapping_config
+from visnav.sonar.mapping import MappingConfig, SonarMapper
+from visnav.sonar.protocol import encode_device_data
+from visnav.sonar.scan_formation import ScanConfig, ScanLines, box_resample
+from visnav.sonar.synthetic import (DeadReckoningErrors, dead_reckoning, interpolate_poses, planar_trajectory,
+                                    scan_lines, tank_segments, write_sonar_dive, zigzag_path)
+from visnav.sonar.viewer_log import ViewerLogWriter
+from visnav.trajectory import read_tum, write_tum
+
+START_S = 1767225600.0
+
+
+@pytest.fixture(scope="module")
+def tank_run():
+    """One lap of the zig-zag in the synthetic tank: truth, dead reckoning, scan lines (about 100 s)."""
+    rng = np.random.default_rng(0)
+    t, truth = zigzag_path(legs=4)
+    dr = dead_reckoning(t, truth, DeadReckoningErrors(gyro_bias_deg_s=0.1), rng)
+    return t, truth, dr, scan_lines(t, truth, dr, tank_segments(), rng)
+
+
+def test_box_resample_keeps_the_mean_on_coarser_and_finer_grids():
+    samples = np.random.default_rng(0).random(100)
+    coarse = box_resample(samples, 2.0, 0.1, 20)
+    assert np.allclose(coarse, samples.reshape(20, 5).mean(1))
+    fine = box_resample(samples, 2.0, 0.01, 200)
+    assert np.allclose(fine[::2], samples) and np.allclose(fine[1::2], samples)
+
+
+def test_a_line_is_rendered_where_its_frame_puts_it():
+    store = ScanLines(0.01, 2.0, ScanConfig(min_range_m=0.0, intensity_threshold=0.0))
+    echo = np.zeros(200)
+    echo[99] = 1.0                                     # an echo at 0.995 m
+    # Node 1 is the vehicle at (1, 2) facing east; its sonar looks 90 degrees to the right: south.
+    nodes = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, math.pi / 2]])
+    store.add(1, np.array([0.0, 0.0, math.pi / 2]), echo, 2.0)
+    x, y, v = store.points(np.array([0]), nodes)
+    hit = np.argmax(v)
+    assert np.allclose([x[hit], y[hit]], [1.0 - 0.995, 2.0], atol=1e-6)
+    n, cell = 128, 0.05
+    img = store.render(np.array([0]), nodes, 0, n, cell)     # in node 0's frame (the world here)
+    ix, iy = np.unravel_index(np.argmax(img), img.shape)
+    assert abs((ix - (n - 1) / 2) * cell - 0.005) <= cell and abs((iy - (n - 1) / 2) * cell - 2.0) <= cell
+    # The graph moves node 1: the same line rendered again follows it.
+    nodes[1, 0] += 0.5
+    img2 = store.render(np.array([0]), nodes, 0, n, cell)
+    ix2, _ = np.unravel_index(np.argmax(img2), img2.shape)
+    assert abs((ix2 - ix) * cell - 0.5) <= cell
+
+
+def test_beam_yaw_follows_the_mount():
+    a = np.radians([0.0, 90.0])
+    assert np.allclose(beam_yaw_body(np.eye(3), a), a)
+    upside_down = np.diag([1.0, -1.0, -1.0])             # rolled 180 degrees: the head turns the other way
+    assert np.allclose(beam_yaw_body(upside_down, a), -a)
+
+
+def run_mapper(lines, method):
+    cfg = MappingConfig(method=method)
+    m = SonarMapper(cfg, lines.range_m)
+    for i in range(len(lines.t_s)):
+        m.add_line(lines.t_s[i], lines.dr[i], lines.beam_yaw_rad[i], lines.samples[i], lines.range_m)
+    return m.finish()
+
+
+def test_ssf_reduces_the_dead_reckoning_error(tank_run):
+    t, truth, dr, lines = tank_run
+    result = run_mapper(lines, "ssf")
+    gt = interpolate_poses(lines.t_s, lines.truth, result.t_s)
+    err = np.hypot(*(result.poses[:, :2] - gt[:, :2]).T).mean()
+    err_dr = np.hypot(*(result.dr_poses[:, :2] - gt[:, :2]).T).mean()
+    assert err_dr > 0.1
+    assert err < 0.6 * err_dr
+    accepted = [d for d in result.diagnostics if d["accepted"]]
+    assert len(accepted) >= 0.8 * len(result.diagnostics) > 0
+    assert {"kind", "peak", "sd_x_m", "sd_yaw_deg", "reason"} <= set(result.diagnostics[0])
+    assert result.lines == len(lines.t_s)
+
+
+def test_conventional_scan_slam_runs_on_the_same_lines(tank_run):
+    *_, lines = tank_run
+    result = run_mapper(lines, "conventional")
+    gt = interpolate_poses(lines.t_s, lines.truth, result.t_s)
+    err_dr = np.hypot(*(result.dr_poses[:, :2] - gt[:, :2]).T).mean()
+    assert np.hypot(*(result.poses[:, :2] - gt[:, :2]).T).mean() < err_dr
+
+
+@pytest.fixture(scope="module")
+def tank_dive(tank_run, tmp_path_factory):
+    t, truth, dr, lines = tank_run
+    folder = write_sonar_dive(tmp_path_factory.mktemp("tank") / "dive", lines, START_S)
+    write_tum(folder.parent / "dr.tum", planar_trajectory(t + START_S, dr))
+    return folder
+
+
+def test_sonar_map_command_writes_the_contract(tank_dive, tmp_path):
+    out = tmp_path / "map"
+    assert main(["sonar", "map", str(tank_dive), "--trajectory", str(tank_dive.parent / "dr.tum"), "--out", str(out)]) == 0
+    info = json.loads((out / "map.json").read_text())
+    grid = np.load(out / "map.npy")
+    assert list(grid.shape) == info["shape"] and info["metres_per_pixel"] > 0 and "north" in info["frame"]
+    traj = read_tum(out / "trajectory.tum")
+    assert len(traj) == info["nodes"] > 0
+    # The pillar (1.2..1.35 m north, 1.3..1.45 m east) is where map.json's origin and cell size place it.
+    cell = info["metres_per_pixel"]
+    row = round((info["origin_north_m"] - 1.275) / cell)
+    col = round((1.375 - info["origin_east_m"]) / cell)
+    k = round(0.12 / cell)
+    assert np.nanmax(grid[row - k:row + k + 1, col - k:col + k + 1]) > 0.5 * np.nanpercentile(grid, 99.9)
+    assert (out / "map.png").stat().st_size > 0 and (out / "registrations.csv").exists()
+
+
+def test_damaged_lines_are_counted_and_the_rest_mapped(tank_dive, tmp_path):
+    """A log with a zero-sample line and an out-of-range angle among good lines."""
+    import shutil
+    dive = tmp_path / "dive"
+    shutil.copytree(tank_dive, dive)
+    log = dive / "sonar" / "ping360.bin"
+    from visnav.sonar.viewer_log import ScanLineReader
+    good = list(ScanLineReader(tank_dive / "sonar" / "ping360.bin"))
+    with ViewerLogWriter(log, flush_each=False) as w:
+        for i, line in enumerate(good):
+            w.write(line.time_s, line.data.encode())
+            if i == 100:
+                w.write(line.time_s, encode_device_data(10, np.zeros(0, np.uint8)))
+            if i == 200:
+                w.write(line.time_s, encode_device_data(450, np.zeros(200, np.uint8)))
+    out = tmp_path / "map"
+    assert main(["sonar", "map", str(dive), "--trajectory", str(tank_dive.parent / "dr.tum"), "--out", str(out)]) == 0
+    info = json.loads((out / "map.json").read_text())
+    assert info["scan_lines"] == len(good)
+    skipped = {k: v for k, v in info["skipped"].items() if k != "issues"}
+    assert sum(skipped.values()) == 2 and len(info["skipped"]["issues"]) == 2
+
+
+def test_a_dive_without_navigation_is_mapped_from_the_sonar_alone(tank_dive, tmp_path, capsys):
+    out = tmp_path / "map"
+    assert main(["sonar", "map", str(tank_dive), "--out", str(out)]) == 0
+    info = json.loads((out / "map.json").read_text())
+    assert any("no navigation" in n for n in info["notes"])
+    assert "no navigation" in capsys.readouterr().err
+    assert (out / "trajectory.tum").exists() and info["closures_accepted"] > 0
+
+
+def test_a_dive_without_sonar_log_is_a_clear_error(tank_dive, tmp_path, capsys):
+    import shutil
+    dive = tmp_path / "dive"
+    shutil.copytree(tank_dive, dive)
+    (dive / "sonar" / "ping360.bin").unlink()
+    assert main(["sonar", "map", str(dive), "--trajectory", str(tank_dive.parent / "dr.tum"),
+                 "--out", str(tmp_path / "map")]) == 1
+    assert "ping360.bin" in capsys.readouterr().err
+
+
+def test_mapping_config_file(tmp_path):
+    assert load_mapping_config(DEFAULT_CONFIG).scan.size_px in (128, 256)
+    bad = tmp_path / "sonar.toml"
+    bad.write_text("[map]\nr_lc_m = 0.5\n[map.scan]\nsize_px = 100\n")
+    with pytest.raises(ConfigError, match=r"\[map\].scan.size_px"):
+        load_mapping_config(bad)
+    bad.write_text("[map]\nbogus = 1\n")
+    with pytest.raises(ConfigError, match="bogus"):
+        load_mapping_config(bad)

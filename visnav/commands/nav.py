@@ -1,0 +1,69 @@
+"""`visnav nav`: the aided-inertial trajectory of a dive (GPS, DVL, vision, depth and heading aiding)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+MODES = ("auto", "dvl", "vision", "none")
+
+
+def nav_command(args) -> int:
+    from visnav.nav.filter_config import load_filter_config
+
+    config = load_filter_config(args.config)
+    if args.live:
+        from visnav.nav.live import run_live
+        return run_live(args, config)
+    if args.dive is None:
+        args.parser.error("DIVE_DIR is needed (or --live)")
+    from visnav.nav.run import run_nav, side_paths
+
+    result, _ = run_nav(args.dive, args.out, args.aiding, config, args.velocities, args.report)
+    cov, js = side_paths(Path(args.out))
+    switches = " -> ".join(s for _, s in result.timeline)
+    rejected = sum(result.rejected.values())
+    print(f"visnav nav: {len(result.t_s)} poses over {result.t_s[-1] - result.t_s[0]:.1f} s "
+          f"({result.realtime_factor:.0f}x real time), aiding {switches}, {rejected} updates rejected; "
+          f"wrote {args.out}, {cov.name}, {js.name}" + (f", report in {args.report}" if args.report else ""),
+          file=sys.stderr)
+    return 0
+
+
+def add_nav(parser: argparse.ArgumentParser) -> None:
+    """Arguments of `visnav nav`."""
+    parser.epilog = ("example:\n  visnav nav out/demo/dive --out out/demo/nav.tum --aiding auto --report out/demo/nav\n"
+                     "  visnav nav ../shared/data/nav/sonia_pool_2016-03-05_square --out out/pool.tum\n"
+                     "  visnav nav --live --dvl-tcp 192.168.2.95:16171 --imu-udp 0.0.0.0:14660 "
+                     "--mavlink udpout:192.168.2.1:14550 --out out/live.tum")
+    parser.usage = "visnav nav DIVE_DIR --out TRAJ.tum [--aiding auto|dvl|vision|none] [--report DIR]"
+    parser.add_argument("dive", nargs="?", metavar="DIVE_DIR",
+                        help="a dive folder (dive.toml, nav/, stereo/) or a SONIA pool-run folder (DATA_*.mat)")
+    parser.add_argument("--out", required=True, metavar="TRAJ.tum",
+                        help="trajectory, TUM text, body in local NED; TRAJ.cov.csv and TRAJ.nav.json beside it")
+    parser.add_argument("--aiding", choices=MODES, default="auto",
+                        help="auto: the switching policy; dvl: every source but vision; vision: every source but "
+                             "the DVL; none: IMU with depth and heading only (default: %(default)s)")
+    parser.add_argument("--report", metavar="DIR", help="write statistics (report.json) and plots here")
+    parser.add_argument("--velocities", metavar="VEL.csv",
+                        help="vision velocities from `visnav odometry --velocities` (default: run the odometry on "
+                             "the dive's stereo pairs when it has them)")
+    parser.add_argument("--config", metavar="FILE", help="filter settings TOML (default: configs/nav.toml)")
+    live = parser.add_argument_group("live mode (--live): devices in, MAVLink out")
+    live.add_argument("--live", action="store_true", help="navigate from live devices instead of a dive folder")
+    live.add_argument("--dvl-tcp", metavar="HOST:PORT", help="A50 JSON stream over TCP (port 16171)")
+    live.add_argument("--dvl-serial", metavar="PORT", help="A50 serial sentences (115200 8N1)")
+    live.add_argument("--imu-serial", metavar="PORT", help="IMU CSV lines t_s,ax,ay,az,gx,gy,gz on a serial port")
+    live.add_argument("--imu-udp", metavar="HOST:PORT", help="IMU CSV lines as UDP datagrams (listen address)")
+    live.add_argument("--imu-baud", type=int, default=115200, help="IMU serial baud rate (default: %(default)s)")
+    live.add_argument("--mavlink", metavar="URL", help="pymavlink URL for the aided velocity (udpout:HOST:PORT, ...)")
+    live.add_argument("--mounts", metavar="DIVE", help="a dive folder (or its dive.toml) whose [sensors] give the "
+                      "mounts (default: every sensor at the body origin, axes aligned)")
+    live.add_argument("--idle-s", type=float, default=5.0, help="stop when no device has sent anything for this long "
+                      "(default: %(default)s)")
+    live.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds (default: when the "
+                      "devices go quiet)")
+    parser.set_defaults(run=nav_command, parser=parser)
+
+
+PARSERS = {"nav": add_nav}

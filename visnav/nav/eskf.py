@@ -1,0 +1,182 @@
+"""Error-state Kalman filter (15 states) around the strapdown mechanisation.
+
+Error state dx = [dp_n (3, m), dv_n (3, m/s), phi_n (3, rad), db_a (3, m/s^2), db_g (3, rad/s)], with the
+true attitude R_nb = Exp(phi_n) R_nb_est (attitude error in the NED frame) and biases true = estimate + db.
+Continuous error dynamics (earth-rate terms neglected, see strapdown.py):
+    dp' = dv,  dv' = -[f_n x] phi - R_nb db_a + n_a,  phi' = -R_nb db_g + n_g,  db_a' = w_a,  db_g' = w_g.
+filterpy's predict/update (Joseph form) carry the covariance; after each accepted update the error is
+injected into the nominal state and reset to zero. The covariance is propagated every
+`covariance_period_s` (and before every update) with the transition of the interval, which keeps the
+per-IMU-sample cost to the mechanisation alone.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import predict as kf_predict, update as kf_update
+from scipy.special import chdtri
+
+from stereo_rig.config import field
+from visnav.nav.strapdown import NavState, Strapdown, exp_so3, skew
+
+P, V, TH, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+N_STATES = 15
+_positive = (lambda v: v > 0, "positive")
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """IMU noise model (the [imu] table of configs/nav.toml); densities per square-root hertz."""
+    accel_noise: float = field(0.01, *_positive)          # m/s^2/sqrt(Hz) (velocity random walk)
+    gyro_noise: float = field(0.001, *_positive)            # rad/s/sqrt(Hz) (angle random walk)
+    accel_bias_walk: float = field(1e-4, *_positive)       # m/s^3/sqrt(Hz)
+    gyro_bias_walk: float = field(2e-6, *_positive)        # rad/s^2/sqrt(Hz)
+    initial_accel_bias: float = field(0.1, *_positive)    # m/s^2, 1 sigma
+    initial_gyro_bias: float = field(0.01, *_positive)    # rad/s, 1 sigma
+    initial_position_m: float = field(0.1, *_positive)     # 1 sigma per axis
+    initial_velocity_m_s: float = field(0.05, *_positive)
+    initial_tilt_rad: float = field(0.01, *_positive)      # roll, pitch
+    initial_yaw_rad: float = field(0.05, *_positive)
+    covariance_period_s: float = field(0.02, *_positive)   # covariance propagation step
+
+
+@dataclass
+class UpdateRecord:
+    """One measurement update: time, source kind, accepted, normalised innovation squared and its degrees of
+    freedom, position correction applied (m, NED) and the prior position sigma (m, per axis)."""
+    t_s: float
+    kind: str
+    accepted: bool
+    nis: float
+    dof: int
+    dp_n: np.ndarray
+    prior_sigma_p: np.ndarray
+
+
+class ErrorStateKF:
+    """Nominal state + biases + 15x15 error covariance; `propagate` per IMU sample, `update` per aid."""
+
+    def __init__(self, state: NavState, noise: ImuNoise, strapdown: Strapdown, gate_probability: float = 0.999,
+                 accel_bias=None, gyro_bias=None, max_consecutive_rejections: int = 0):
+        self.nav = state
+        self.noise = noise
+        self.strapdown = strapdown
+        self.b_a = np.zeros(3) if accel_bias is None else np.asarray(accel_bias, float).copy()
+        self.b_g = np.zeros(3) if gyro_bias is None else np.asarray(gyro_bias, float).copy()
+        self.P = np.diag(np.concatenate([np.full(3, noise.initial_position_m ** 2),
+                                         np.full(3, noise.initial_velocity_m_s ** 2),
+                                         [noise.initial_tilt_rad ** 2] * 2 + [noise.initial_yaw_rad ** 2],
+                                         np.full(3, noise.initial_accel_bias ** 2),
+                                         np.full(3, noise.initial_gyro_bias ** 2)]))
+        self.gate_probability = gate_probability
+        # After this many rejections in a row of one kind, its next update is fused regardless: the filter, not
+        # the sensor, is then the likely culprit (after a long inertial gap). 0: never.
+        self.max_consecutive_rejections = max_consecutive_rejections
+        self.forced: dict[str, int] = {}
+        self._in_a_row: dict[str, int] = {}
+        self.omega_b = np.zeros(3)   # last bias-corrected angular rate (rad/s, body), for lever arms
+        self.t_s: float | None = None
+        self.records: list[UpdateRecord] = []
+        self.rejected: dict[str, int] = {}
+        self.accepted: dict[str, int] = {}
+        self._acc_dt = 0.0
+        self._acc_f_n = np.zeros(3)
+        self._gates: dict[int, float] = {}
+        self._F = np.zeros((N_STATES, N_STATES))
+        self._F[P, V] = np.eye(3)
+        self._I = np.eye(N_STATES)
+        self._zero = np.zeros(N_STATES)
+        self._Q_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    # -- prediction ---------------------------------------------------------------------------------------
+    def propagate(self, f_m: np.ndarray, w_m: np.ndarray, dt_s: float) -> None:
+        """Mechanise one IMU sample (raw specific force f_m, rate w_m, body) over dt_s and accumulate the
+        covariance propagation."""
+        self.omega_b = w_m - self.b_g
+        f_n = self.strapdown.step(self.nav, f_m - self.b_a, self.omega_b, dt_s)
+        self._acc_f_n += f_n * dt_s
+        self._acc_dt += dt_s
+        if self.t_s is not None:
+            self.t_s += dt_s               # the caller may set the sample's own time afterwards
+        if self._acc_dt >= self.noise.covariance_period_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Propagate the covariance over the time accumulated since the last propagation."""
+        dt = self._acc_dt
+        if dt <= 0:
+            return
+        f_n = self._acc_f_n / dt
+        R = self.nav.R_nb
+        F = self._F
+        F[V, TH] = -skew(f_n)
+        F[V, BA] = -R
+        F[TH, BG] = -R
+        Fdt = F * dt
+        Phi = self._I + Fdt + 0.5 * Fdt @ Fdt
+        _, self.P = kf_predict(self._zero, self.P, F=Phi, Q=self._process_noise(dt))
+        self._acc_dt = 0.0
+        self._acc_f_n[:] = 0.0
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """Discrete process noise over dt: white densities times dt, and the position's share of the velocity
+        noise (dt^3 / 3, cross terms dt^2 / 2)."""
+        if self._Q_terms is None:
+            n = self.noise
+            q1 = np.diag(np.concatenate([np.zeros(3), np.full(3, n.accel_noise ** 2), np.full(3, n.gyro_noise ** 2),
+                                         np.full(3, n.accel_bias_walk ** 2), np.full(3, n.gyro_bias_walk ** 2)]))
+            q2, q3 = np.zeros((N_STATES, N_STATES)), np.zeros((N_STATES, N_STATES))
+            q2[P, V] = q2[V, P] = np.eye(3) * n.accel_noise ** 2 / 2
+            q3[P, P] = np.eye(3) * n.accel_noise ** 2 / 3
+            self._Q_terms = (q1, q2, q3)
+        q1, q2, q3 = self._Q_terms
+        return q1 * dt + q2 * (dt * dt) + q3 * (dt * dt * dt)
+
+    # -- measurement update -------------------------------------------------------------------------------
+    def gate(self, dof: int) -> float:
+        """Chi-square threshold of the innovation test for `dof` degrees of freedom."""
+        if dof not in self._gates:
+            self._gates[dof] = float(chdtri(dof, 1.0 - self.gate_probability))
+        return self._gates[dof]
+
+    def update(self, kind: str, y: np.ndarray, H: np.ndarray, R: np.ndarray, t_s: float | None = None) -> bool:
+        """Fuse innovation y = z - h(x) with Jacobian H and noise R, after a chi-square test on the
+        normalised innovation squared. Rejected updates are counted per `kind`, and so are the updates forced
+        through after `max_consecutive_rejections`. Returns acceptance."""
+        self.flush()
+        y = np.atleast_1d(np.asarray(y, float))
+        S = H @ self.P @ H.T + R
+        nis = float(y @ np.linalg.solve(S, y))
+        prior_sigma = np.sqrt(np.diag(self.P)[P])
+        accepted = bool(np.isfinite(nis) and nis <= self.gate(len(y)))
+        limit = self.max_consecutive_rejections
+        if not accepted and np.isfinite(nis) and limit and self._in_a_row.get(kind, 0) >= limit:
+            accepted = True
+            self.forced[kind] = self.forced.get(kind, 0) + 1
+        self._in_a_row[kind] = 0 if accepted else self._in_a_row.get(kind, 0) + 1
+        dp = np.zeros(3)
+        if accepted:
+            dx, self.P = kf_update(np.zeros(N_STATES), self.P, y, R, H)
+            self.P = 0.5 * (self.P + self.P.T)
+            dp = dx[P].copy()
+            self.inject(dx)
+            self.accepted[kind] = self.accepted.get(kind, 0) + 1
+        else:
+            self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        self.records.append(UpdateRecord(self.t_s if t_s is None else t_s, kind, accepted, nis, len(y), dp,
+                                         prior_sigma))
+        return accepted
+
+    def inject(self, dx: np.ndarray) -> None:
+        """Add the estimated error to the nominal state (the error state is then zero)."""
+        self.nav.p_n += dx[P]
+        self.nav.v_n += dx[V]
+        self.nav.R_nb = exp_so3(dx[TH]) @ self.nav.R_nb
+        self.b_a += dx[BA]
+        self.b_g += dx[BG]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """One-sigma of every error state (15,)."""
+        return np.sqrt(np.maximum(np.diag(self.P), 0.0))

@@ -1,0 +1,318 @@
+"""The aided-inertial run over time-sorted streams: one pass, IMU-driven, aids applied as they arrive.
+
+The interval between two IMU samples is mechanised with their mean (trapezoidal: second order for sampled
+rates and forces); the aiding reports with times up to the end of the interval are then handled in time
+order: the switch (`aiding.AidingPolicy`) is told about every GPS, DVL and vision report, and the report is
+fused only when it is itself usable and its source is the active one (the DVL also while GPS is active, if
+the DVL is available: GPS gives the position, the DVL the velocity). Depth and magnetometer heading are fused
+in every mode. The state is sampled at `output_rate_hz` (every IMU sample when 0).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from visnav.nav import updates
+from visnav.nav.aiding import AidingPolicy, Source, dvl_usable, gps_usable, vision_usable
+from visnav.nav.eskf import BG, P, V, ErrorStateKF, UpdateRecord
+from visnav.nav.filter_config import FilterConfig
+from visnav.nav.strapdown import NavState, Strapdown, earth_rate_ned, level_attitude
+from visnav.nav.streams import Streams
+from visnav.nav.updates import IDENTITY, Lever
+
+_DVL, _VISION, _GPS, _DEPTH, _MAG = range(5)
+
+
+class NavInputError(ValueError):
+    """Streams that cannot be navigated (no IMU samples, times not increasing)."""
+
+
+@dataclass
+class NavResult:
+    """Sampled output: times (K,), positions (K,3) m NED, quaternions xyzw body->NED (K,4), 15 one-sigmas
+    (K,15), position covariances (K,3,3); the switch's timeline, update records and counts."""
+    t_s: np.ndarray
+    p_n: np.ndarray
+    quat_xyzw: np.ndarray
+    sigma: np.ndarray
+    cov_p: np.ndarray
+    mode: str
+    timeline: list[tuple[float, str]]
+    durations_s: dict[str, float]
+    records: list[UpdateRecord]
+    accepted: dict[str, int]
+    rejected: dict[str, int]
+    forced: dict[str, int]               # fused after max_consecutive_rejections rejections in a row
+    processing_s: float                  # wall-clock seconds of the run
+    cpu_s: float                         # CPU seconds of the run (what it costs on a machine shared with others)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def realtime_factor(self) -> float:
+        """Seconds of data per wall-clock second of processing."""
+        return float(self.t_s[-1] - self.t_s[0]) / max(self.processing_s, 1e-9)
+
+    @property
+    def realtime_factor_cpu(self) -> float:
+        """Seconds of data per CPU second of processing."""
+        return float(self.t_s[-1] - self.t_s[0]) / max(self.cpu_s, 1e-9)
+
+
+@dataclass
+class _Start:
+    """The initial state, its velocity sigma, and per gyro axis the bias found over a still start (NaN:
+    unknown, the prior applies) with its sigma."""
+    state: NavState
+    v_sigma: float
+    gyro_bias: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    gyro_bias_sigma: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+
+
+def _still_axes(streams: Streams, sel: np.ndarray, config: FilterConfig) -> np.ndarray:
+    """Per gyro axis, whether the vehicle kept still about it over the IMU samples `sel`.
+
+    The specific force of every half-second segment must agree with the window's mean within 0.1 m/s^2 (no
+    translation; a small wobble allowed), |f| must be g, and a valid DVL report in the window (if any) must
+    say under 0.03 m/s. An axis is still when its rate in every segment agrees with the window's mean (to 4
+    standard errors plus 2e-4 rad/s) and that mean is bias-sized (under 3 x the bias prior)."""
+    f, w, t = streams.imu.f_b[sel], streams.imu.w_b[sel], streams.imu.t_s[sel]
+    none = np.zeros(3, bool)
+    if len(w) < 40:
+        return none
+    segments = np.array_split(np.arange(len(w)), max(2, int(round((t[-1] - t[0]) / 0.5))))
+    f_mean = f.mean(axis=0)
+    if abs(np.linalg.norm(f_mean) - 9.80665) > 0.1 or any(np.abs(f[g].mean(0) - f_mean).max() > 0.1 for g in segments):
+        return none
+    dvl = streams.dvl
+    if dvl is not None:
+        inside = dvl.valid & (dvl.t_s >= t[0]) & (dvl.t_s <= t[-1])
+        if inside.any() and np.linalg.norm(dvl.v_s[inside], axis=1).max() > 0.03:
+            return none
+    mean, sd = w.mean(axis=0), w.std(axis=0)
+    still = np.abs(mean) < 3 * config.imu.initial_gyro_bias
+    for g in segments:
+        still &= np.abs(w[g].mean(axis=0) - mean) <= 4 * sd / math.sqrt(len(g)) + 2e-4
+    return still
+
+
+def _initial_state(streams: Streams, mounts: dict, config: FilterConfig, notes: list,
+                   latitude_deg: float | None = None) -> _Start:
+    """Roll and pitch from the mean specific force of the first init_window_s, yaw from the magnetometer (else
+    0), depth from the first depth reading, velocity from the first valid DVL report. For each gyro axis about
+    which the vehicle keeps still over the first `alignment_s` (long enough that a wave's rocking does not
+    pass for a bias), the mean rate less the Earth rate is its bias."""
+    imu = streams.imu
+    t0 = imu.t_s[0]
+    sel = imu.t_s < t0 + config.init_window_s
+    f_mean = imu.f_b[sel].mean(axis=0)
+    R = level_attitude(f_mean)
+    if config.use_mag and streams.mag is not None and len(streams.mag.t_s):
+        first = streams.mag.t_s < streams.mag.t_s[0] + config.init_window_s
+        yaw = updates.magnetic_heading(R, streams.mag.m_b[first].mean(axis=0),
+                                       math.radians(config.mag_declination_deg), config.mag_offset)
+        R = level_attitude(f_mean, yaw)
+    else:
+        notes.append("no magnetometer heading (none, or use_mag off): heading 0 at the start defines north")
+    p = np.zeros(3)
+    if streams.depth is not None and len(streams.depth.t_s):
+        p[2] = streams.depth.value[0] - (R @ mounts.get("depth", IDENTITY).l_b)[2]
+    k = _gps_at_start(streams, config)
+    if k is not None:
+        p[:2] = streams.gps.ne_m[k] - (R @ mounts.get("gps", IDENTITY).l_b)[:2]
+    v, v_sigma = np.zeros(3), config.unknown_velocity_m_s
+    dvl = streams.dvl
+    if dvl is not None:
+        ok = np.flatnonzero(dvl.valid & (dvl.t_s < t0 + config.init_window_s))
+        if len(ok):
+            v = R @ mounts.get("dvl", IDENTITY).R_bs @ dvl.v_s[ok[0]]
+            v_sigma = config.imu.initial_velocity_m_s
+    start = _Start(NavState(p, v, R), v_sigma)
+    earth = R.T @ earth_rate_ned(latitude_deg) if latitude_deg is not None and config.earth_rate else np.zeros(3)
+    window = imu.t_s < t0 + config.alignment_s
+    axes = _still_axes(streams, window, config) if config.alignment_s > 0 else np.zeros(3, bool)
+    if axes.any():
+        w = imu.w_b[window]
+        start.gyro_bias = np.where(axes, w.mean(axis=0) - earth, np.nan)
+        start.gyro_bias_sigma = np.where(axes, w.std(axis=0) / math.sqrt(len(w)) + 2e-5, np.nan)
+        start.v_sigma = min(v_sigma, config.imu.initial_velocity_m_s)
+        notes.append(f"still for the first {config.alignment_s:.1f} s about gyro axes "
+                     f"{''.join('xyz'[i] for i in np.flatnonzero(axes))}: bias "
+                     f"{np.array2string(start.gyro_bias, precision=5)} rad/s from the mean rate")
+    return start
+
+
+def _gps_at_start(streams: Streams, config: FilterConfig) -> int | None:
+    """Index of a GPS fix within the first init_window_s, or None."""
+    gps = streams.gps
+    if gps is None or not gps.fix.any():
+        return None
+    k = int(np.argmax(gps.fix))
+    return k if gps.t_s[k] < streams.imu.t_s[0] + config.init_window_s else None
+
+
+def _events(streams: Streams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Times, stream codes and indices of every aiding report, in time order."""
+    parts = [(s.t_s, code) for s, code in ((streams.dvl, _DVL), (streams.vision, _VISION), (streams.gps, _GPS),
+                                            (streams.depth, _DEPTH), (streams.mag, _MAG)) if s is not None]
+    if not parts:
+        return np.zeros(0), np.zeros(0, int), np.zeros(0, int)
+    t = np.concatenate([p[0] for p in parts])
+    code = np.concatenate([np.full(len(p[0]), p[1]) for p in parts])
+    idx = np.concatenate([np.arange(len(p[0])) for p in parts])
+    order = np.argsort(t, kind="stable")
+    return t[order], code[order], idx[order]
+
+
+class Navigator:
+    """The aided INS, fed one item at a time in time order (what both `navigate` and live mode drive):
+    `imu(t, f, w)` mechanises up to t, the `dvl`, `vision`, `gps`, `depth` and `mag` methods handle one report
+    each (the switch decides whether it is fused), `sample()` records the current state."""
+
+    def __init__(self, start: _Start, t0_s: float, f0_b, w0_b, mounts: dict,
+                 config: FilterConfig, mode: str = "auto", latitude_deg: float | None = None,
+                 gps_sigma_at_start: float | None = None):
+        self.config = config
+        strap = Strapdown(latitude_deg, config.gravity_m_s2 or None, config.earth_rate)
+        known = np.isfinite(start.gyro_bias)
+        self.kf = kf = ErrorStateKF(start.state, config.imu, strap, config.gate_probability,
+                                    gyro_bias=np.where(known, start.gyro_bias, 0.0),
+                                    max_consecutive_rejections=config.max_consecutive_rejections)
+        kf.P[V, V] = np.eye(3) * start.v_sigma ** 2
+        kf.P[BG, BG] = np.diag(np.where(known, start.gyro_bias_sigma, config.imu.initial_gyro_bias) ** 2)
+        kf.t_s = float(t0_s)
+        if gps_sigma_at_start is not None:
+            kf.P[0:2, 0:2] = np.eye(2) * gps_sigma_at_start ** 2
+        self.policy = AidingPolicy(config.aiding, mode)
+        self.mode = mode
+        self.lever = {name: mounts.get(name, IDENTITY) for name in ("dvl", "stereo", "depth", "gps")}
+        self.last_gps_s = kf.t_s if gps_sigma_at_start is not None else -math.inf
+        # GPS errors are correlated (multipath, atmosphere): a fix every gps_interval_s, its variance scaled so
+        # that averaging fixes with correlation a = exp(-interval / tau) is not over-trusted.
+        a = math.exp(-config.gps_interval_s / config.gps_correlation_s)
+        self.gps_variance_scale = (1 + a) / (1 - a)
+        self._last_imu = (float(t0_s), np.asarray(f0_b, float), np.asarray(w0_b, float))
+        self.out: list[tuple] = []
+
+    @property
+    def t_s(self) -> float:
+        return self.kf.t_s
+
+    def imu(self, t_s: float, f_b, w_b) -> bool:
+        """Mechanise from the last IMU sample to this one (mean of the two); False (sample ignored) when its time
+        does not increase."""
+        t0, f0, w0 = self._last_imu
+        if not t_s > t0:
+            return False
+        f_b, w_b = np.asarray(f_b, float), np.asarray(w_b, float)
+        self.kf.propagate(0.5 * (f0 + f_b), 0.5 * (w0 + w_b), t_s - t0)
+        self.kf.t_s = float(t_s)
+        self._last_imu = (float(t_s), f_b, w_b)
+        return True
+
+    def depth(self, t_s: float, depth_m: float) -> None:
+        m = updates.depth(self.kf, depth_m, self.config.depth_sigma_m, self.lever["depth"])
+        self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def mag(self, t_s: float, m_b) -> None:
+        cfg = self.config
+        if cfg.use_mag:
+            h = updates.magnetic_heading(self.kf.nav.R_nb, m_b, math.radians(cfg.mag_declination_deg), cfg.mag_offset)
+            m = updates.heading(self.kf, h, cfg.mag_sigma_rad)
+            self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def dvl(self, t_s: float, v_s, cov, valid: bool, altitude_m: float | None) -> bool:
+        """A DVL report (velocity in the DVL frame); True when it was fused."""
+        usable = dvl_usable(valid, altitude_m, self.config.aiding)
+        self.policy.report(Source.DVL, t_s, usable)
+        active = self.policy.active(t_s)
+        # at the surface GPS fixes the position and a DVL with bottom lock still gives the velocity
+        if not (usable and (active == Source.DVL or (active == Source.GPS and self.policy.available(Source.DVL, t_s)))):
+            return False
+        m = updates.sensor_velocity(self.kf, "dvl", v_s, cov, self.lever["dvl"])
+        return self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def vision(self, t_s: float, v_c, cov, valid: bool, inliers: int) -> bool:
+        """A vision velocity (camera frame); True when it was fused."""
+        usable = vision_usable(valid, inliers, self.config.aiding)
+        self.policy.report(Source.VISION, t_s, usable)
+        if not (usable and self.policy.active(t_s) == Source.VISION):
+            return False
+        cov = cov + np.eye(3) * self.config.vision_sigma_floor_m_s ** 2
+        m = updates.sensor_velocity(self.kf, "vision", v_c, cov, self.lever["stereo"])
+        return self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def gps(self, t_s: float, ne_m, fix: bool, sigma_m: float) -> bool:
+        """A GPS fix (north, east in the local frame); True when it was fused."""
+        usable = gps_usable(fix, float(self.kf.nav.p_n[2]), self.config.aiding)
+        self.policy.report(Source.GPS, t_s, usable)
+        if not (usable and self.policy.active(t_s) == Source.GPS) or t_s - self.last_gps_s < self.config.gps_interval_s:
+            return False
+        self.last_gps_s = t_s
+        m = updates.gps_position(self.kf, ne_m, sigma_m * math.sqrt(self.gps_variance_scale), self.lever["gps"])
+        return self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def sample(self) -> None:
+        """Record the state now: time, position, attitude, one-sigmas, position covariance."""
+        kf = self.kf
+        kf.flush()
+        self.policy.active(kf.t_s)
+        self.out.append((kf.t_s, kf.nav.p_n.copy(), kf.nav.R_nb.copy(), kf.sigma, kf.P[P, P].copy()))
+
+    def result(self, processing_s: float = 0.0, cpu_s: float = 0.0, notes=()) -> NavResult:
+        t, p, R, sig, cov = (np.array(x) for x in zip(*self.out))
+        kf, policy = self.kf, self.policy
+        return NavResult(t, p, Rotation.from_matrix(R).as_quat(), sig, cov, self.mode,
+                         [(tt, s.value) for tt, s in policy.timeline], policy.durations(float(kf.t_s)), kf.records,
+                         dict(kf.accepted), dict(kf.rejected), dict(kf.forced), processing_s, cpu_s, list(notes))
+
+
+def start_navigator(streams: Streams, mounts: dict, config: FilterConfig, mode: str = "auto",
+                    latitude_deg: float | None = None, notes: list | None = None) -> Navigator:
+    """A Navigator initialised from the first init_window_s of `streams` (see _initial_state), at the first
+    IMU sample."""
+    start = _initial_state(streams, mounts, config, [] if notes is None else notes, latitude_deg)
+    k = _gps_at_start(streams, config)
+    imu = streams.imu
+    return Navigator(start, imu.t_s[0], imu.f_b[0], imu.w_b[0], mounts, config, mode, latitude_deg,
+                     None if k is None else float(streams.gps.sigma_m[k]))
+
+
+def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = FilterConfig(), mode: str = "auto",
+             latitude_deg: float | None = None) -> NavResult:
+    """Run the aided INS over `streams` with the sensor `mounts` (names dvl, stereo, depth, gps)."""
+    started, started_cpu = time.perf_counter(), time.process_time()
+    imu = streams.imu
+    if len(imu.t_s) < 2:
+        raise NavInputError("fewer than two IMU samples: nothing to navigate")
+    if np.any(np.diff(imu.t_s) <= 0):
+        raise NavInputError("IMU times do not increase (the readers should have dropped such samples)")
+    notes: list[str] = []
+    nav = start_navigator(streams, mounts, config, mode, latitude_deg, notes)
+    s = streams
+    handlers = {
+        _DEPTH: lambda i, t: nav.depth(t, float(s.depth.value[i])),
+        _MAG: lambda i, t: nav.mag(t, s.mag.m_b[i]),
+        _DVL: lambda i, t: nav.dvl(t, s.dvl.v_s[i], s.dvl.cov[i], bool(s.dvl.valid[i]),
+                                   None if s.dvl.altitude_m is None else float(s.dvl.altitude_m[i])),
+        _VISION: lambda i, t: nav.vision(t, s.vision.v_s[i], s.vision.cov[i], bool(s.vision.valid[i]),
+                                         0 if s.vision.inliers is None else int(s.vision.inliers[i])),
+        _GPS: lambda i, t: nav.gps(t, s.gps.ne_m[i], bool(s.gps.fix[i]), float(s.gps.sigma_m[i])),
+    }
+    ev_t, ev_code, ev_idx = _events(streams)
+    j = int(np.searchsorted(ev_t, imu.t_s[0], side="left"))    # reports before the first sample are skipped
+    period = 1.0 / config.output_rate_hz if config.output_rate_hz > 0 else 0.0
+    next_out = imu.t_s[0]
+    t, f, w = imu.t_s, imu.f_b, imu.w_b
+    for i in range(1, len(t)):
+        nav.imu(t[i], f[i], w[i])
+        while j < len(ev_t) and ev_t[j] <= t[i]:
+            handlers[int(ev_code[j])](int(ev_idx[j]), float(ev_t[j]))
+            j += 1
+        if t[i] >= next_out or i == len(t) - 1:
+            nav.sample()
+            next_out = max(next_out + period, t[i]) if period else t[i]
+    return nav.result(time.perf_counter() - started, time.process_time() - started_cpu, notes)

@@ -1,0 +1,257 @@
+"""`visnav nav` on a recorded run: read the streams, navigate, write the trajectory and its side files.
+
+Inputs, guessed from the folder's contents:
+- a dive folder (docs/dive-format.md): nav/imu.csv, nav/dvl.jsonl, nav/depth.csv, nav/gps.nmea, nav/mag.csv,
+  mounts from dive.toml; vision velocities from `velocities` (VEL.csv of `visnav odometry`) or, when the
+  dive has stereo pairs, from running the odometry on them here (imported only then);
+- a SONIA pool-run folder (DATA_IMU.mat ...), read by visnav.devices.pool_run.
+The IMU's mount rotates its samples into the body frame (the body origin is taken at the IMU).
+Local NED origin: dive.toml's [origin], else the first GPS fix, else the start position (north = east = 0).
+
+Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default):
+TRAJ.cov.csv (one-sigma of the 15 error states and the position covariance's off-diagonal terms per line)
+and TRAJ.nav.json (aiding timeline, time per source, accepted and rejected update counts, readers' skips,
+processing time).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from visnav.nav.filter_config import FilterConfig
+from visnav.nav.navigate import NavInputError, NavResult, navigate
+from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
+from visnav.nav.updates import Lever, geodetic_to_ned
+
+STATE_NAMES = ("pn", "pe", "pd", "vn", "ve", "vd", "roll", "pitch", "yaw",
+               "bax", "bay", "baz", "bgx", "bgy", "bgz")
+
+
+@dataclass
+class NavInput:
+    """What a run reads: the streams, the sensor levers, the origin and where truth lies (if any)."""
+    streams: Streams
+    mounts: dict[str, Lever]
+    origin_lat_lon: tuple[float, float] | None = None
+    truth_path: Path | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def latitude_deg(self) -> float | None:
+        return None if self.origin_lat_lon is None else self.origin_lat_lon[0]
+
+
+def _velocity_stream(t, v, cov, valid, altitude=None, inliers=None) -> VelocityStream:
+    return VelocityStream(np.asarray(t, float), np.nan_to_num(np.asarray(v, float).reshape(-1, 3)),
+                          np.asarray(cov, float).reshape(-1, 3, 3), np.asarray(valid, bool),
+                          None if altitude is None else np.asarray(altitude, float),
+                          None if inliers is None else np.asarray(inliers, int))
+
+
+def report_covariance(c, sigma_m_s: float, floor_m_s: float) -> np.ndarray:
+    """A DVL report's covariance when it has a positive definite one (plus floor_m_s^2, for the scale-factor and
+    alignment errors that the DVL's own figure leaves out), else sigma_m_s^2 on the diagonal."""
+    if c is not None and np.all(np.isfinite(c)) and np.linalg.eigvalsh(0.5 * (c + c.T)).min() > 0:
+        return c + np.eye(3) * floor_m_s ** 2
+    return np.eye(3) * sigma_m_s ** 2
+
+
+def dvl_stream(log, sigma_m_s: float, floor_m_s: float) -> VelocityStream:
+    """Velocity reports of a visnav.devices DvlLog (covariances by `report_covariance`)."""
+    covs = [report_covariance(r.covariance, sigma_m_s, floor_m_s) for r in log.velocity]
+    return _velocity_stream(log.t_s, log.velocity_m_s, np.array(covs).reshape(-1, 3, 3), log.valid, log.altitude_m)
+
+
+class VelocityFileError(ValueError):
+    """A vision-velocity CSV that cannot be used (missing columns, no rows)."""
+
+
+def read_velocities_csv(path: str | Path) -> VelocityStream:
+    """Vision velocities of the camera in its own frame, from the CSV of `visnav odometry --velocities`
+    (visnav/odometry/velocity.py: t_s, vx, vy, vz, ..., var_vx, var_vy, var_vz, ..., inliers, valid, ...).
+
+    Needed columns t_s, vx, vy, vz (m/s); optional var_vx, var_vy, var_vz ((m/s)^2), inliers, valid (1/0)
+    and pose_source (only 'measured' rows are usable). A row with a non-finite velocity or variance is an
+    invalid report; a row that is not numbers where numbers are needed is an error naming its line.
+    """
+    path = Path(path)
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise VelocityFileError(f"{path}: empty file")
+    col = {h.strip(): i for i, h in enumerate(rows[0])}
+    missing = [c for c in ("t_s", "vx", "vy", "vz") if c not in col]
+    if missing:
+        raise VelocityFileError(f"{path}: line 1: missing column {missing[0]!r} (header {','.join(rows[0])})")
+    numeric = [c for c in ("t_s", "vx", "vy", "vz", "var_vx", "var_vy", "var_vz", "inliers", "valid") if c in col]
+    values = np.full((len(rows) - 1, len(numeric)), np.nan)
+    measured = np.ones(len(rows) - 1, bool)
+    for n, r in enumerate(rows[1:]):
+        try:
+            values[n] = [float(r[col[c]]) for c in numeric]
+        except (ValueError, IndexError):
+            raise VelocityFileError(f"{path}: line {n + 2}: not a number in {','.join(numeric)}") from None
+        if "pose_source" in col and len(r) > col["pose_source"]:
+            measured[n] = r[col["pose_source"]].strip() == "measured"
+    if not len(values):
+        raise VelocityFileError(f"{path}: no data rows")
+    get = {c: values[:, i] for i, c in enumerate(numeric)}
+    v = np.stack([get["vx"], get["vy"], get["vz"]], 1)
+    var = np.stack([get.get(f"var_v{a}", np.full(len(v), 1e-4)) for a in "xyz"], 1)
+    valid = measured & (get.get("valid", np.ones(len(v))) > 0) & np.isfinite(v).all(1) & np.isfinite(var).all(1)
+    cov = np.einsum("ni,ij->nij", np.where(np.isfinite(var), var, 1.0), np.eye(3))
+    inliers = np.nan_to_num(get.get("inliers", np.full(len(v), 1e6)), nan=0).astype(int)
+    return _velocity_stream(get["t_s"], v, cov, valid, None, inliers)
+
+
+def _rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return x @ R.T
+
+
+def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path | None = None) -> NavInput:
+    """The streams of a dive folder (see the module text)."""
+    from visnav.devices import depth as depth_mod, dvl_a50, imu as imu_mod, mag as mag_mod, nmea
+    from visnav.dive import DEPTH, DVL, GPS, IMU, MAG, STEREO, TRUTH, Dive
+
+    dive = Dive(folder)
+    info = dive.info
+    if not dive.has(IMU):
+        raise NavInputError(f"{dive.path(IMU)}: no IMU file: the filter needs one")
+    mounts = {name: Lever.from_mount(m) for name, m in info.sensors.items()}
+    identity = Lever(np.eye(3), np.zeros(3))
+    imu = imu_mod.read_imu_csv(dive.path(IMU))
+    R_bi = mounts.get("imu", identity).R_bs
+    streams = Streams(ImuStream(imu.t_s, _rotate(R_bi, imu.accel_m_s2), _rotate(R_bi, imu.gyro_rad_s)),
+                      skips={"imu": imu.stats.summary()})
+    if dive.has(DVL):
+        log = dvl_a50.read_dvl_jsonl(dive.path(DVL), info.start_time_s)
+        streams.dvl = dvl_stream(log, config.dvl_sigma_m_s, config.dvl_sigma_floor_m_s)
+        streams.skips["dvl"] = log.stats.summary()
+    if dive.has(DEPTH):
+        d = depth_mod.read_depth_csv(dive.path(DEPTH))
+        streams.depth, streams.skips["depth"] = ScalarStream(d.t_s, d.depth_m), d.stats.summary()
+    if dive.has(MAG):
+        m = mag_mod.read_mag_csv(dive.path(MAG))
+        streams.mag = MagStream(m.t_s, _rotate(mounts.get("mag", identity).R_bs, m.field))
+        streams.skips["mag"] = m.stats.summary()
+    origin = info.origin_lat_lon
+    notes = []
+    if dive.has(GPS):
+        log = nmea.read_gps_nmea(dive.path(GPS))
+        streams.skips["gps"] = log.stats.summary()
+        fixes = [f for f in log.fixes if f.kind == "GGA"] or log.fixes
+        valid = [f for f in fixes if f.valid]
+        if origin is None and valid:
+            origin = (valid[0].lat_deg, valid[0].lon_deg)
+            notes.append(f"origin: first GPS fix {origin[0]:.7f}, {origin[1]:.7f}")
+        if origin is not None and fixes:
+            ne = np.array([geodetic_to_ned(f.lat_deg, f.lon_deg, origin) if f.valid else (math.nan, math.nan)
+                           for f in fixes])
+            hdop = np.array([f.hdop if math.isfinite(f.hdop) and f.hdop > 0 else 1.0 for f in fixes])
+            streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
+                                    config.gps_sigma_m * hdop)
+    if velocities is not None:
+        streams.vision = read_velocities_csv(velocities)
+    elif dive.has(STEREO) and (Path(folder) / STEREO / "frames.csv").exists():
+        streams.vision = odometry_velocities(Path(folder))
+    return NavInput(streams, mounts, origin, dive.path(TRUTH) if dive.has(TRUTH) else None, notes)
+
+
+def odometry_velocities(folder: Path) -> VelocityStream | None:
+    """Vision velocities from the dive's stereo pairs by the stereo visual odometry (visnav.odometry, with
+    OpenCV: imported here, only when pairs are processed), in the left camera frame of the rectified pair."""
+    from visnav.odometry.pipeline import run_odometry
+    from visnav.odometry.stereo import open_stereo
+
+    n, t_s, prepare, measure = open_stereo(folder, "dive")
+    rows = run_odometry(n, t_s, prepare, measure).rows
+    if not rows:
+        return None
+    return _velocity_stream([r.t_s for r in rows], np.nan_to_num(np.array([r.velocity[:3] for r in rows])),
+                            np.array([np.diag(np.nan_to_num(r.variance[:3], nan=1.0)) for r in rows]),
+                            [r.valid for r in rows], None, [r.inliers for r in rows])
+
+
+def load_pool_run(folder: str | Path, config: FilterConfig) -> NavInput:
+    """A SONIA pool run (MATLAB files) as navigation streams."""
+    from visnav.devices.pool_run import read_pool_run
+    from visnav.dive import Mount
+
+    run = read_pool_run(folder)
+    mounts = {name: Lever.from_mount(Mount(*m)) for name, m in run.mounts.items()}
+    streams = Streams(ImuStream(run.imu.t_s, run.imu.accel_m_s2, run.imu.gyro_rad_s),
+                      dvl=dvl_stream(run.dvl, config.dvl_sigma_m_s, config.dvl_sigma_floor_m_s),
+                      depth=ScalarStream(run.depth.t_s, run.depth.depth_m),
+                      mag=MagStream(run.mag.t_s, run.mag.field),
+                      skips={name: s.stats.summary() for name, s in
+                             (("imu", run.imu), ("dvl", run.dvl), ("depth", run.depth), ("mag", run.mag))})
+    return NavInput(streams, mounts, None, None, [])
+
+
+def load_input(folder: str | Path, config: FilterConfig, velocities=None) -> NavInput:
+    """A dive folder or a pool-run folder, told apart by their files."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise NavInputError(f"{folder}: not a folder")
+    if (folder / "dive.toml").exists():
+        return load_dive(folder, config, velocities)
+    if (folder / "DATA_IMU.mat").exists():
+        return load_pool_run(folder, config)
+    raise NavInputError(f"{folder}: neither a dive folder (dive.toml) nor a pool run (DATA_IMU.mat)")
+
+
+def side_paths(out: Path) -> tuple[Path, Path]:
+    """TRAJ.cov.csv and TRAJ.nav.json beside TRAJ.tum."""
+    stem = out.with_suffix("") if out.suffix else out
+    return stem.with_name(stem.name + ".cov.csv"), stem.with_name(stem.name + ".nav.json")
+
+
+def summary(result: NavResult, nav_input: NavInput) -> dict:
+    """The JSON summary of a run (TRAJ.nav.json)."""
+    return {"mode": result.mode, "samples": int(len(result.t_s)),
+            "duration_s": float(result.t_s[-1] - result.t_s[0]),
+            "processing_s": round(result.processing_s, 3), "cpu_s": round(result.cpu_s, 3),
+            "realtime_factor": round(result.realtime_factor, 1),
+            "realtime_factor_cpu": round(result.realtime_factor_cpu, 1),
+            "origin_lat_lon_deg": nav_input.origin_lat_lon,
+            "timeline": [{"t_s": float(t), "source": s} for t, s in result.timeline],
+            "time_per_source_s": {k: round(float(v), 3) for k, v in result.durations_s.items()},
+            "accepted_updates": result.accepted, "rejected_updates": result.rejected,
+            "forced_updates": result.forced,
+            "final_sigma_m": [round(float(x), 4) for x in result.sigma[-1, :3]],
+            "inputs": nav_input.streams.skips, "notes": nav_input.notes + result.notes}
+
+
+def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
+    """TRAJ.tum, TRAJ.cov.csv and TRAJ.nav.json; returns their paths."""
+    from visnav.trajectory import Trajectory, write_tum
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_tum(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw))
+    cov_path, json_path = side_paths(out)
+    with cov_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s"] + [f"sd_{n}" for n in STATE_NAMES] + ["cov_pn_pe", "cov_pn_pd", "cov_pe_pd"])
+        for t, sd, c in zip(result.t_s, result.sigma, result.cov_p):
+            w.writerow([f"{t:.6f}"] + [f"{x:.6g}" for x in sd] + [f"{c[0, 1]:.6g}", f"{c[0, 2]:.6g}", f"{c[1, 2]:.6g}"])
+    json_path.write_text(json.dumps(summary(result, nav_input), indent=1, default=float) + "\n")
+    return [out, cov_path, json_path]
+
+
+def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None, velocities=None,
+            report_dir=None) -> tuple[NavResult, NavInput]:
+    """Read, navigate, write; with `report_dir`, the report too."""
+    config = config or FilterConfig()
+    nav_input = load_input(folder, config, velocities)
+    result = navigate(nav_input.streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
+    write_outputs(out, result, nav_input)
+    if report_dir is not None:
+        from visnav.nav.report import write_report
+        write_report(report_dir, result, nav_input)
+    return result, nav_input

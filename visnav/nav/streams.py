@@ -1,0 +1,64 @@
+"""The navigation inputs as time-sorted arrays, one dataclass per stream (what `run.navigate` consumes).
+
+Frames: IMU and magnetometer in the body frame FRD; DVL velocity in the DVL's frame; vision velocity in the
+left camera's frame; GPS already in local north/east metres. Times `t_s` are Unix seconds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class ImuStream:
+    t_s: np.ndarray          # (N,)
+    f_b: np.ndarray          # (N, 3) specific force, m/s^2
+    w_b: np.ndarray          # (N, 3) angular rate, rad/s
+
+
+@dataclass
+class VelocityStream:
+    """DVL bottom-track or visual-odometry velocities of the sensor, in the sensor frame."""
+    t_s: np.ndarray          # (M,)
+    v_s: np.ndarray          # (M, 3) m/s
+    cov: np.ndarray          # (M, 3, 3) (m/s)^2
+    valid: np.ndarray        # (M,) bool: DVL velocity_valid (bottom lock); vision quality flag good
+    altitude_m: np.ndarray | None = None   # (M,) DVL altitude (m), NaN unknown
+    inliers: np.ndarray | None = None      # (M,) vision inlier count
+
+
+@dataclass
+class ScalarStream:
+    t_s: np.ndarray
+    value: np.ndarray        # depth (m, down) or heading (rad)
+
+
+@dataclass
+class GpsStream:
+    t_s: np.ndarray
+    ne_m: np.ndarray         # (K, 2) north, east about the local origin
+    fix: np.ndarray          # (K,) bool
+    sigma_m: np.ndarray      # (K,) horizontal 1-sigma
+
+
+@dataclass
+class MagStream:
+    t_s: np.ndarray
+    m_b: np.ndarray          # (L, 3) magnetic field in the body frame (any unit)
+
+
+@dataclass
+class Streams:
+    """Every input of one run; all but the IMU optional. `skips` holds the readers' bad-input summaries."""
+    imu: ImuStream
+    dvl: VelocityStream | None = None
+    vision: VelocityStream | None = None
+    depth: ScalarStream | None = None
+    gps: GpsStream | None = None
+    mag: MagStream | None = None
+    skips: dict = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.imu.t_s[-1] - self.imu.t_s[0])

@@ -1,0 +1,134 @@
+"""Measurement models of the aiding sensors: innovation, Jacobian and noise for `ErrorStateKF.update`.
+
+Each function takes the filter (nominal state, last bias-corrected body rate) and one measurement and
+returns a `Measurement` (y = z - h(x), H against the 15 error states, R). Frames: body FRD, NED world;
+a sensor's mount gives R_body_sensor and its lever arm (position in the body frame, m).
+    - velocity of a sensor origin in its own frame (DVL, camera): v_s = R_sb (R_bn v_n + w_b x l_b)
+    - depth of the pressure port:                                  d = p_d + (R_nb l_b)_d
+    - horizontal position of the GPS antenna:                      p_ne = (p_n + R_nb l_b)_ne
+    - heading of the tilt-compensated magnetic field + declination: psi = atan2(R_nb[1,0], R_nb[0,0])
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from visnav.nav.eskf import BG, N_STATES, TH, V, ErrorStateKF
+from visnav.nav.strapdown import skew
+
+WGS84_A_M = 6378137.0
+WGS84_E2 = 0.00669437999014
+
+
+@dataclass(frozen=True)
+class Measurement:
+    kind: str
+    y: np.ndarray
+    H: np.ndarray
+    R: np.ndarray
+
+
+@dataclass(frozen=True)
+class Lever:
+    """A sensor's mount: R_body_sensor (3x3) and lever arm l_b (m, body FRD)."""
+    R_bs: np.ndarray
+    l_b: np.ndarray
+
+    @classmethod
+    def from_mount(cls, mount) -> "Lever":
+        """From a visnav.dive.Mount (or None: identity at the body origin)."""
+        if mount is None:
+            return cls(np.eye(3), np.zeros(3))
+        return cls(np.asarray(mount.R_body_sensor, float), np.asarray(mount.position_m, float))
+
+
+IDENTITY = Lever(np.eye(3), np.zeros(3))
+
+
+def predicted_sensor_velocity(kf: ErrorStateKF, lever: Lever) -> np.ndarray:
+    """Velocity of the sensor origin expressed in the sensor frame (m/s)."""
+    v_b = kf.nav.R_nb.T @ kf.nav.v_n + np.cross(kf.omega_b, lever.l_b)
+    return lever.R_bs.T @ v_b
+
+
+def sensor_velocity(kf: ErrorStateKF, kind: str, v_s: np.ndarray, cov_s: np.ndarray, lever: Lever) -> Measurement:
+    """A velocity measured in a sensor frame (DVL bottom track, visual odometry) with covariance cov_s."""
+    R_sb, R_bn = lever.R_bs.T, kf.nav.R_nb.T
+    H = np.zeros((3, N_STATES))
+    H[:, V] = R_sb @ R_bn
+    H[:, TH] = R_sb @ R_bn @ skew(kf.nav.v_n)
+    H[:, BG] = R_sb @ skew(lever.l_b)
+    y = np.asarray(v_s, float) - predicted_sensor_velocity(kf, lever)
+    return Measurement(kind, y, H, np.asarray(cov_s, float))
+
+
+def depth(kf: ErrorStateKF, depth_m: float, sigma_m: float, lever: Lever = IDENTITY) -> Measurement:
+    """Pressure depth (m, positive down) of the sensor at the lever arm."""
+    arm_n = kf.nav.R_nb @ lever.l_b
+    H = np.zeros((1, N_STATES))
+    H[0, 2] = 1.0
+    H[0, TH] = -skew(arm_n)[2]
+    y = np.array([depth_m - (kf.nav.p_n[2] + arm_n[2])])
+    return Measurement("depth", y, H, np.array([[sigma_m ** 2]]))
+
+
+def gps_position(kf: ErrorStateKF, ne_m: np.ndarray, sigma_m: float, lever: Lever = IDENTITY) -> Measurement:
+    """Horizontal position (north, east; m in the local frame) of the GPS antenna."""
+    arm_n = kf.nav.R_nb @ lever.l_b
+    H = np.zeros((2, N_STATES))
+    H[0, 0] = H[1, 1] = 1.0
+    H[:, TH] = -skew(arm_n)[:2]
+    y = np.asarray(ne_m, float) - (kf.nav.p_n + arm_n)[:2]
+    return Measurement("gps", y, H, np.eye(2) * sigma_m ** 2)
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def heading(kf: ErrorStateKF, heading_rad: float, sigma_rad: float) -> Measurement:
+    """Heading measurement (rad from north towards east); exact linearisation in the NED attitude error."""
+    R = kf.nav.R_nb
+    c = R[0, 0] ** 2 + R[1, 0] ** 2
+    H = np.zeros((1, N_STATES))
+    H[0, TH] = np.array([-R[0, 0] * R[2, 0], -R[1, 0] * R[2, 0], c]) / c
+    y = np.array([wrap_angle(heading_rad - math.atan2(R[1, 0], R[0, 0]))])
+    return Measurement("mag", y, H, np.array([[sigma_rad ** 2]]))
+
+
+def magnetic_heading(R_nb: np.ndarray, m_b: np.ndarray, declination_rad: float = 0.0,
+                     offset_b=(0.0, 0.0, 0.0)) -> float:
+    """Heading (rad) from a body-frame magnetic field sample (any unit, hard-iron offset removed), levelled
+    with the roll and pitch of R_nb (the filter's attitude), plus the magnetic declination."""
+    R = R_nb
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    R_level = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ R   # Ry(pitch) Rx(roll)
+    m_h = R_level @ (np.asarray(m_b, float) - np.asarray(offset_b, float))
+    return wrap_angle(math.atan2(-m_h[1], m_h[0]) + declination_rad)
+
+
+def _radii(lat0_deg: float) -> tuple[float, float]:
+    """WGS-84 meridian and prime-vertical radii of curvature (m) at a latitude."""
+    s2 = math.sin(math.radians(lat0_deg)) ** 2
+    r_n = WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2)
+    return r_n * (1 - WGS84_E2) / (1 - WGS84_E2 * s2), r_n
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, origin_lat_lon: tuple[float, float]) -> np.ndarray:
+    """North, east (m) of a latitude/longitude about the origin (WGS-84 radii at the origin; fine within a
+    few km)."""
+    lat0 = math.radians(origin_lat_lon[0])
+    r_m, r_n = _radii(origin_lat_lon[0])
+    dlon = wrap_angle(math.radians(lon_deg - origin_lat_lon[1]))
+    return np.array([math.radians(lat_deg - origin_lat_lon[0]) * r_m, dlon * r_n * math.cos(lat0)])
+
+
+def ned_to_geodetic(north_m: float, east_m: float, origin_lat_lon: tuple[float, float]) -> tuple[float, float]:
+    """Latitude, longitude (deg) of a local north/east position: the inverse of `geodetic_to_ned`."""
+    r_m, r_n = _radii(origin_lat_lon[0])
+    return (origin_lat_lon[0] + math.degrees(north_m / r_m),
+            origin_lat_lon[1] + math.degrees(east_m / (r_n * math.cos(math.radians(origin_lat_lon[0])))))
