@@ -231,6 +231,11 @@ def test_demo_simulates_and_places_stereo_clouds_on_the_true_seabed(capsys, tmp_
         assert row["density"] > 0.5 and row["seabed_error_m"] < 0.05
         folder = tmp_path / "demo" / "stereo" / f"{row['pair']:06d}"
         assert (folder / "cloud.ply").is_file() and (folder / "cloud_world.ply").is_file()
+    # the later stages ran through their commands and are scored against the truth
+    assert (tmp_path / "demo" / "odometry" / "velocities.csv").is_file()
+    assert (tmp_path / "demo" / "nav" / "trajectory.tum").is_file()
+    assert report["errors_vs_truth"]["nav"]["poses"] > 10 and report["errors_vs_truth"]["nav"]["final_m"] < 5.0
+    assert "sonar" not in report["errors_vs_truth"] and "sonar map" not in out  # the tiny dive has no Ping360
 
 
 def test_a_right_camera_time_offset_is_rendered_and_recorded(tmp_path):

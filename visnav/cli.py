@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 PACKAGES = ("stereo_rig", "recon", "visnav")
 # name: (module holding its parser in PARSERS, one-line summary)
@@ -54,6 +55,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the `visnav` command line on `argv` (default sys.argv[1:]); returns the exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    # numba falls back to its OpenMP/workqueue threads when the system's TBB is too old: not the user's concern
+    warnings.filterwarnings("ignore", message="The TBB threading layer requires")
     command = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:

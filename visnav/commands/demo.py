@@ -1,10 +1,13 @@
 """`visnav demo`: simulate the short default dive (configs/scenarios/demo.toml) and run every pipeline stage
 that exists on it, writing each stage's outputs under one folder named at the end.
 
-Stages now: the dive simulation itself (OUT/dive, a complete dive folder with truth), and dense stereo on a
-few evenly spaced pairs (OUT/stereo/NNNNNN: disparity.npy, cloud.ply in the left camera frame, and
-cloud_world.ply placed in the world by the true trajectory), scored against the true seabed. No network,
-no ../shared.
+Stages, each scored against the dive's truth: the dive simulation itself (OUT/dive, a complete dive folder
+with truth); dense stereo on a few evenly spaced pairs (OUT/stereo/NNNNNN: disparity.npy, cloud.ply in the left
+camera frame, and cloud_world.ply placed in the world by the true trajectory); stereo visual odometry
+(OUT/odometry: poses.txt, velocities.csv); the aided INS (OUT/nav: trajectory.tum, its covariance, report);
+sonar mapping from the INS trajectory (OUT/sonar: trajectory.tum, map.png, map.npy, map.json). The later
+stages run through their own commands (`visnav odometry`, `visnav nav`, `visnav sonar map`), so the demo
+exercises exactly what a user runs. No network, no ../shared.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ from recon.images import read_pair
 from stereo_rig.calibration import load_calibration
 from stereo_rig.pairs import PairReader, image_name
 from visnav import dive as dive_paths
+from visnav.cli import main as visnav
 from visnav.commands.stereo import run_stereo
 from visnav.dive import Dive
 from visnav.sim.scenario import load_scenario
@@ -70,6 +74,46 @@ def stereo_stage(dive_dir: Path, out: Path, count: int, method: str, config) -> 
     return rows
 
 
+def horizontal_error_m(estimate: Path, truth: Path) -> dict:
+    """Mean and final horizontal distance (m) between a TUM trajectory and the truth at the estimate's times."""
+    est, ref = read_tum(estimate), read_tum(truth)
+    inside = (est.t_s >= ref.t_s[0]) & (est.t_s <= ref.t_s[-1])
+    error = np.linalg.norm(est.position_m[inside, :2] - ref.at(est.t_s[inside]).position_m[:, :2], axis=1)
+    return {"mean_m": float(error.mean()), "final_m": float(error[-1]), "poses": int(inside.sum())}
+
+
+def run_stage(name: str, argv: list[str]) -> None:
+    """Run one `visnav` command as a demo stage; a failure stops the demo with the stage's name."""
+    print(f"-- {name}: visnav {' '.join(argv)}")
+    if visnav(argv) != 0:
+        raise DemoError(f"the {name} stage failed (visnav {' '.join(argv)})")
+
+
+class DemoError(ValueError):
+    """A demo stage that did not complete."""
+
+
+def navigation_stages(dive: Path, out: Path) -> dict:
+    """Odometry, the aided INS and sonar mapping on the simulated dive, each through its command and each only
+    when the dive has its inputs; returns each trajectory's horizontal error against the truth."""
+    truth = dive / dive_paths.TRUTH
+    vel, nav, sonar = out / "odometry" / "velocities.csv", out / "nav" / "trajectory.tum", out / "sonar"
+    errors = {}
+    if (dive / dive_paths.STEREO / "frames.csv").is_file():
+        run_stage("odometry", ["odometry", str(dive), "--format", "dive", "--out", str(out / "odometry" / "poses.txt"),
+                               "--velocities", str(vel)])
+    if not (dive / dive_paths.IMU).is_file():
+        print("-- navigation and sonar map skipped: the dive has no IMU")
+        return errors
+    run_stage("navigation", ["nav", str(dive), "--out", str(nav), "--report", str(out / "nav")]
+              + (["--velocities", str(vel)] if vel.is_file() else []))
+    errors["nav"] = horizontal_error_m(nav, truth)
+    if (dive / dive_paths.SONAR).is_file():
+        run_stage("sonar map", ["sonar", "map", str(dive), "--trajectory", str(nav), "--out", str(sonar)])
+        errors["sonar"] = horizontal_error_m(sonar / "trajectory.tum", truth)
+    return errors
+
+
 def demo_command(args) -> int:
     """`visnav demo`: see the sub-command's help."""
     started = time.perf_counter()
@@ -81,10 +125,14 @@ def demo_command(args) -> int:
     for r in rows:
         error = f", {100 * r['seabed_error_m']:.1f} cm median from the true seabed" if "seabed_error_m" in r else ""
         print(f"stereo pair {r['pair']}: density {r['density']:.2f}, {r['points']} points{error}")
-    report = {"dive": summary.counts, "stereo": rows, "seconds": time.perf_counter() - started}
+    errors = navigation_stages(out / "dive", out)
+    report = {"dive": summary.counts, "stereo": rows, "errors_vs_truth": errors,
+              "seconds": time.perf_counter() - started}
     (out / "demo.json").write_text(json.dumps(report, indent=1) + "\n")
-    print(f"demo outputs in {out} (dive/, stereo/NNNNNN/cloud.ply and cloud_world.ply, demo.json), "
-          f"{report['seconds']:.0f} s")
+    for stage, e in errors.items():
+        print(f"{stage} trajectory against the truth: horizontal error mean {e['mean_m']:.2f} m, "
+              f"final {e['final_m']:.2f} m over {e['poses']} poses")
+    print(f"demo outputs in {out} (dive/, stereo/, odometry/, nav/, sonar/, demo.json), {report['seconds']:.0f} s")
     return 0
 
 
@@ -98,7 +146,7 @@ def add_demo(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav demo`."""
     parser.epilog = "example:\n  visnav demo --out out/demo"
     parser.add_argument("--out", default="out/demo", metavar="DIR",
-                        help="output folder: dive/, stereo/, demo.json (default: %(default)s)")
+                        help="output folder: dive/, stereo/, odometry/, nav/, sonar/, demo.json (default: %(default)s)")
     parser.add_argument("--pairs", type=_count, default=3, metavar="N",
                         help="pairs to run dense stereo on (default: %(default)s)")
     parser.add_argument("--method", choices=METHODS, default="propagation",

@@ -121,6 +121,8 @@ def _peak_spread(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     the peak's height over the region's median."""
     base = np.median(values)
     w = np.maximum(values - (base + 0.5 * (values.max() - base)), 0.0)
+    if w.sum() <= 0:  # a flat region: no peak, so the whole region is the uncertainty
+        w = np.ones_like(values, dtype=float)
     mean = (w[:, None] * offsets).sum(0) / w.sum()
     d = offsets - mean
     return (w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0) / w.sum()
