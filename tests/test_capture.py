@@ -44,9 +44,9 @@ def test_board_triggered_capture_records_every_pair(tmp_path, board):
     assert stats.max_frame_rate_hz > 0 and stats.timing_s["exposure"] > 0
 
 
-def test_camera_unplugged_and_back_loses_only_its_pairs(tmp_path):
+def test_camera_unplugged_and_back_loses_only_its_pairs(tmp_path, board):
     left, right = cameras()
-    capture = StereoCapture(left, right, SoftwareTrigger(), tmp_path, FAST, log=lambda m: None)
+    capture = StereoCapture(left, right, SerialTrigger(board.port), tmp_path, FAST, log=lambda m: None)
     seen = []
 
     def flaky(t_s, exposure_s, gain_db):
