@@ -50,6 +50,7 @@ class CaptureStats:
 
     pairs: int = 0
     unsynced: int = 0
+    size_mismatch: int = 0
     lost: dict = dc_field(default_factory=lambda: {"left": 0, "right": 0})
     reopened: dict = dc_field(default_factory=lambda: {"left": 0, "right": 0})
     exposure_changes: int = 0
@@ -182,6 +183,11 @@ class StereoCapture:
 
     def _store(self, frames: dict, trigger: Trigger) -> None:
         left, right = frames["left"], frames["right"]
+        if left.image.shape != right.image.shape:
+            self.stats.size_mismatch += 1
+            self.log(f"acquisition {trigger.seq}: left image {left.image.shape} and right {right.image.shape} "
+                     "differ in size: pair not recorded")
+            return
         if abs(left.t_s - right.t_s) > self.config.tolerance_s:
             self._record_unsynced(trigger.seq, left, right)
             return

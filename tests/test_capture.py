@@ -73,6 +73,15 @@ def test_pairs_outside_the_tolerance_are_recorded_as_unsynchronised(tmp_path):
     assert len(PairReader(tmp_path / "stereo")) == 0
 
 
+def test_images_of_different_sizes_are_counted_not_recorded(tmp_path):
+    left = SimulatedCamera(scene, "left")
+    right = SimulatedCamera(lambda t, e, g: scene(t, e, g)[:, :16], "right")
+    messages = []
+    stats = StereoCapture(left, right, SoftwareTrigger(), tmp_path, FAST, log=messages.append).run(count=3)
+    assert stats.size_mismatch == 3 and stats.pairs == 0 and "differ in size" in messages[0]
+    assert len(PairReader(tmp_path / "stereo")) == 0
+
+
 def test_restart_continues_the_dive_without_overwriting(tmp_path):
     for _ in range(2):
         left, right = cameras()

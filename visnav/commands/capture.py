@@ -57,7 +57,8 @@ def capture_command(args) -> int:
     print(f"capturing into {args.out}/stereo ({trigger.name} trigger, {config.rate_hz:g} Hz); Ctrl-C stops")
     stats = StereoCapture(left, right, trigger, args.out, config).run(args.count, args.duration)
     report = stats.as_dict()
-    print(f"{stats.pairs} pairs, {stats.unsynced} unsynchronised, lost left {stats.lost['left']} "
+    print(f"{stats.pairs} pairs, {stats.unsynced} unsynchronised, {stats.size_mismatch} of mismatched sizes, "
+          f"lost left {stats.lost['left']} "
           f"right {stats.lost['right']}; T_acq = {1e3 / stats.max_frame_rate_hz if stats.max_frame_rate_hz else 0:.1f} ms "
           f"-> at most {stats.max_frame_rate_hz:.1f} pairs/s")
     if args.json:
