@@ -1,13 +1,14 @@
 """Stereo visual odometry on real KITTI snippets against a plain frame-to-frame SIFT + PnP baseline.
 
-For each sequence folder (default: ../shared/data/vo/kitti_seq_*) and each variant -- all frames, every 2nd
-and every 3rd frame (faster motion, larger rotations between frames) and the sequence reversed -- both
-methods run in the same process, one after the other (on all frames also the fast setting,
-SIFT on the half-size image, and the Harris + Lucas-Kanade option), and are scored with visnav.trajectory_metrics
+For each sequence folder (default: ../shared/data/vo/kitti_seq_*) and each variant -- all frames, every 2nd,
+3rd and 5th frame (faster motion, larger rotations between frames; every 5th, 6 m between frames, is a stress
+test) and the sequence reversed -- both methods run in the same process, one after the other (on all frames
+also the fast setting, SIFT on the half-size image, the earlier default, SIFT on the full-size image, and the
+Harris + Lucas-Kanade option), and are scored with visnav.trajectory_metrics
 (end-point error % of distance, rotation drift deg/m, ATE). Speed: frame pairs per second, measured here
 (the machine may be shared: compare the ratio) and
 CPU seconds per pair (all threads; less sensitive to other load than wall time). Writes benchmarks/results/vo_kitti.json.
-usage: python benchmarks/vo_kitti.py [SEQ_DIR ...] [--variants all,step2,step3,reversed] [--json PATH]
+usage: python benchmarks/vo_kitti.py [SEQ_DIR ...] [--variants all,step2,step3,step5,reversed] [--json PATH]
 """
 from __future__ import annotations
 
@@ -28,11 +29,11 @@ from visnav.odometry.features import match_descriptors              # noqa: E402
 from visnav.odometry.pipeline import run_odometry                    # noqa: E402
 from visnav.odometry.sequences import read_kitti                     # noqa: E402
 from visnav.odometry.features import FeatureConfig                   # noqa: E402
-from visnav.odometry.stereo import StereoOdometry, StereoOdometryConfig, fast_config  # noqa: E402
+from visnav.odometry.stereo import FULL_SIZE_SIFT, StereoOdometry, StereoOdometryConfig, fast_config  # noqa: E402
 from visnav.trajectory import read_kitti_poses                        # noqa: E402
 from visnav.trajectory_metrics import compare                        # noqa: E402
 
-VARIANTS = {"all": (1, False), "step2": (2, False), "step3": (3, False), "reversed": (1, True)}
+VARIANTS = {"all": (1, False), "step2": (2, False), "step3": (3, False), "step5": (5, False), "reversed": (1, True)}
 
 
 class SiftPnpBaseline:
@@ -94,6 +95,8 @@ def evaluate(folder: Path, variants) -> list[dict]:
         methods = {"ours": lambda: StereoOdometry(seq.camera), "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera)}
         if name == "all":
             methods.update({"ours_fast": lambda: StereoOdometry(seq.camera, fast_config()),
+                            "ours_full_size_sift": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(
+                                features=FeatureConfig(**FULL_SIZE_SIFT))),
                             "ours_harris": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(
                                 features=FeatureConfig(detector="harris")))})
         for label, make in methods.items():
@@ -122,7 +125,7 @@ def evaluate(folder: Path, variants) -> list[dict]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sequences", nargs="*", type=Path)
-    parser.add_argument("--variants", default="all,step2,step3,reversed")
+    parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "vo_kitti.json")
     args = parser.parse_args()
     seqs = args.sequences or sorted((ROOT.parent / "shared" / "data" / "vo").glob("kitti_seq_*"))

@@ -13,7 +13,8 @@ CAM = StereoCamera(707.0912, 707.0912, 601.8873, 183.1104, 0.537)
 def _frame(cam, points, desc, rng, noise_px):
     m = cam.project(points) + rng.normal(scale=noise_px, size=points.shape)
     xy, disp = m[:, :2].astype(np.float32), m[:, 0] - m[:, 2]
-    return StereoFrame(None, Features(xy, desc), disp, cam.triangulate(xy.astype(np.float64), disp))
+    left = np.zeros((370, 1226), np.uint8)                   # only its size is used (quality: image spread)
+    return StereoFrame(left, Features(xy, desc), disp, cam.triangulate(xy.astype(np.float64), disp))
 
 
 def _scene(rng, n=400):
@@ -76,3 +77,25 @@ def test_kitti_pairs_match_ground_truth(shared_data):
         assert np.linalg.norm(m.T_p_c[:3, 3] - truth[:3, 3]) < 0.03 * np.linalg.norm(truth[:3, 3])
         angle = np.degrees(np.linalg.norm(Rotation.from_matrix(truth[:3, :3].T @ m.T_p_c[:3, :3]).as_rotvec()))
         assert angle < 0.2
+
+
+def test_large_motion_is_retried_with_full_size_sift(shared_data):
+    """Frames 0 and 6 of kitti_seq_a are 7 m apart: SIFT on the shrunk images finds too few consistent matches,
+    the full-size retry recovers the motion."""
+    from dataclasses import replace
+    from visnav.odometry.sequences import read_kitti
+    from visnav.odometry.stereo import MotionConfig, StereoOdometryConfig
+    seq = read_kitti(shared_data / "vo" / "kitti_seq_a")
+    gt = np.loadtxt(shared_data / "vo" / "kitti_seq_a" / "poses.txt").reshape(-1, 3, 4)
+    H = lambda p: np.vstack([p, [0, 0, 0, 1]])
+    truth = np.linalg.inv(H(gt[0])) @ H(gt[6])
+    cfg = StereoOdometryConfig()
+    results = {}
+    for retry in (False, True):
+        vo = StereoOdometry(seq.camera, replace(cfg, motion=MotionConfig(retry_full_size=retry)))
+        a, b = vo.frame(*seq.load(0)), vo.frame(*seq.load(6))
+        results[retry] = vo.motion(a, b)
+    assert not results[False].valid or results[False].inliers < cfg.motion.retry_below_inliers
+    m = results[True]
+    assert m.valid and m.inliers > results[False].inliers
+    assert np.linalg.norm(m.T_p_c[:3, 3] - truth[:3, 3]) < 0.05 * np.linalg.norm(truth[:3, 3])

@@ -71,8 +71,8 @@ def add_odometry(parser: argparse.ArgumentParser) -> None:
                         help="sift (descriptor matching) or harris (adaptive Harris + Lucas-Kanade, cheaper) "
                              "(default: %(default)s)")
     parser.add_argument("--fast", action="store_true",
-                        help="stereo with SIFT: detect on the half-size image (about half the CPU time, fewer "
-                             "matches when the motion between frames is large)")
+                        help="stereo with SIFT: detect on images shrunk to at most 613 px wide instead of 740 "
+                             "(about three quarters of the CPU time on KITTI, fewer matches)")
     parser.set_defaults(run=odometry_command)
 
 

@@ -9,7 +9,7 @@ Pixel coordinates are (x right, y down) in px, float32.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Callable, Literal
 
 import cv2
 import numpy as np
@@ -21,7 +21,7 @@ from stereo_rig.config import field
 class FeatureConfig:
     """Detector and temporal matching settings."""
     detector: Literal["sift", "harris"] = "sift"
-    max_features: int = field(1500, lambda v: v >= 20, "at least 20")
+    max_features: int = field(2000, lambda v: v >= 20, "at least 20")
     ratio: float = field(0.8, lambda v: 0 < v <= 1, "in (0, 1]: Lowe's ratio test on descriptor distances")
     track_window_px: int = field(21, lambda v: v >= 5, "at least 5 px (Lucas-Kanade window, Harris mode)")
     track_levels: int = field(3, lambda v: 0 <= v <= 6, "0 to 6 pyramid levels (Harris mode)")
@@ -29,10 +29,12 @@ class FeatureConfig:
     # Local contrast equalisation (CLAHE) before detection: murky, low-contrast underwater images keep
     # their features; matching and tracking still use the images as they are.
     equalize: bool = False
-    # SIFT on the image resized by this factor (0.5: detection as without SIFT's initial doubling, about
-    # three times cheaper); positions are returned in full-resolution pixels.
-    sift_scale: float = field(1.0, lambda v: 0.25 <= v <= 1, "0.25 to 1")
-    sift_contrast: float = field(0.04, lambda v: 0 < v < 1, "in (0, 1): SIFT's contrast threshold")
+    # SIFT on the image shrunk to at most this width (px), positions returned in full-resolution pixels. SIFT
+    # doubles its input first, so KITTI's 1226 px images are detected at 1.2x: 40 % of the CPU time of
+    # full-size SIFT and as accurate (finer scales add few stable points); the lower contrast threshold keeps
+    # the point count. Smaller images are used as they are.
+    sift_max_width_px: int = field(740, lambda v: v >= 64, "at least 64 px")
+    sift_contrast: float = field(0.02, lambda v: 0 < v < 1, "in (0, 1): SIFT's contrast threshold")
 
 
 @dataclass(frozen=True)
@@ -50,28 +52,41 @@ class Features:
 
 
 class Detector:
-    """Detects features in grey uint8 images with one configuration (holds the OpenCV object)."""
+    """Detects features in grey uint8 images with one configuration. The OpenCV objects are made per call
+    (they are cheap), so one Detector serves several threads."""
 
     def __init__(self, cfg: FeatureConfig = FeatureConfig()):
         self.cfg = cfg
-        self._sift = cv2.SIFT_create(nfeatures=cfg.max_features, contrastThreshold=cfg.sift_contrast) if cfg.detector == "sift" else None
-        self._clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)) if cfg.equalize else None
 
     def __call__(self, gray: np.ndarray) -> Features:
-        if self._clahe is not None:
-            gray = self._clahe.apply(gray)
-        if self._sift is not None:
-            scale = self.cfg.sift_scale
-            small = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            keypoints, desc = self._sift.detectAndCompute(small, None)
-            if not keypoints:
-                return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
-            xy = cv2.KeyPoint_convert(keypoints).astype(np.float32)
-            return Features((xy + 0.5) / scale - 0.5 if scale != 1 else xy, desc)
-        from recon.harris import HarrisConfig, detect_harris
-        n = self.cfg.max_features
-        xy = detect_harris(gray, HarrisConfig(min_points=max(1, n // 2), max_points=n))[:n]
-        return Features(xy.astype(np.float32), None)
+        """All features of an image."""
+        xy, features_of = self.detect(gray)
+        return features_of(np.arange(len(xy)))
+
+    def detect(self, gray: np.ndarray) -> tuple[np.ndarray, Callable[[np.ndarray], Features]]:
+        """Points (N x 2 float32, px) of an image and a function giving the Features of the points selected by
+        an index array; SIFT descriptors are computed only for those (the costly half of SIFT)."""
+        cfg = self.cfg
+        if cfg.equalize:
+            gray = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(gray)
+        if cfg.detector == "harris":
+            from recon.harris import HarrisConfig, detect_harris
+            n = cfg.max_features
+            xy = detect_harris(gray, HarrisConfig(min_points=max(1, n // 2), max_points=n))[:n].astype(np.float32)
+            return xy, lambda keep: Features(xy[keep], None)
+        scale = min(1.0, cfg.sift_max_width_px / gray.shape[1])
+        small = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        sift = cv2.SIFT_create(nfeatures=cfg.max_features, contrastThreshold=cfg.sift_contrast)
+        keypoints = sift.detect(small, None)
+        xy = np.array(cv2.KeyPoint_convert(keypoints), np.float32).reshape(-1, 2)
+        if scale != 1:
+            xy = (xy + 0.5) / scale - 0.5
+
+        def features_of(keep: np.ndarray) -> Features:
+            chosen = [keypoints[i] for i in keep]
+            desc = sift.compute(small, chosen)[1] if chosen else None
+            return Features(xy[keep], np.zeros((0, 128), np.float32) if desc is None else desc)
+        return xy, features_of
 
 
 def match_descriptors(a: np.ndarray, b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,8 +1,9 @@
 """Run an odometry estimator along a sequence: the pose chain, velocity rows and reports.
 
 The estimator prepares a frame from its images (`frame`) and measures the motion
-between two prepared frames (`motion`). While one motion is computed, the next
-frame is prepared in a second thread (OpenCV and numba release the interpreter).
+between two prepared frames (`motion`). While one motion is computed, the next two
+frames are prepared in worker threads (OpenCV and numba release the interpreter),
+so `prepare` must be thread-safe.
 Frames that cannot be read are skipped and reported; the next motion then spans
 the gap. A motion that cannot be measured is replaced by the last valid velocity
 (constant-velocity prediction); its row is invalid and says so, and a note goes to
@@ -10,6 +11,7 @@ the gap. A motion that cannot be measured is replaced by the last valid velocity
 """
 from __future__ import annotations
 
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable
@@ -20,6 +22,7 @@ from visnav.odometry.sequences import FrameError, SequenceError
 from visnav.odometry.velocity import VelocityRow, motion_of, twist
 
 NAN6 = np.full(6, np.nan)
+LOOKAHEAD = 2                          # frames prepared at once in worker threads, beside the motion estimate
 
 
 @dataclass
@@ -54,15 +57,15 @@ def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object
         held = "the last valid velocity" if velocity is not None else "no motion (no valid velocity yet)"
         report(f"frame {k}: {reason}; pose predicted with {held}")
 
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        ahead = pool.submit(prepare, 0)
+    with ThreadPoolExecutor(max_workers=LOOKAHEAD) as pool:
+        ahead = deque(pool.submit(prepare, i) for i in range(min(LOOKAHEAD, n_frames)))
         for k in range(n_frames):
             try:
-                frame = ahead.result()
+                frame = ahead.popleft().result()
             except FrameError as exc:
                 frame, error = None, str(exc)
-            if k + 1 < n_frames:
-                ahead = pool.submit(prepare, k + 1)
+            if k + LOOKAHEAD < n_frames:
+                ahead.append(pool.submit(prepare, k + LOOKAHEAD))
             progress(k)
             if frame is None:
                 out.skipped.append((k, error))

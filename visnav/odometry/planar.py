@@ -17,6 +17,7 @@ import numpy as np
 
 from stereo_rig.config import field
 from visnav.odometry.features import Detector, FeatureConfig, Features, match_descriptors, track_points
+from visnav.odometry.quality import quality_score
 from visnav.odometry.rigid import RigidError, ransac_rigid
 from visnav.odometry.sequences import SequenceError
 from visnav.odometry.stereo import Motion, invalid_motion
@@ -32,6 +33,7 @@ class PlanarConfig:
     ransac_threshold_px: float = field(4.0, lambda v: v > 0, "positive px (converted to metres on the floor)")
     min_inliers: int = field(15, lambda v: v >= 3, "at least 3")
     good_inliers: int = field(150, lambda v: v >= 1, "inlier count at which the quality score saturates")
+    quality_residual_px: float = field(2.0, lambda v: v > 0, "positive px: fit RMS above which the quality falls")
     altitude_sigma_m: float = field(0.02, lambda v: v > 0, "positive m: altitude noise for the z variance")
     # Model error of the flat, level floor (roll/pitch changes, relief), as image motion per frame: added
     # to the fit's covariance (x-y: this many px at the floor's scale; yaw: this many px over the half-width).
@@ -112,7 +114,8 @@ class PlanarOdometry:
         cov[np.ix_(idx, idx)] = cov3
         cov[2, 2] = 2 * cfg.altitude_sigma_m ** 2
         rms_px = float(np.sqrt(np.mean(np.sum(res ** 2, axis=1)))) * fx / prev.altitude_m
-        score = min(1.0, k / cfg.good_inliers) * k / n
+        score = quality_score(k, n, prev.features.xy[ip[inl]], prev.image.shape, rms_px, cfg.good_inliers,
+                              cfg.quality_residual_px)
         return Motion(T, cov, k, n, rms_px, True, float(score), observed=OBSERVED)
 
 

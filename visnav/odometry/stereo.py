@@ -13,7 +13,7 @@ constrain the rotation (`refine.py`).
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass, field as dc_field, replace
 
 import numpy as np
 
@@ -21,9 +21,13 @@ from recon.correlation import WindowStats
 from stereo_rig.config import field
 from visnav.odometry.camera import StereoCamera
 from visnav.odometry.features import Detector, FeatureConfig, Features, match_descriptors, track_points
+from visnav.odometry.quality import quality_score
 from visnav.odometry.refine import refine_motion
 from visnav.odometry.rigid import RigidError, ransac_rigid
 from visnav.odometry.stereo_match import StereoMatchConfig, match_rows
+
+
+FULL_SIZE_SIFT = dict(sift_max_width_px=1 << 16, sift_contrast=0.04, max_features=1500)   # for retries
 
 
 @dataclass(frozen=True)
@@ -36,9 +40,16 @@ class MotionConfig:
     huber_px: float = field(1.0, lambda v: v > 0, "positive px")
     min_inliers: int = field(20, lambda v: v >= 4, "at least 4")
     good_inliers: int = field(150, lambda v: v >= 1, "inlier count at which the quality score saturates")
+    quality_residual_px: float = field(1.0, lambda v: v > 0,
+                                       "positive px: reprojection RMS above which the quality falls")
     # Variance inflation for what the per-match error model leaves out (correlated matching errors,
     # calibration): without it, errors on simulated dives were 1.6-2.1 sigma RMS.
     covariance_scale: float = field(4.0, lambda v: v >= 1, "at least 1")
+    # A motion that fails or has few inliers with SIFT on shrunk images is measured again with SIFT on the
+    # full-size images (more, finer points: large motions between frames), at about three times the cost of
+    # that pair; the one with more inliers is kept.
+    retry_full_size: bool = True
+    retry_below_inliers: int = field(60, lambda v: v >= 0, "non-negative inlier count")
 
 
 @dataclass(frozen=True)
@@ -51,11 +62,13 @@ class StereoOdometryConfig:
 
 @dataclass(frozen=True)
 class StereoFrame:
-    """One processed pair: left image, its features, disparities (px, NaN unmatched) and 3D points (m)."""
+    """One processed pair: left image, its features, disparities (px, NaN unmatched), 3D points (m) and the
+    right image (kept for a retry with full-size SIFT)."""
     left: np.ndarray
     features: Features
     disparity: np.ndarray
     points: np.ndarray
+    right: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -88,16 +101,19 @@ class StereoOdometry:
     def __init__(self, camera: StereoCamera, cfg: StereoOdometryConfig = StereoOdometryConfig()):
         self.camera, self.cfg = camera, cfg
         self.detector = Detector(cfg.features)
+        full = cfg.features.detector == "sift" and cfg.motion.retry_full_size
+        self._full_size = Detector(replace(cfg.features, **FULL_SIZE_SIFT)) if full else None
         self._pool = ThreadPoolExecutor(max_workers=1)
 
-    def frame(self, left: np.ndarray, right: np.ndarray) -> StereoFrame:
-        """Detect features in the left image (while the right image's window statistics are computed in a
-        second thread) and match them along the rows of the right image."""
+    def frame(self, left: np.ndarray, right: np.ndarray, detector: Detector | None = None) -> StereoFrame:
+        """Detect features in the left image (while the window statistics of both images are computed in a
+        second thread), match them along the rows of the right image and describe the matched ones."""
         r = self.cfg.stereo.radius_px
         stats = self._pool.submit(lambda: (WindowStats.of(left, r), WindowStats.of(right, r)))
-        feats = self.detector(left)
-        disp = match_rows(left, right, feats.xy, self.cfg.stereo, stats.result())
-        return self._stereo_frame(left, feats, disp)
+        xy, features_of = (detector or self.detector).detect(left)
+        disp = match_rows(left, right, xy, self.cfg.stereo, stats.result())
+        keep = np.flatnonzero(self._usable(disp))
+        return replace(self._stereo_frame(left, features_of(keep), disp[keep]), right=right)
 
     def _usable(self, disp: np.ndarray) -> np.ndarray:
         """Mask of matched disparities nearer than max_depth_baselines."""
@@ -124,7 +140,18 @@ class StereoOdometry:
         return ip[good], np.arange(len(good)), tracked
 
     def motion(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None = None) -> Motion:
-        """The Motion from `prev` to `curr` (`right`: curr's right image, needed in Harris mode)."""
+        """The Motion from `prev` to `curr` (`right`: curr's right image, needed in Harris mode); when it fails
+        on shrunk images, measured again with full-size SIFT (see MotionConfig.retry_full_size)."""
+        m = self._measure(prev, curr, right)
+        weak = not m.valid or m.inliers < self.cfg.motion.retry_below_inliers
+        shrunk = prev.left.shape[1] > self.cfg.features.sift_max_width_px
+        if not weak or self._full_size is None or not shrunk or prev.right is None or curr.right is None:
+            return m
+        again = self._measure(self.frame(prev.left, prev.right, self._full_size),
+                              self.frame(curr.left, curr.right, self._full_size), right)
+        return again if again.valid and (not m.valid or again.inliers > m.inliers) else m
+
+    def _measure(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None) -> Motion:
         ip, ic, curr = self.associate(prev, curr, right)
         cfg, cam = self.cfg.motion, self.camera
         n = len(ip)
@@ -140,11 +167,9 @@ class StereoOdometry:
             return np.maximum(np.abs(fwd).max(axis=-1), np.abs(bwd).max(axis=-1))
 
         near = np.maximum(X_p[:, 2], X_c[:, 2]) < cfg.sample_depth_baselines * cam.baseline_m
-        if near.sum() < 3:
-            near = None
         try:
             R, t, inl = ransac_rigid(X_c, X_p, residual, cfg.ransac_threshold_px, cfg.ransac_iterations,
-                                     sample_mask=near)
+                                     sample_mask=near if near.sum() >= 3 else None)
         except RigidError as exc:
             return invalid_motion(n, 0, str(exc))
         T = np.eye(4)
@@ -158,14 +183,16 @@ class StereoOdometry:
             return invalid_motion(n, len(sel), f"{len(sel)} inliers (fewer than {cfg.min_inliers})")
         T, cov, err = refine_motion(T, cam, X_c[sel], m_c[sel], X_p[sel], m_p[sel], cfg.huber_px)
         rms = float(np.sqrt(np.mean(err ** 2)))
-        score = min(1.0, len(sel) / cfg.good_inliers) * len(sel) / n
+        score = quality_score(len(sel), n, prev.features.xy[ip[sel]], prev.left.shape, rms, cfg.good_inliers,
+                              cfg.quality_residual_px, int(np.count_nonzero(near[sel])))
         return Motion(T, cov * cfg.covariance_scale, len(sel), n, rms, bool(np.all(np.isfinite(cov))), float(score))
 
 
 def fast_config(equalize: bool = False) -> StereoOdometryConfig:
-    """About half the CPU time: SIFT on the half-size image (as SIFT without its initial doubling) with a lower
-    contrast threshold to keep the point count up; fewer matches at large motions than the default."""
-    return StereoOdometryConfig(features=FeatureConfig(sift_scale=0.5, sift_contrast=0.01, max_features=2000,
+    """About three quarters of the default's CPU time on KITTI: SIFT on images shrunk to at most 613 px wide
+    (half of KITTI's width: as SIFT without its initial doubling) with a lower contrast threshold to keep the
+    point count up; fewer matches than the default."""
+    return StereoOdometryConfig(features=FeatureConfig(sift_max_width_px=613, sift_contrast=0.01,
                                                        equalize=equalize))
 
 
