@@ -1,26 +1,32 @@
 """INS aiding on simulated runs with truth (issue 7): a 200 m near-seabed transect whose DVL is out of range for
-a third of the time, and a 4 m x 2 m tank run compared with the SSF paper's EKF (0.38 +- 0.22 m).
+a third of the time, and 4 m x 2 m tank runs compared with the SSF paper's EKF (0.38 +- 0.22 m).
 
 usage: python benchmarks/nav_sim.py [--json FILE] [--seeds N] [--transect-dive DIR [--velocities VEL.csv]]
-                                    [--tank-dive DIR | --no-sim-tank]
+                                    [--tank-dive DIR] [--tank-paper-dive DIR] [--no-sim-tank]
 Transect (visnav.nav.synthetic: exact truth, sensor errors as SensorGrade says; vision velocities simulated
 with the odometry's kind of noise): the same run with `--aiding auto` (vision through the DVL gap) and with
 `--aiding dvl` (inertial + depth through the gap, the baseline): final horizontal error as % of the distance,
 3-sigma containment and NEES, the position correction at each switch against the filter's 3 sigma.
 `--transect-dive` adds a dive of `visnav sim configs/scenarios/transect.toml` (vision from VEL.csv or its pairs),
-evaluated up to its resurfacing; "drift" there is the error's growth since GPS aiding ended.
-Tank: a dive of `visnav sim configs/scenarios/tank.toml` (made here unless --tank-dive; --no-sim-tank uses the
-synthetic tank instead): mean +- std of the horizontal error, start aligned (no GPS indoors).
+evaluated up to its resurfacing; "drift" there is the error's growth since GPS aiding ended, and
+"gps_start_error_m" the error of the mean of the fixes at the start against truth (what no velocity aid removes).
+Tanks (no GPS indoors, start aligned; mean +- std of the horizontal error): `configs/scenarios/tank_paper.toml`
+(datasheet-level A50 and Xsens-class IMU: the comparison with the paper) and `configs/scenarios/tank.toml`
+(a deliberately degraded DVL: 4 % scale factor, 3 deg mount yaw, a 4 mm/s slowly varying bias), the latter
+with the datasheet priors and with its declared bias as the DVL bias prior. Dives are simulated here unless
+given (--no-sim-tank: the synthetic tank instead).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 
 from visnav.nav.evaluate import evaluate, submerged_end_s
 from visnav.nav.filter_config import FilterConfig, load_filter_config
@@ -29,6 +35,7 @@ from visnav.nav.synthetic import SensorGrade, matched_config, simulate, tank_mot
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TANK_M = (0.38, 0.22)
+DEGRADED_TANK_DVL_BIAS_M_S = 0.004     # configs/scenarios/tank.toml [dvl] velocity_bias_m_s (echoes off the walls)
 TARGET_PERCENT, TARGET_CONTAINMENT = 0.5, 0.95
 
 
@@ -68,6 +75,20 @@ def synthetic_transect(seed: int) -> dict:
             **_pair(res["auto"], res["dvl"], run.truth_t_s, run.truth_p_n, False)}
 
 
+def gps_start_error_m(nav_input, truth) -> float | None:
+    """Horizontal error of the mean of the GPS fixes before the first gap in them, against the true antenna."""
+    gps = nav_input.streams.gps
+    if gps is None or not gps.fix.any():
+        return None
+    k0 = int(np.argmax(gps.fix))
+    k1 = k0 + (int(np.argmin(gps.fix[k0:])) if not gps.fix[k0:].all() else len(gps.fix) - k0)
+    t = gps.t_s[k0:k1]
+    pose = truth.at(t)
+    arm = nav_input.mounts["gps"].l_b if "gps" in nav_input.mounts else np.zeros(3)
+    antenna = pose.position_m + pose.rotations.apply(arm)
+    return float(np.linalg.norm((gps.ne_m[k0:k1] - antenna[:, :2]).mean(axis=0)))
+
+
 def dive_pair(folder: Path, config: FilterConfig, velocities=None) -> dict:
     """auto and dvl modes on a simulated dive folder with truth."""
     from visnav.nav.run import load_input
@@ -77,7 +98,7 @@ def dive_pair(folder: Path, config: FilterConfig, velocities=None) -> dict:
     truth = read_tum(nav_input.truth_path)
     res = {m: navigate(nav_input.streams, nav_input.mounts, config, m, nav_input.latitude_deg) for m in ("auto", "dvl")}
     return {"dive": str(folder), "vision_reports": 0 if nav_input.streams.vision is None else
-            int(nav_input.streams.vision.valid.sum()),
+            int(nav_input.streams.vision.valid.sum()), "gps_start_error_m": gps_start_error_m(nav_input, truth),
             **_pair(res["auto"], res["dvl"], truth.t_s, truth.position_m, nav_input.streams.gps is None)}
 
 
@@ -100,9 +121,9 @@ def tank(folder: Path | None, config: FilterConfig) -> dict:
             "mean_error_over_paper": mean / PAPER_TANK_M[0], "better_than_paper": mean < PAPER_TANK_M[0]}
 
 
-def simulate_tank(out: Path) -> Path | None:
-    """`visnav sim configs/scenarios/tank.toml --out out`; None when the simulator fails."""
-    cmd = [sys.executable, "-m", "visnav.cli", "sim", str(ROOT / "configs/scenarios/tank.toml"), "--out", str(out)]
+def simulate_tank(scenario: str, out: Path) -> Path | None:
+    """`visnav sim configs/scenarios/SCENARIO.toml --out out`; None when the simulator fails."""
+    cmd = [sys.executable, "-m", "visnav.cli", "sim", str(ROOT / f"configs/scenarios/{scenario}.toml"), "--out", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if not (out / "nav/imu.csv").exists():
         print(f"tank simulation failed ({done.stderr.strip()[-200:]}); using the synthetic tank", file=sys.stderr)
@@ -119,6 +140,7 @@ def main(argv=None) -> int:
     parser.add_argument("--transect-dive", type=Path, help="a dive of `visnav sim configs/scenarios/transect.toml`")
     parser.add_argument("--velocities", type=Path, help="its vision velocities (VEL.csv)")
     parser.add_argument("--tank-dive", type=Path, help="a dive of `visnav sim configs/scenarios/tank.toml`")
+    parser.add_argument("--tank-paper-dive", type=Path, help="a dive of `visnav sim configs/scenarios/tank_paper.toml`")
     parser.add_argument("--no-sim-tank", action="store_true", help="tank from the synthetic generator instead")
     args = parser.parse_args(argv)
     config = load_filter_config(args.config)
@@ -126,8 +148,15 @@ def main(argv=None) -> int:
     if args.transect_dive:
         doc["transect_sim"] = dive_pair(args.transect_dive, config, args.velocities)
     with tempfile.TemporaryDirectory() as tmp:
-        folder = args.tank_dive or (None if args.no_sim_tank else simulate_tank(Path(tmp) / "tank"))
-        doc["tank"] = tank(folder, config)
+        def dive(given, scenario):
+            return given or (None if args.no_sim_tank else simulate_tank(scenario, Path(tmp) / scenario))
+        doc["tank_paper"] = tank(dive(args.tank_paper_dive, "tank_paper"), config)
+        degraded = dive(args.tank_dive, "tank")
+        if degraded is not None:
+            doc["tank_degraded"] = tank(degraded, config)
+            declared = dataclasses.replace(config, dvl=dataclasses.replace(
+                config.dvl, bias_sigma_m_s=DEGRADED_TANK_DVL_BIAS_M_S))
+            doc["tank_degraded_declared_bias"] = tank(degraded, declared)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
     for r in doc["transect_synthetic"] + ([doc["transect_sim"]] if "transect_sim" in doc else []):
@@ -137,9 +166,12 @@ def main(argv=None) -> int:
               f"(3-sigma containment {v['containment_3sigma']['all_axes']:.3f}, NEES "
               f"{v['nees_mean']:.2f}); inertial through the gap {b['final_error_percent_of_distance']:.1f} % "
               f"({r['baseline_over_vision_final_error']:.0f}x the vision-aided error); targets {r['targets']}")
-    t = doc["tank"]
-    print(f"tank: {t['horizontal_error_mean_m']:.3f} +- {t['horizontal_error_std_m']:.3f} m "
-          f"(paper EKF {PAPER_TANK_M[0]} +- {PAPER_TANK_M[1]} m; ratio {t['mean_error_over_paper']:.2f})")
+    for name in ("tank_paper", "tank_degraded", "tank_degraded_declared_bias"):
+        if name in doc:
+            t = doc[name]
+            print(f"{name}: {t['horizontal_error_mean_m']:.3f} +- {t['horizontal_error_std_m']:.3f} m "
+                  f"(paper EKF {PAPER_TANK_M[0]} +- {PAPER_TANK_M[1]} m; ratio {t['mean_error_over_paper']:.2f}); "
+                  f"3-sigma containment {t['containment_3sigma']['all_axes']:.3f}, NEES {t['nees_mean']:.2f}")
     print(f"wrote {args.json}")
     return 0
 

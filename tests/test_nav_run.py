@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from visnav.cli import main
+from visnav.nav.eskf import N_STATES
 from visnav.nav.evaluate import path_length_m
 from visnav.nav.synthetic import Motion, SensorGrade, simulate, transect_motion, write_dive
 from visnav.trajectory import read_tum
@@ -30,7 +31,8 @@ def test_cli_writes_trajectory_covariance_timeline_and_report(dive, tmp_path):
     end = truth.at(traj.t_s[-1:]).position_m[0]
     assert np.linalg.norm(traj.position_m[-1, :2] - end[:2]) < 0.005 * path_length_m(truth.position_m)
     cov = np.loadtxt(tmp_path / "nav.cov.csv", delimiter=",", skiprows=1)
-    assert cov.shape == (len(traj), 19) and np.all(cov[:, 1:16] > 0)
+    assert cov.shape == (len(traj), 1 + N_STATES + 3) and np.all(cov[:, 1:16] > 0)   # INS states
+    assert np.all(cov[:, 1:1 + N_STATES] >= 0)                                             # DVL, GPS: off = 0
     summary = json.loads((tmp_path / "nav.nav.json").read_text())
     assert [e["source"] for e in summary["timeline"]] == ["inertial", "dvl", "vision", "dvl"]
     assert summary["accepted_updates"]["vision"] > 0 and "rejected_updates" in summary

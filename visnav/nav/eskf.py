@@ -1,9 +1,16 @@
-"""Error-state Kalman filter (15 states) around the strapdown mechanisation.
+"""Error-state Kalman filter (24 states) around the strapdown mechanisation.
 
-Error state dx = [dp_n (3, m), dv_n (3, m/s), phi_n (3, rad), db_a (3, m/s^2), db_g (3, rad/s)], with the
-true attitude R_nb = Exp(phi_n) R_nb_est (attitude error in the NED frame) and biases true = estimate + db.
+Error state dx = [dp_n (3, m), dv_n (3, m/s), phi_n (3, rad), db_a (3, m/s^2), db_g (3, rad/s),
+dk (1, DVL scale factor), dm (3, rad, DVL mounting misalignment), db_d (3, m/s, DVL velocity bias),
+de_g (2, m, the GPS fixes' correlated north/east error)], with the
+true attitude R_nb = Exp(phi_n) R_nb_est (attitude error in the NED frame), biases and scale true = estimate +
+error, and the DVL's true mount R_body_dvl = R_nominal C_est Exp(dm). The DVL and GPS states put those sensors'
+correlated errors into the covariance, so that it contains the true error (see DvlErrors for which are on).
 Continuous error dynamics (earth-rate terms neglected, see strapdown.py):
-    dp' = dv,  dv' = -[f_n x] phi - R_nb db_a + n_a,  phi' = -R_nb db_g + n_g,  db_a' = w_a,  db_g' = w_g.
+    dp' = dv,  dv' = -[f_n x] phi - R_nb db_a + n_a,  phi' = -R_nb db_g + n_g,  db_a' = w_a,  db_g' = w_g,
+    dk' = 0,  dm' = 0,  db_d' = -db_d / tau_d + w_d,  de_g' = -de_g / tau_g + w_g
+(first-order Gauss-Markov processes, stationary std sigma_d and sigma_g). With the GPS error a state, every fix
+can be fused: averaging fixes at the surface gains what their correlation allows, and no more.
 filterpy's predict/update (Joseph form) carry the covariance; after each accepted update the error is
 injected into the nominal state and reset to zero. The covariance is propagated every
 `covariance_period_s` (and before every update) with the transition of the interval, which keeps the
@@ -11,6 +18,7 @@ per-IMU-sample cost to the mechanisation alone.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,8 +29,10 @@ from stereo_rig.config import field
 from visnav.nav.strapdown import NavState, Strapdown, exp_so3, skew
 
 P, V, TH, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
-N_STATES = 15
+SF, MA, BD, GE = slice(15, 16), slice(16, 19), slice(19, 22), slice(22, 24)
+N_STATES = 24
 _positive = (lambda v: v > 0, "positive")
+_nonneg = (lambda v: v >= 0, "non-negative")
 
 
 @dataclass(frozen=True)
@@ -41,6 +51,21 @@ class ImuNoise:
     covariance_period_s: float = field(0.02, *_positive)   # covariance propagation step
 
 
+@dataclass(frozen=True)
+class DvlErrors:
+    """Priors of the DVL's systematic errors (the [dvl] table of configs/nav.toml), one sigma each.
+
+    The velocity bias (default 1 mm/s, 60 s correlation: the A50's long-term accuracy at survey speeds, and what
+    the simulator draws) is always a state. The scale factor and the mount's misalignment are states with a zero
+    prior by default, i.e. off: on the simulated dives estimating them (1 %, 1/1/2 deg) made the position worse
+    (synthetic transect 0.07-0.12 % -> 0.5-0.7 % of the distance) and the bias state alone kept the covariance
+    honest even on the degraded tank (docs/navigation.md). Set them for a DVL whose calibration is in doubt."""
+    scale_sigma: float = field(0.0, *_nonneg)                        # relative
+    misalignment_sigma_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)   # roll, pitch, yaw of the mount
+    bias_sigma_m_s: float = field(0.001, *_positive)                 # stationary std per axis
+    bias_correlation_s: float = field(60.0, *_positive)
+
+
 @dataclass
 class UpdateRecord:
     """One measurement update: time, source kind, accepted, normalised innovation squared and its degrees of
@@ -55,20 +80,30 @@ class UpdateRecord:
 
 
 class ErrorStateKF:
-    """Nominal state + biases + 15x15 error covariance; `propagate` per IMU sample, `update` per aid."""
+    """Nominal state + biases + DVL calibration + error covariance; `propagate` per IMU sample, `update` per aid."""
 
     def __init__(self, state: NavState, noise: ImuNoise, strapdown: Strapdown, gate_probability: float = 0.999,
-                 accel_bias=None, gyro_bias=None, max_consecutive_rejections: int = 0):
+                 accel_bias=None, gyro_bias=None, max_consecutive_rejections: int = 0,
+                 dvl_errors: DvlErrors = DvlErrors(), gps_sigma_m: float = 1.0, gps_correlation_s: float = 30.0):
         self.nav = state
         self.noise = noise
+        self.dvl_errors = dvl_errors
         self.strapdown = strapdown
         self.b_a = np.zeros(3) if accel_bias is None else np.asarray(accel_bias, float).copy()
         self.b_g = np.zeros(3) if gyro_bias is None else np.asarray(gyro_bias, float).copy()
+        self.dvl_scale = 0.0            # estimated DVL scale factor error (measured = (1 + k) true)
+        self.dvl_C = np.eye(3)          # estimated mounting correction: R_body_dvl = R_nominal C
+        self.dvl_bias = np.zeros(3)     # estimated DVL velocity bias (m/s, DVL frame)
+        self.gps_bias = np.zeros(2)     # estimated correlated error of the GPS fixes (m, north, east)
+        self.gps_sigma_m, self.gps_correlation_s = gps_sigma_m, gps_correlation_s
+        d = dvl_errors
         self.P = np.diag(np.concatenate([np.full(3, noise.initial_position_m ** 2),
                                          np.full(3, noise.initial_velocity_m_s ** 2),
                                          [noise.initial_tilt_rad ** 2] * 2 + [noise.initial_yaw_rad ** 2],
                                          np.full(3, noise.initial_accel_bias ** 2),
-                                         np.full(3, noise.initial_gyro_bias ** 2)]))
+                                         np.full(3, noise.initial_gyro_bias ** 2),
+                                         [d.scale_sigma ** 2], np.radians(d.misalignment_sigma_deg) ** 2,
+                                         np.full(3, d.bias_sigma_m_s ** 2), np.full(2, gps_sigma_m ** 2)]))
         self.gate_probability = gate_probability
         # After this many rejections in a row of one kind, its next update is fused regardless: the filter, not
         # the sensor, is then the likely culprit (after a long inertial gap). 0: never.
@@ -85,6 +120,8 @@ class ErrorStateKF:
         self._gates: dict[int, float] = {}
         self._F = np.zeros((N_STATES, N_STATES))
         self._F[P, V] = np.eye(3)
+        self._F[BD, BD] = -np.eye(3) / dvl_errors.bias_correlation_s
+        self._F[GE, GE] = -np.eye(2) / gps_correlation_s
         self._I = np.eye(N_STATES)
         self._zero = np.zeros(N_STATES)
         self._Q_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -116,6 +153,8 @@ class ErrorStateKF:
         Fdt = F * dt
         Phi = self._I + Fdt + 0.5 * Fdt @ Fdt
         _, self.P = kf_predict(self._zero, self.P, F=Phi, Q=self._process_noise(dt))
+        self.dvl_bias *= math.exp(-dt / self.dvl_errors.bias_correlation_s)    # the Gauss-Markov means decay
+        self.gps_bias *= math.exp(-dt / self.gps_correlation_s)
         self._acc_dt = 0.0
         self._acc_f_n[:] = 0.0
 
@@ -124,8 +163,11 @@ class ErrorStateKF:
         noise (dt^3 / 3, cross terms dt^2 / 2)."""
         if self._Q_terms is None:
             n = self.noise
+            d = self.dvl_errors
             q1 = np.diag(np.concatenate([np.zeros(3), np.full(3, n.accel_noise ** 2), np.full(3, n.gyro_noise ** 2),
-                                         np.full(3, n.accel_bias_walk ** 2), np.full(3, n.gyro_bias_walk ** 2)]))
+                                         np.full(3, n.accel_bias_walk ** 2), np.full(3, n.gyro_bias_walk ** 2),
+                                         np.zeros(4), np.full(3, 2 * d.bias_sigma_m_s ** 2 / d.bias_correlation_s),
+                                         np.full(2, 2 * self.gps_sigma_m ** 2 / self.gps_correlation_s)]))
             q2, q3 = np.zeros((N_STATES, N_STATES)), np.zeros((N_STATES, N_STATES))
             q2[P, V] = q2[V, P] = np.eye(3) * n.accel_noise ** 2 / 2
             q3[P, P] = np.eye(3) * n.accel_noise ** 2 / 3
@@ -175,8 +217,12 @@ class ErrorStateKF:
         self.nav.R_nb = exp_so3(dx[TH]) @ self.nav.R_nb
         self.b_a += dx[BA]
         self.b_g += dx[BG]
+        self.dvl_scale += float(dx[SF][0])
+        self.dvl_C = self.dvl_C @ exp_so3(dx[MA])
+        self.dvl_bias += dx[BD]
+        self.gps_bias += dx[GE]
 
     @property
     def sigma(self) -> np.ndarray:
-        """One-sigma of every error state (15,)."""
+        """One-sigma of every error state (N_STATES,)."""
         return np.sqrt(np.maximum(np.diag(self.P), 0.0))

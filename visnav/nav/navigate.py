@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from visnav.nav import updates
 from visnav.nav.aiding import AidingPolicy, Source, dvl_usable, gps_usable, vision_usable
-from visnav.nav.eskf import BG, P, V, ErrorStateKF, UpdateRecord
+from visnav.nav.eskf import BG, GE, P, V, ErrorStateKF, UpdateRecord
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.strapdown import NavState, Strapdown, earth_rate_ned, level_attitude
 from visnav.nav.streams import Streams
@@ -33,8 +33,8 @@ class NavInputError(ValueError):
 
 @dataclass
 class NavResult:
-    """Sampled output: times (K,), positions (K,3) m NED, quaternions xyzw body->NED (K,4), 15 one-sigmas
-    (K,15), position covariances (K,3,3); the switch's timeline, update records and counts."""
+    """Sampled output: times (K,), positions (K,3) m NED, quaternions xyzw body->NED (K,4), one-sigmas of
+    the N_STATES error states (K,N), position covariances (K,3,3); the switch's timeline, update records and counts."""
     t_s: np.ndarray
     p_n: np.ndarray
     quat_xyzw: np.ndarray
@@ -180,21 +180,25 @@ class Navigator:
         known = np.isfinite(start.gyro_bias)
         self.kf = kf = ErrorStateKF(start.state, config.imu, strap, config.gate_probability,
                                     gyro_bias=np.where(known, start.gyro_bias, 0.0),
-                                    max_consecutive_rejections=config.max_consecutive_rejections)
+                                    max_consecutive_rejections=config.max_consecutive_rejections,
+                                    dvl_errors=config.dvl, gps_sigma_m=gps_sigma_at_start or config.gps_sigma_m,
+                                    gps_correlation_s=config.gps_correlation_s)
         kf.P[V, V] = np.eye(3) * start.v_sigma ** 2
         kf.P[BG, BG] = np.diag(np.where(known, start.gyro_bias_sigma, config.imu.initial_gyro_bias) ** 2)
         kf.t_s = float(t0_s)
         if gps_sigma_at_start is not None:
-            kf.P[0:2, 0:2] = np.eye(2) * gps_sigma_at_start ** 2
+            # the start position is a fix: its error is the fix's correlated error (a state) plus its white part
+            corr = np.eye(2) * gps_sigma_at_start ** 2
+            white = config.gps_white_sigma_m * gps_sigma_at_start / config.gps_sigma_m
+            kf.P[0:2, 0:2] = corr + np.eye(2) * white ** 2
+            kf.P[0:2, GE] = kf.P[GE, 0:2] = -corr
         self.policy = AidingPolicy(config.aiding, mode)
         self.mode = mode
         self.lever = {name: mounts.get(name, IDENTITY) for name in ("dvl", "stereo", "depth", "gps")}
         self.last_gps_s = kf.t_s if gps_sigma_at_start is not None else -math.inf
-        # GPS errors are correlated (multipath, atmosphere): a fix every gps_interval_s, its variance scaled so
-        # that averaging fixes with correlation a = exp(-interval / tau) is not over-trusted.
-        a = math.exp(-config.gps_interval_s / config.gps_correlation_s)
-        self.gps_variance_scale = (1 + a) / (1 - a)
         self._last_imu = (float(t0_s), np.asarray(f0_b, float), np.asarray(w0_b, float))
+        self.field_n = None if math.isnan(config.mag_inclination_deg) else \
+            updates.field_direction(config.mag_declination_deg, config.mag_inclination_deg)
         self.out: list[tuple] = []
 
     @property
@@ -219,7 +223,10 @@ class Navigator:
 
     def mag(self, t_s: float, m_b) -> None:
         cfg = self.config
-        if cfg.use_mag:
+        if cfg.use_mag and self.field_n is not None:
+            m = updates.magnetic_field(self.kf, m_b, self.field_n, cfg.mag_direction_sigma, cfg.mag_offset)
+            self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+        elif cfg.use_mag:
             h = updates.magnetic_heading(self.kf.nav.R_nb, m_b, math.radians(cfg.mag_declination_deg), cfg.mag_offset)
             m = updates.heading(self.kf, h, cfg.mag_sigma_rad)
             self.kf.update(m.kind, m.y, m.H, m.R, t_s)
@@ -246,13 +253,14 @@ class Navigator:
         return self.kf.update(m.kind, m.y, m.H, m.R, t_s)
 
     def gps(self, t_s: float, ne_m, fix: bool, sigma_m: float) -> bool:
-        """A GPS fix (north, east in the local frame); True when it was fused."""
+        """A GPS fix (north, east in the local frame; sigma_m: gps_sigma_m times its HDOP); True when fused."""
         usable = gps_usable(fix, float(self.kf.nav.p_n[2]), self.config.aiding)
         self.policy.report(Source.GPS, t_s, usable)
         if not (usable and self.policy.active(t_s) == Source.GPS) or t_s - self.last_gps_s < self.config.gps_interval_s:
             return False
         self.last_gps_s = t_s
-        m = updates.gps_position(self.kf, ne_m, sigma_m * math.sqrt(self.gps_variance_scale), self.lever["gps"])
+        white = self.config.gps_white_sigma_m * sigma_m / self.config.gps_sigma_m     # scaled by the fix's HDOP
+        m = updates.gps_position(self.kf, ne_m, white, self.lever["gps"])
         return self.kf.update(m.kind, m.y, m.H, m.R, t_s)
 
     def sample(self) -> None:

@@ -9,7 +9,7 @@ The IMU's mount rotates its samples into the body frame (the body origin is take
 Local NED origin: dive.toml's [origin], else the first GPS fix, else the start position (north = east = 0).
 
 Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default):
-TRAJ.cov.csv (one-sigma of the 15 error states and the position covariance's off-diagonal terms per line)
+TRAJ.cov.csv (one-sigma of the 24 error states and the position covariance's off-diagonal terms per line)
 and TRAJ.nav.json (aiding timeline, time per source, accepted and rejected update counts, readers' skips,
 processing time).
 """
@@ -29,7 +29,8 @@ from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, St
 from visnav.nav.updates import Lever, geodetic_to_ned
 
 STATE_NAMES = ("pn", "pe", "pd", "vn", "ve", "vd", "roll", "pitch", "yaw",
-               "bax", "bay", "baz", "bgx", "bgy", "bgz")
+               "bax", "bay", "baz", "bgx", "bgy", "bgz", "dvl_scale", "dvl_mis_roll", "dvl_mis_pitch", "dvl_mis_yaw",
+               "dvl_bias_x", "dvl_bias_y", "dvl_bias_z", "gps_err_n", "gps_err_e")
 
 
 @dataclass

@@ -1,12 +1,15 @@
 """Measurement models of the aiding sensors: innovation, Jacobian and noise for `ErrorStateKF.update`.
 
 Each function takes the filter (nominal state, last bias-corrected body rate) and one measurement and
-returns a `Measurement` (y = z - h(x), H against the 15 error states, R). Frames: body FRD, NED world;
+returns a `Measurement` (y = z - h(x), H against the N_STATES error states, R). Frames: body FRD, NED world;
 a sensor's mount gives R_body_sensor and its lever arm (position in the body frame, m).
-    - velocity of a sensor origin in its own frame (DVL, camera): v_s = R_sb (R_bn v_n + w_b x l_b)
+    - velocity of a sensor origin in its own frame (camera):       v_s = R_sb (R_bn v_n + w_b x l_b)
+    - the DVL's, with its scale factor k, mounting correction C and velocity bias b_d:
+                                                                   v_d = (1 + k) C^T v_s + b_d
     - depth of the pressure port:                                  d = p_d + (R_nb l_b)_d
-    - horizontal position of the GPS antenna:                      p_ne = (p_n + R_nb l_b)_ne
+    - horizontal position of the GPS antenna, plus the fixes' correlated error: p_ne = (p_n + R_nb l_b)_ne + e_g
     - heading of the tilt-compensated magnetic field + declination: psi = atan2(R_nb[1,0], R_nb[0,0])
+    - or, with a known field direction u_n (declination and inclination), the field's direction: u_b = R_bn u_n
 """
 from __future__ import annotations
 
@@ -15,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visnav.nav.eskf import BG, N_STATES, TH, V, ErrorStateKF
+from visnav.nav.eskf import BD, BG, GE, MA, N_STATES, SF, TH, V, ErrorStateKF
 from visnav.nav.strapdown import skew
 
 WGS84_A_M = 6378137.0
@@ -47,20 +50,31 @@ class Lever:
 IDENTITY = Lever(np.eye(3), np.zeros(3))
 
 
-def predicted_sensor_velocity(kf: ErrorStateKF, lever: Lever) -> np.ndarray:
-    """Velocity of the sensor origin expressed in the sensor frame (m/s)."""
-    v_b = kf.nav.R_nb.T @ kf.nav.v_n + np.cross(kf.omega_b, lever.l_b)
-    return lever.R_bs.T @ v_b
+def predicted_sensor_velocity(kf: ErrorStateKF, lever: Lever, dvl: bool = False) -> np.ndarray:
+    """Velocity of the sensor origin expressed in the sensor frame (m/s); for the DVL (`dvl`) with its
+    estimated scale factor, mounting correction and bias."""
+    v_s = lever.R_bs.T @ (kf.nav.R_nb.T @ kf.nav.v_n + np.cross(kf.omega_b, lever.l_b))
+    return (1.0 + kf.dvl_scale) * (kf.dvl_C.T @ v_s) + kf.dvl_bias if dvl else v_s
 
 
 def sensor_velocity(kf: ErrorStateKF, kind: str, v_s: np.ndarray, cov_s: np.ndarray, lever: Lever) -> Measurement:
-    """A velocity measured in a sensor frame (DVL bottom track, visual odometry) with covariance cov_s."""
-    R_sb, R_bn = lever.R_bs.T, kf.nav.R_nb.T
+    """A velocity measured in a sensor frame (kind "dvl": DVL bottom track, with its calibration states;
+    otherwise the visual odometry's camera) with covariance cov_s."""
+    dvl = kind == "dvl"
+    A = lever.R_bs.T
+    if dvl:
+        A = (1.0 + kf.dvl_scale) * kf.dvl_C.T @ A
+    R_bn = kf.nav.R_nb.T
     H = np.zeros((3, N_STATES))
-    H[:, V] = R_sb @ R_bn
-    H[:, TH] = R_sb @ R_bn @ skew(kf.nav.v_n)
-    H[:, BG] = R_sb @ skew(lever.l_b)
-    y = np.asarray(v_s, float) - predicted_sensor_velocity(kf, lever)
+    H[:, V] = A @ R_bn
+    H[:, TH] = A @ R_bn @ skew(kf.nav.v_n)
+    H[:, BG] = A @ skew(lever.l_b)
+    if dvl:
+        u = kf.dvl_C.T @ predicted_sensor_velocity(kf, lever)
+        H[:, SF] = u[:, None]
+        H[:, MA] = (1.0 + kf.dvl_scale) * skew(u)
+        H[:, BD] = np.eye(3)
+    y = np.asarray(v_s, float) - predicted_sensor_velocity(kf, lever, dvl)
     return Measurement(kind, y, H, np.asarray(cov_s, float))
 
 
@@ -75,12 +89,14 @@ def depth(kf: ErrorStateKF, depth_m: float, sigma_m: float, lever: Lever = IDENT
 
 
 def gps_position(kf: ErrorStateKF, ne_m: np.ndarray, sigma_m: float, lever: Lever = IDENTITY) -> Measurement:
-    """Horizontal position (north, east; m in the local frame) of the GPS antenna."""
+    """Horizontal position (north, east; m in the local frame) of the GPS antenna; `sigma_m` is the white part
+    of the fix's error (the correlated part is the filter's GPS error state)."""
     arm_n = kf.nav.R_nb @ lever.l_b
     H = np.zeros((2, N_STATES))
     H[0, 0] = H[1, 1] = 1.0
     H[:, TH] = -skew(arm_n)[:2]
-    y = np.asarray(ne_m, float) - (kf.nav.p_n + arm_n)[:2]
+    H[:, GE] = np.eye(2)
+    y = np.asarray(ne_m, float) - (kf.nav.p_n + arm_n)[:2] - kf.gps_bias
     return Measurement("gps", y, H, np.eye(2) * sigma_m ** 2)
 
 
@@ -97,6 +113,25 @@ def heading(kf: ErrorStateKF, heading_rad: float, sigma_rad: float) -> Measureme
     H[0, TH] = np.array([-R[0, 0] * R[2, 0], -R[1, 0] * R[2, 0], c]) / c
     y = np.array([wrap_angle(heading_rad - math.atan2(R[1, 0], R[0, 0]))])
     return Measurement("mag", y, H, np.array([[sigma_rad ** 2]]))
+
+
+def field_direction(declination_deg: float, inclination_deg: float) -> np.ndarray:
+    """Unit vector of the Earth's magnetic field in NED (inclination positive down)."""
+    d, i = math.radians(declination_deg), math.radians(inclination_deg)
+    return np.array([math.cos(i) * math.cos(d), math.cos(i) * math.sin(d), math.sin(i)])
+
+
+def magnetic_field(kf: ErrorStateKF, m_b: np.ndarray, u_n: np.ndarray, sigma: float,
+                   offset_b=(0.0, 0.0, 0.0)) -> Measurement:
+    """Direction of a body-frame field sample (hard-iron offset removed, normalised) against the known field
+    direction u_n: it sees roll and pitch as well as heading, so a tilt error (an accelerometer bias) cannot
+    pass into the heading as it does through a tilt-compensated heading. `sigma` per component (unit vector)."""
+    m = np.asarray(m_b, float) - np.asarray(offset_b, float)
+    R_bn = kf.nav.R_nb.T
+    H = np.zeros((3, N_STATES))
+    H[:, TH] = R_bn @ skew(u_n)
+    y = m / np.linalg.norm(m) - R_bn @ u_n
+    return Measurement("mag", y, H, np.eye(3) * sigma ** 2)
 
 
 def magnetic_heading(R_nb: np.ndarray, m_b: np.ndarray, declination_rad: float = 0.0,
