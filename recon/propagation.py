@@ -13,8 +13,8 @@ The method of the shallow-water rig paper, on a rectified grey pair:
 5. sub-pixel refinement by a parabola through the ZNCC at d-1, d, d+1; near depth steps
    each pixel is re-decided between the surfaces that meet there with adaptive support
    weights (`refine.py`: no foreground fattening); a left-right consistency check against
-   the same propagation run from the right image; speckles removed and small enclosed holes
-   filled (`refine.py`).
+   the same propagation run from the right image; speckles removed, half-occluded runs given
+   the background's disparity and small enclosed holes filled (`refine.py`).
 Disparity follows x_right = x_left - d, NaN where there is no match.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 from recon.correlation import WindowStats, zncc, zncc3, zssd
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, detect_harris
-from recon.refine import fill_small_holes, redecide_steps, step_band, support_lut
+from recon.refine import fill_occlusions, fill_small_holes, redecide_steps, step_band, support_lut
 from recon.seed_matching import SeedMatchConfig, match_seeds
 from stereo_rig.config import field, load_section
 
@@ -54,14 +54,18 @@ class PropagationConfig:
     # Matches within this many px (along the row) of a disparity step that lie on its near
     # side are dropped: a correlation window straddling an occlusion edge fattens the foreground.
     edge_trim_px: int = field(0, lambda v: v >= 0, "non-negative (0: off)")
-    # Near disparity steps (more than step_px within step_band_px) each pixel is re-decided
-    # between the surfaces that meet there by ZNCC with adaptive support weights
-    # (recon/refine.py): a (2 support_radius + 1)^2 window whose pixels count by
+    # Near disparity steps (4-neighbours at least step_px apart, within step_band_px) each
+    # pixel is re-decided between the surfaces that meet there by ZNCC with adaptive support
+    # weights (recon/refine.py): a (2 support_radius + 1)^2 window whose pixels count by
     # exp(-|grey difference to the centre| / support_gamma) in each image.
     step_band_px: int = field(4, lambda v: v >= 0, "non-negative (0: off)")
     step_px: int = field(2, lambda v: v >= 1, "at least 1")
     support_radius: int = field(3, lambda v: 1 <= v <= 10, "1 to 10 px")
     support_gamma: float = field(3.5, lambda v: v > 0, "grey levels, positive")
+    # Empty runs along a row beside a nearer surface on their right, no wider than the disparity
+    # jump + occlusion_slack_px, are half-occlusions: they get the background's disparity.
+    fill_occlusions: bool = True
+    occlusion_slack_px: int = field(5, lambda v: v >= 0, "non-negative")
     # Enclosed holes up to fill_max_area_px whose border spans <= fill_max_range_px are filled.
     fill_max_area_px: int = field(200, lambda v: v >= 0, "non-negative (0: off)")
     fill_max_range_px: float = field(4.0, lambda v: v >= 0, "non-negative")
@@ -214,7 +218,7 @@ def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d
     sub = _subpixel(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, disp, curve)
     if cfg.step_band_px == 0:
         return sub
-    lo, hi = step_band(disp, cfg.step_band_px)
+    lo, hi = step_band(disp, cfg.step_band_px, cfg.step_px)
     return redecide_steps(sa.image, sb.image, disp, lo, hi, sub, cfg.step_px, cfg.support_radius,
                           support_lut(cfg.support_gamma), d_min, d_max)
 
@@ -270,8 +274,10 @@ def match_propagation(left: np.ndarray, right: np.ndarray, max_disparity: int,
 
 
 def _clean(disp: np.ndarray, cfg: PropagationConfig) -> np.ndarray:
-    """Speckles removed, edges trimmed, small enclosed holes filled."""
+    """Speckles removed, edges trimmed, half-occlusions and small enclosed holes filled."""
     disp = trim_edges(remove_speckles(disp, cfg.speckle_size_px, cfg.speckle_range_px), cfg.edge_trim_px)
+    if cfg.fill_occlusions:
+        disp = fill_occlusions(disp, cfg.occlusion_slack_px)
     return fill_small_holes(disp, cfg.fill_max_area_px, cfg.fill_max_range_px)
 
 

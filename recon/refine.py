@@ -9,6 +9,11 @@ by exp(-|I - I_centre| / gamma) in both images, so the window keeps to the centr
 surface. Where the other surface wins, a parabola through the weighted scores gives its
 sub-pixel value; elsewhere the plain ZNCC parabola stays.
 
+Runs along a row that the left-right check left empty, with a nearer surface at their right end
+and no wider than the disparity jump (plus a slack), are half-occlusions: the left camera sees
+background there that the foreground hides from the right camera. They get the background's
+disparity.
+
 Small enclosed holes (left by the left-right check and by speckle removal inside one surface)
 are filled from their border when they are no larger than `max_area_px` and the border spans at
 most `max_range_px` of disparity; holes that reach the image border stay empty, so no depth is
@@ -61,7 +66,7 @@ def support_ncc(A, B, Bi, wa, y, xa, xb, r, lut):
 
 @nb.njit(cache=True, nogil=True, fastmath=True)
 def redecide_steps(A, B, disp, lo, hi, sub, step_px, r, lut, d_min, d_max):
-    """Re-decide integer disparities `disp` (-1: none) where hi - lo > step_px; returns the float map.
+    """Re-decide integer disparities `disp` (-1: none) where hi - lo >= step_px; returns the float map.
 
     lo / hi: lowest / highest disparity near each pixel; sub: the plain sub-pixel map. The
     pixel's own disparity and the other surface's (lo or hi, whichever is farther) are scored by
@@ -76,7 +81,7 @@ def redecide_steps(A, B, disp, lo, hi, sub, step_px, r, lut, d_min, d_max):
     for y in range(r, h - r):
         for x in range(r, w - r):
             d = disp[y, x]
-            if d < 0 or hi[y, x] - lo[y, x] <= step_px:
+            if d < 0 or hi[y, x] - lo[y, x] < step_px:
                 continue
             c = lo[y, x] if d - lo[y, x] > hi[y, x] - d else hi[y, x]
             if c < d_min + 1 or c > d_max - 1 or x - c - 1 < r or x - c + 1 >= w - r or x - d < r or x - d >= w - r:
@@ -108,17 +113,59 @@ def redecide_steps(A, B, disp, lo, hi, sub, step_px, r, lut, d_min, d_max):
     return out
 
 
-def step_band(disp: np.ndarray, band_px: int) -> tuple[np.ndarray, np.ndarray]:
+def step_band(disp: np.ndarray, band_px: int, step_px: int) -> tuple[np.ndarray, np.ndarray]:
     """Lowest and highest integer disparity within band_px along the row and the column of each pixel.
 
-    disp < 0 is none; a 3 x 3 median first, so that single outliers make no step.
+    disp < 0 is none. Only pixels within band_px of a step get a range (elsewhere hi = lo): a
+    step is a pair of valid 4-neighbours of the 3 x 3 median map (single outliers make none)
+    that differ by at least step_px, so a slanted surface whose disparity climbs by one pixel
+    every few pixels has none.
     """
     k = cv2.getStructuringElement(cv2.MORPH_CROSS, (2 * band_px + 1, 2 * band_px + 1))
     valid = disp >= 0
     f = cv2.medianBlur(disp.astype(np.float32), 3)
     hi = cv2.dilate(np.where(valid, f, -1e6).astype(np.float32), k)
     lo = cv2.erode(np.where(valid, f, 1e6).astype(np.float32), k)
+    jx = (np.abs(np.diff(f, axis=1)) >= step_px) & valid[:, 1:] & valid[:, :-1]
+    jy = (np.abs(np.diff(f, axis=0)) >= step_px) & valid[1:] & valid[:-1]
+    step = np.zeros(disp.shape, np.uint8)
+    step[:, 1:] |= jx
+    step[:, :-1] |= jx
+    step[1:] |= jy
+    step[:-1] |= jy
+    hi = np.where(cv2.dilate(step, k) > 0, hi, lo)
     return lo.astype(np.int32), hi.astype(np.int32)
+
+
+@nb.njit(cache=True, nogil=True)
+def fill_occlusions(disp, slack_px):
+    """`disp` with half-occluded runs along each row given the background disparity (in place).
+
+    A run of NaN [a, b) between valid pixels whose right end is nearer (jump = disp[b] -
+    disp[a - 1] > 0) and whose width is at most jump + slack_px is what the left image sees and
+    the right one does not (the foreground hides it). It takes the farther of disp[a - 2] and
+    disp[a - 1]: the window of the pixel next to the run overlaps the occluded texture, which
+    biases it towards the foreground. Runs at the image border stay empty.
+    """
+    h, w = disp.shape
+    for y in range(h):
+        x = 0
+        while x < w:
+            if np.isfinite(disp[y, x]):
+                x += 1
+                continue
+            a = x
+            while x < w and not np.isfinite(disp[y, x]):
+                x += 1
+            if a == 0 or x == w:
+                continue
+            jump = disp[y, x] - disp[y, a - 1]
+            if 0 < jump and x - a <= jump + slack_px:
+                back = disp[y, a - 1]
+                if a >= 2 and disp[y, a - 2] < back:     # False for NaN
+                    back = disp[y, a - 2]
+                disp[y, a:x] = back
+    return disp
 
 
 @nb.njit(cache=True, nogil=True)

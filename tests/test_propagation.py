@@ -10,7 +10,7 @@ from recon.evaluate import read_ground_truth, read_scene, scene_max_disparity, s
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, adaptive_threshold, detect_harris
 from recon.propagation import PropagationConfig, match_propagation
-from recon.refine import fill_small_holes, support_lut, support_ncc
+from recon.refine import fill_occlusions, fill_small_holes, step_band, support_lut, support_ncc
 from recon.seed_matching import SeedMatchConfig, match_seeds
 from stereo_rig.config import ConfigError
 
@@ -111,6 +111,48 @@ def test_small_enclosed_holes_are_filled_and_others_are_not():
     assert np.array_equal(np.isfinite(fill_small_holes(D.copy(), 0, 4.0)), np.isfinite(D))
 
 
+def test_occlusion_fill_gives_runs_beside_a_nearer_surface_the_background():
+    n = np.nan
+    row = np.array([5, 5, n, n, n, 9, 9,            # jump 4, width 3 <= 4 + 1: background 5
+                    n, n, 5,                         # the right end is farther: no occlusion
+                    n, n, n, n, n, n, 9,             # jump 4, width 6 > 4 + 1: too wide
+                    n, n], np.float32)               # reaches the image border
+    out = fill_occlusions(np.stack([row, row]), 1)
+    assert np.all(out[:, 2:5] == 5)
+    assert np.isnan(out[:, 7:9]).all() and np.isnan(out[:, 10:16]).all() and np.isnan(out[:, 17:]).all()
+    assert np.isnan(fill_occlusions(np.array([[n, n, 4, 4]], np.float32), 5)[0, :2]).all()
+
+
+def test_occluded_band_beside_a_box_gets_the_background_disparity():
+    """The right camera cannot see the 12 px of background left of a box 12 px nearer: those get 8 px."""
+    h, w = 160, 240
+    back, front = texture(h, w, seed=6), texture(h, w, seed=7)
+    right = back.copy()
+    right[50:110, 70:150] = front[50:110, 70:150]                     # the box, disparity 20
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    left = cv2.remap(back, xs - 8, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    left[50:110, 90:170] = front[50:110, 70:150]
+    left, right = np.uint8(np.clip(left, 0, 255)), np.uint8(np.clip(right, 0, 255))
+    band = np.s_[52:108, 78:90]                                       # seen by the left camera only
+
+    off = match_propagation(left, right, 32, replace(PropagationConfig(), fill_occlusions=False))
+    on = match_propagation(left, right, 32)
+    assert np.isfinite(off[band]).mean() < 0.5
+    assert (np.abs(on[band] - 8) <= 1).mean() > 0.9
+    assert (np.abs(on[52:108, 92:168] - 20) <= 1).mean() > 0.95      # the box itself stays
+
+
+def test_step_band_marks_steps_but_not_slanted_surfaces():
+    xs = np.arange(60)[None, :].repeat(20, 0)
+    slant = (xs // 3).astype(np.int32)                                 # climbs 1 px every 3 px
+    lo, hi = step_band(slant, 4, 2)
+    assert np.all(hi == lo)
+    step = np.where(xs < 30, 5, 9).astype(np.int32)
+    lo, hi = step_band(step, 4, 2)
+    near = hi - lo >= 2
+    assert near[:, 26:34].all() and not near[:, :25].any() and not near[:, 35:].any()
+
+
 def test_no_depth_is_invented_far_from_texture():
     truth = np.full((120, 400), 10.0, np.float32)
     left, right = shifted_pair(truth, seed=5)
@@ -204,5 +246,5 @@ def test_middlebury_accuracy_close_to_sgbm(shared_data, scene):
     g = read_ground_truth(folder)
     L, R = (cv2.imread(str(folder.path(k)), 0) for k in ("left", "right"))
     result = score(match_propagation(L, R, scene_max_disparity(g)), g)
-    assert result.density > 0.8
-    assert result.bad2 < 0.035
+    assert result.density > 0.85
+    assert result.bad2 < 0.045
