@@ -43,4 +43,8 @@ def simulated_rig(s: ScenarioConfig, t0_s: float | None = None) -> tuple[Simulat
             return image
         return SimulatedCamera(render, f"simulated {side} camera", delay_s=delay_s)
 
-    return camera("left", 0.0), camera("right", st.right_time_offset_s), calib
+    left, right = camera("left", 0.0), camera("right", st.right_time_offset_s)
+    # one render now compiles the kernels (seconds on a fresh machine), so the first grab is not late
+    render_view(world, path.state(0.0).T_world_body()[0] @ T_body_cam["left"], calib.K1, calib.D1,
+                calib.image_size, s.water, 0.0, st.exposure_s, np.random.default_rng(0))
+    return left, right, calib
