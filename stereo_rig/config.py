@@ -87,3 +87,13 @@ def load_section(cls, values: dict | None, where: str = ""):
 def field(default, check=None, why: str = ""):
     """A dataclass field with a default and an optional range check used by `load_section`."""
     return dataclasses.field(default=default, metadata={"check": check, "why": why} if check else {})
+
+
+def positive(value) -> bool:
+    """Range check for `field`: value > 0."""
+    return value > 0
+
+
+def non_negative(value) -> bool:
+    """Range check for `field`: value >= 0."""
+    return value >= 0

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from visnav.rotations import skew
+
 EARTH_RATE_RAD_S = 7.292115e-5
 
 
@@ -41,12 +43,6 @@ _I3 = np.eye(3)
 def cross(a, b) -> np.ndarray:
     """a x b for 3-vectors (much faster than np.cross on single vectors)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def skew(v) -> np.ndarray:
-    """The cross-product matrix [v x]."""
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def exp_so3(phi) -> np.ndarray:

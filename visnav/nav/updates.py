@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from visnav.nav.eskf import BD, BG, GE, MA, N_STATES, SF, TH, V, ErrorStateKF
-from visnav.nav.strapdown import skew
+from visnav.rotations import skew
 
 WGS84_A_M = 6378137.0
 WGS84_E2 = 0.00669437999014

@@ -14,13 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from visnav.odometry.camera import StereoCamera
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """N x 3 x 3 cross-product matrices of N x 3 vectors."""
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    return S - np.swapaxes(S, -1, -2)
+from visnav.rotations import skew
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:

@@ -28,21 +28,13 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from stereo_rig.config import ConfigError, field
+from stereo_rig.config import ConfigError, field, non_negative, positive
 from visnav.dive import Mount, rpy_to_matrix
 from visnav.sim.vehicle import VehiclePath, VehicleState
 
 
 def _three(v) -> bool:
     return len(v) == 3
-
-
-def _positive(v) -> bool:
-    return v > 0
-
-
-def _non_negative(v) -> bool:
-    return v >= 0
 
 
 @dataclass(frozen=True)
@@ -96,14 +88,14 @@ class ImuConfig(Mounted):
     """[imu]: a MEMS IMU. Noise densities per sqrt(Hz), bias walks per sqrt(s)."""
     rate_hz: float = field(100.0, lambda v: 50 <= v <= 1000, "50 to 1000 Hz")
     gravity_m_s2: float = field(9.81, lambda v: 9.7 <= v <= 9.9, "9.7 to 9.9 m/s^2")
-    accel_noise_density: float = field(0.0015, _non_negative, "m/s^2/sqrt(Hz), non-negative")
-    gyro_noise_density: float = field(0.00015, _non_negative, "rad/s/sqrt(Hz), non-negative")
+    accel_noise_density: float = field(0.0015, non_negative, "m/s^2/sqrt(Hz), non-negative")
+    gyro_noise_density: float = field(0.00015, non_negative, "rad/s/sqrt(Hz), non-negative")
     accel_bias_m_s2: tuple[float, ...] = field((0.0, 0.0, 0.0), _three, "fixed bias [x, y, z] m/s^2")
     gyro_bias_rad_s: tuple[float, ...] = field((0.0, 0.0, 0.0), _three, "fixed bias [x, y, z] rad/s")
-    accel_bias_sigma: float = field(0.02, _non_negative, "m/s^2, non-negative")
-    gyro_bias_sigma: float = field(0.0003, _non_negative, "rad/s, non-negative")
-    accel_bias_walk: float = field(0.0002, _non_negative, "m/s^2/sqrt(s), non-negative")
-    gyro_bias_walk: float = field(0.00002, _non_negative, "rad/s/sqrt(s), non-negative")
+    accel_bias_sigma: float = field(0.02, non_negative, "m/s^2, non-negative")
+    gyro_bias_sigma: float = field(0.0003, non_negative, "rad/s, non-negative")
+    accel_bias_walk: float = field(0.0002, non_negative, "m/s^2/sqrt(s), non-negative")
+    gyro_bias_walk: float = field(0.00002, non_negative, "rad/s/sqrt(s), non-negative")
 
     ERRORS: ClassVar[tuple[str, ...]] = ("accel_noise_density", "gyro_noise_density", "accel_bias_m_s2",
                                          "gyro_bias_rad_s", "accel_bias_sigma", "gyro_bias_sigma",
@@ -146,22 +138,22 @@ def simulate_imu(path: VehiclePath, cfg: ImuConfig, rng: np.random.Generator):
 @dataclass(frozen=True)
 class DvlConfig(Mounted):
     """[dvl]: a Water Linked A50 (nominal mount in position_m / rotation_rpy_deg)."""
-    min_altitude_m: float = field(0.05, _positive, "metres, positive")
-    max_altitude_m: float = field(50.0, _positive, "metres, positive")
+    min_altitude_m: float = field(0.05, positive, "metres, positive")
+    max_altitude_m: float = field(50.0, positive, "metres, positive")
     beam_angle_deg: float = field(22.5, lambda v: 0 < v < 60, "in (0, 60) degrees")
     max_incidence_deg: float = field(60.0, lambda v: 0 < v < 90, "in (0, 90) degrees")
     min_valid_beams: int = field(3, lambda v: 3 <= v <= 4, "3 or 4")
-    max_rate_hz: float = field(15.0, _positive, "Hz, positive")
-    min_rate_hz: float = field(2.0, _positive, "Hz, positive")
-    search_rate_hz: float = field(4.0, _positive, "Hz, positive")
-    rate_altitude_m: float = field(4.0, _positive, "metres, positive")
-    velocity_noise_m_s: float = field(0.002, _non_negative, "m/s per axis, non-negative")
-    velocity_bias_m_s: float = field(0.001, _non_negative, "m/s per axis (Gauss-Markov std), non-negative")
-    velocity_bias_correlation_s: float = field(60.0, _positive, "seconds, positive")
+    max_rate_hz: float = field(15.0, positive, "Hz, positive")
+    min_rate_hz: float = field(2.0, positive, "Hz, positive")
+    search_rate_hz: float = field(4.0, positive, "Hz, positive")
+    rate_altitude_m: float = field(4.0, positive, "metres, positive")
+    velocity_noise_m_s: float = field(0.002, non_negative, "m/s per axis, non-negative")
+    velocity_bias_m_s: float = field(0.001, non_negative, "m/s per axis (Gauss-Markov std), non-negative")
+    velocity_bias_correlation_s: float = field(60.0, positive, "seconds, positive")
     scale_factor: float = field(0.0, lambda v: abs(v) < 0.2, "relative, |v| < 0.2")
     misalignment_rpy_deg: tuple[float, ...] = field((0.0, 0.0, 0.0), _three, "[roll, pitch, yaw] degrees")
-    processing_latency_s: float = field(0.04, _non_negative, "seconds from validity to transmission")
-    host_latency_s: float = field(0.003, _non_negative, "seconds from transmission to host receipt")
+    processing_latency_s: float = field(0.04, non_negative, "seconds from validity to transmission")
+    host_latency_s: float = field(0.003, non_negative, "seconds from transmission to host receipt")
 
     ERRORS: ClassVar[tuple[str, ...]] = ("velocity_noise_m_s", "velocity_bias_m_s", "scale_factor",
                                          "misalignment_rpy_deg")
@@ -292,11 +284,11 @@ def simulate_dvl(world, path: VehiclePath, cfg: DvlConfig, rng: np.random.Genera
 class DepthConfig(Mounted):
     """[depth]: a pressure sensor (Bar30-like), written as depth or as absolute pressure."""
     rate_hz: float = field(10.0, lambda v: 0 < v <= 200, "in (0, 200] Hz")
-    noise_m: float = field(0.005, _non_negative, "metres, non-negative")
+    noise_m: float = field(0.005, non_negative, "metres, non-negative")
     bias_m: float = 0.0
     output: Literal["depth_m", "pressure_pa"] = "depth_m"
     water_density_kg_m3: float = field(1025.0, lambda v: 990 <= v <= 1050, "990 to 1050 kg/m^3")
-    atmosphere_pa: float = field(101325.0, _positive, "Pa, positive")
+    atmosphere_pa: float = field(101325.0, positive, "Pa, positive")
     gravity_m_s2: float = field(9.81, lambda v: 9.7 <= v <= 9.9, "9.7 to 9.9 m/s^2")
 
     ERRORS: ClassVar[tuple[str, ...]] = ("noise_m", "bias_m")
@@ -319,11 +311,11 @@ class GpsConfig(Mounted):
     """[gps]: a GNSS receiver whose antenna (the mount position) has a fix only above the water."""
     position_m: tuple[float, ...] = field((0.0, 0.0, -0.3), _three, "[x, y, z] metres, body FRD")
     rate_hz: float = field(1.0, lambda v: 0 < v <= 20, "in (0, 20] Hz")
-    horizontal_noise_m: float = field(1.0, _non_negative, "metres (per axis), non-negative")
-    correlation_s: float = field(30.0, _positive, "seconds, positive")
+    horizontal_noise_m: float = field(1.0, non_negative, "metres (per axis), non-negative")
+    correlation_s: float = field(30.0, positive, "seconds, positive")
     max_antenna_depth_m: float = field(0.0, lambda v: -1 <= v <= 1, "-1 to 1 metres")
     satellites: int = field(10, lambda v: 0 <= v <= 40, "0 to 40")
-    hdop: float = field(0.9, _positive, "positive")
+    hdop: float = field(0.9, positive, "positive")
 
     ERRORS: ClassVar[tuple[str, ...]] = ("horizontal_noise_m",)
 
@@ -344,7 +336,7 @@ class MagConfig(Mounted):
     """[mag]: a 3-axis magnetometer in uT."""
     rate_hz: float = field(20.0, lambda v: 0 < v <= 200, "in (0, 200] Hz")
     field_ned_uT: tuple[float, ...] = field((24.0, 0.8, 39.0), _three, "[north, east, down] uT")
-    noise_uT: float = field(0.3, _non_negative, "uT, non-negative")
+    noise_uT: float = field(0.3, non_negative, "uT, non-negative")
     hard_iron_uT: tuple[float, ...] = field((0.0, 0.0, 0.0), _three, "[x, y, z] uT")
 
     ERRORS: ClassVar[tuple[str, ...]] = ("noise_uT", "hard_iron_uT")

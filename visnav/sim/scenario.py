@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
-from stereo_rig.config import ConfigError, field, load_section, read_toml
+from stereo_rig.config import ConfigError, field, load_section, positive, read_toml
 from visnav.dive import rpy_to_matrix
 from visnav.sim.camera_render import WaterConfig
 from visnav.sim.nav_sensors import DepthConfig, DvlConfig, GpsConfig, ImuConfig, MagConfig, Mounted, without_errors
@@ -23,10 +23,6 @@ from visnav.sim.sonar_scan import SonarConfig
 from visnav.sim.sonar_sim import SonarSimError, sample_period_ticks_for_range
 from visnav.sim.vehicle import TrajectoryConfig, survey_waypoints
 from visnav.sim.world import WorldConfig
-
-
-def _positive(v) -> bool:
-    return v > 0
 
 
 @dataclass(frozen=True)
@@ -78,7 +74,7 @@ class StereoConfig(Mounted):
     rotation_rpy_deg: tuple[float, ...] = field((0.0, 0.0, 90.0), lambda v: len(v) == 3, "[roll, pitch, yaw] degrees")
     image_size_px: tuple[int, ...] = field((640, 480), lambda v: len(v) == 2 and all(16 <= x <= 8192 for x in v),
                                            "[width, height], 16 to 8192 px")
-    focal_px: float = field(500.0, _positive, "pixels, positive")
+    focal_px: float = field(500.0, positive, "pixels, positive")
     principal_point_px: tuple[float, ...] = field((), lambda v: len(v) in (0, 2), "[cx, cy], or empty: the centre")
     distortion: tuple[float, ...] = field((-0.02, 0.005, 0.0, 0.0, 0.0), lambda v: len(v) in (4, 5, 8),
                                           "OpenCV coefficients k1 k2 p1 p2 [k3 [k4 k5 k6]]")

@@ -18,17 +18,9 @@ import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter1d
 
-from stereo_rig.config import field
+from stereo_rig.config import field, non_negative, positive
 
 GRID_S = 0.05  # sample spacing of the path before the splines, s
-
-
-def _positive(v) -> bool:
-    return v > 0
-
-
-def _non_negative(v) -> bool:
-    return v >= 0
 
 
 @dataclass(frozen=True)
@@ -38,24 +30,24 @@ class TrajectoryConfig:
     start_ne_m: tuple[float, ...] = field((0.0, 0.0), lambda v: len(v) == 2, "[north, east]")
     survey_start_ne_m: tuple[float, ...] = field((0.0, 0.0), lambda v: len(v) == 2, "[north, east]")
     line_heading_deg: float = 0.0          # direction of the survey lines, degrees from north
-    line_length_m: float = field(20.0, _positive, "metres, positive")
-    line_spacing_m: float = field(2.0, _positive, "metres, positive (zig-zag: width of the band)")
+    line_length_m: float = field(20.0, positive, "metres, positive")
+    line_spacing_m: float = field(2.0, positive, "metres, positive (zig-zag: width of the band)")
     n_lines: int = field(3, lambda v: v >= 1, "at least 1")
     speed_m_s: float = field(0.5, lambda v: 0 < v <= 3, "in (0, 3] m/s")
-    accel_m_s2: float = field(0.2, _positive, "m/s^2, positive")
-    altitude_m: float = field(1.5, _positive, "metres above the seabed, positive")
-    surface_s: float = field(10.0, _non_negative, "seconds, non-negative")
-    surface_depth_m: float = field(0.1, _non_negative, "metres, non-negative")
-    descent_speed_m_s: float = field(0.3, _positive, "m/s, positive")
+    accel_m_s2: float = field(0.2, positive, "m/s^2, positive")
+    altitude_m: float = field(1.5, positive, "metres above the seabed, positive")
+    surface_s: float = field(10.0, non_negative, "seconds, non-negative")
+    surface_depth_m: float = field(0.1, non_negative, "metres, non-negative")
+    descent_speed_m_s: float = field(0.3, positive, "m/s, positive")
     return_home: bool = True
     stop_at_turns: bool = False            # come to rest at every waypoint (abrupt direction changes)
-    corner_smoothing_s: float = field(2.0, _positive, "seconds, positive")
-    depth_smoothing_s: float = field(3.0, _positive, "seconds, positive")
+    corner_smoothing_s: float = field(2.0, positive, "seconds, positive")
+    depth_smoothing_s: float = field(3.0, positive, "seconds, positive")
     yaw_mode: Literal["course", "fixed"] = "course"
     yaw_deg: float = 0.0                   # the heading when yaw_mode = "fixed"
-    yaw_smoothing_s: float = field(1.5, _positive, "seconds, positive")
-    wobble_deg: float = field(1.0, _non_negative, "degrees, non-negative")
-    wobble_period_s: float = field(8.0, _positive, "seconds, positive")
+    yaw_smoothing_s: float = field(1.5, positive, "seconds, positive")
+    wobble_deg: float = field(1.0, non_negative, "degrees, non-negative")
+    wobble_period_s: float = field(8.0, positive, "seconds, positive")
 
 
 @dataclass(frozen=True)

@@ -18,17 +18,13 @@ from typing import Literal
 
 import numpy as np
 
-from stereo_rig.config import ConfigError, field
+from stereo_rig.config import ConfigError, field, positive
 from visnav.sim.noise import fractal_noise, noise_grid
 from visnav.sim.raycast import cast_rays, heights, tile_maps
 from visnav.sim.texture import MUD, ROCK, SAND, STRUCTURE, WALL, albedo, texture_params  # materials re-exported
 
 MAX_GRID_SIDE = 2048  # nodes per side at most; the spacing grows for large worlds
 TILE = 8              # cells per tile of the ray-march acceleration map
-
-
-def _positive(v):
-    return v > 0
 
 
 def _pair_in(lo, hi):
@@ -54,9 +50,9 @@ class WorldConfig:
     grid_spacing_m: float = field(0.05, lambda v: 0.005 <= v <= 2.0, "0.005 to 2 m")
     # seabed relief
     undulation_m: float = field(0.4, lambda v: v >= 0, "non-negative")
-    undulation_scale_m: float = field(10.0, _positive, "positive")
+    undulation_scale_m: float = field(10.0, positive, "positive")
     ripple_height_m: float = field(0.03, lambda v: v >= 0, "non-negative")
-    ripple_wavelength_m: float = field(0.6, _positive, "positive")
+    ripple_wavelength_m: float = field(0.6, positive, "positive")
     ripple_heading_deg: float = 30.0
     rocks_per_100m2: float = field(4.0, lambda v: 0 <= v <= 500, "0 to 500")
     rock_radius_m: tuple[float, ...] = field((0.1, 0.6), _range_pair, "[min, max], 0 <= min <= max")
@@ -67,7 +63,7 @@ class WorldConfig:
                                             "[length, width, height], positive")
     wreck_heading_deg: float = 20.0
     soft_fraction: float = field(0.15, lambda v: 0 <= v <= 1, "0 to 1")
-    soft_scale_m: float = field(6.0, _positive, "positive")
+    soft_scale_m: float = field(6.0, positive, "positive")
     # soft patches at chosen places too (seabed only): [north, east, radius]
     soft_patches: tuple[tuple[float, ...], ...] = field((), lambda rows: all(len(r) == 3 and r[2] > 0 for r in rows),
                                                         "rows [north, east, radius], radius positive")
@@ -76,8 +72,8 @@ class WorldConfig:
     # [north, east, radius, height]
     cylinders: tuple[tuple[float, ...], ...] = field((), _rows(4), "rows [north, east, radius, height]")
     # texture: feature sizes from texture_scale_m down to texture_detail_m
-    texture_scale_m: float = field(0.5, _positive, "positive")
-    texture_detail_m: float = field(0.004, _positive, "positive")
+    texture_scale_m: float = field(0.5, positive, "positive")
+    texture_detail_m: float = field(0.004, positive, "positive")
     texture_contrast: float = field(1.0, lambda v: 0 <= v <= 2, "0 to 2")
 
     def validate(self, where: str = "") -> None:
