@@ -174,6 +174,18 @@ def test_host_time_going_backwards_is_flagged_and_one_chunk_is_spaced():
     assert [r.t_s for r in parser.feed(_jsonl(msgs[3:]), host_time_s=11.0)] == [11.0]
 
 
+def test_a_burst_read_late_keeps_every_report_in_order():
+    msgs = [_good(i) for i in range(5)]
+    for m in msgs:
+        del m["time_of_validity"]
+    parser = JsonStreamParser()
+    burst = parser.feed(_jsonl(msgs[:3]), host_time_s=10.0)          # a late reader gets three at once
+    after = parser.feed(_jsonl(msgs[3:4]), host_time_s=10.05)         # the next one, before 10.2 s
+    later = parser.feed(_jsonl(msgs[4:]), host_time_s=12.0)
+    assert [r.t_s for r in burst + after + later] == pytest.approx([10.0, 10.1, 10.2, 10.3, 12.0])
+    assert parser.stats.counts == {}
+
+
 def test_fuzzed_real_log_never_crashes_and_accounts_for_every_line(shared_data):
     lines = (shared_data / "dvl" / "a50_tcp_json" / "circle_2021-05-28.jsonl").read_bytes().split(b"\n")[:200]
     rng = np.random.default_rng(7)

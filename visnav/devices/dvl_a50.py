@@ -198,8 +198,12 @@ class _Assembler:
             t, source = f.tov_us * 1e-6, "validity"
         elif host_time_s is not None:
             t, source = host_time_s, "host"
-            if host_time_s == self._last_host_s and since is not None:
-                t = self._clock_s + since * 1e-3  # reports received in one chunk: spaced by their `time`
+            late = self._last_host_s is not None and self._last_host_s <= host_time_s <= self._clock_s
+            if late and since is not None:
+                # received in one chunk with earlier reports (a burst: the reader was late), or before the
+                # time such a burst was spaced to: spaced by the device's own `time` intervals instead.
+                # A host time before the previous one is the host clock going back: left to be flagged.
+                t = self._clock_s + since * 1e-3
             self._last_host_s = host_time_s
         elif self._clock_s is None:
             t, source = self.start_time_s, "reconstructed"
