@@ -304,15 +304,15 @@ def _decode_json(line: bytes) -> dict:
     return obj
 
 
-class JsonStreamParser:
-    """Parses A50 TCP JSON lines (live chunks with `feed`, or whole lines with `parse_line`).
+class _LineParser:
+    """What the JSON and serial parsers share: line assembly from chunks, the timing/duplicate checks, and the
+    accounting of each line as kept or skipped (with its reason, line number and byte offset)."""
 
-    Returns DvlReport and DeadReckoningReport items; skipped lines are counted in `self.stats`.
-    """
+    source = "dvl"  # the stream's name in the skip reports
 
-    def __init__(self, source: str = "dvl", start_time_s: float = 0.0,
+    def __init__(self, source: str | None = None, start_time_s: float = 0.0,
                  max_speed_m_s: float = MAX_SPEED_M_S, max_altitude_m: float = MAX_ALTITUDE_M):
-        self.stats = StreamStats(source)
+        self.stats = StreamStats(source or self.source)
         self._asm = _Assembler(start_time_s, max_speed_m_s, max_altitude_m)
         self._buffer = LineBuffer()
 
@@ -321,29 +321,16 @@ class JsonStreamParser:
         return [r for line, no, off in self._buffer.feed(chunk)
                 for r in self.parse_line(line, no, off, host_time_s)]
 
+    def finish(self) -> list:
+        """Reports in an unterminated last line (end of file or connection)."""
+        return [r for line, no, off in self._buffer.flush() for r in self.parse_line(line, no, off)]
+
     def parse_line(self, line: bytes, line_no: int, byte_offset: int, host_time_s: float | None = None) -> list:
-        """The report in one line (a list of zero or one item)."""
+        """The reports in one line (usually zero or one); a bad line is counted, never raised."""
         if not line.strip():
             return []
         try:
-            obj = _decode_json(line)
-            host = obj.pop("host_time_s", host_time_s)
-            if host is not None:
-                host = _number(host, "host_time_s")
-            kind = obj.get("type")
-            if kind in (None, "velocity", "velocity_water"):
-                if kind is None and "vx" not in obj:
-                    raise _Bad("unknown_message", f"keys {sorted(obj)[:6]}")
-                fields = _velocity_from_json(obj)
-                if self._asm.duplicate("velocity", obj):
-                    raise _Bad("duplicate", "same report as the previous line")
-                item = self._asm.velocity(fields, host, line_no, byte_offset)
-            elif kind == "position_local":
-                item = self._position(obj, line_no, byte_offset)
-            elif kind == "response":
-                raise _Bad("ignored_response", str(obj.get("response_to", "")))
-            else:
-                raise _Bad("unknown_message", f"type {kind!r}")
+            items = self._parse(line, line_no, byte_offset, host_time_s)
         except _Bad as bad:
             self.stats.skip(bad.reason, line_no, byte_offset, bad.detail)
             return []
@@ -351,7 +338,33 @@ class JsonStreamParser:
             self.stats.skip("bad_field", line_no, byte_offset, f"{type(e).__name__}: {e}")
             return []
         self.stats.kept += 1
-        return [item]
+        return items
+
+
+class JsonStreamParser(_LineParser):
+    """Parses A50 TCP JSON lines (live chunks with `feed`, or whole lines with `parse_line`).
+
+    Returns DvlReport and DeadReckoningReport items; skipped lines are counted in `self.stats`.
+    """
+
+    def _parse(self, line: bytes, line_no: int, byte_offset: int, host_time_s: float | None) -> list:
+        obj = _decode_json(line)
+        host = obj.pop("host_time_s", host_time_s)
+        if host is not None:
+            host = _number(host, "host_time_s")
+        kind = obj.get("type")
+        if kind in (None, "velocity", "velocity_water"):
+            if kind is None and "vx" not in obj:
+                raise _Bad("unknown_message", f"keys {sorted(obj)[:6]}")
+            fields = _velocity_from_json(obj)
+            if self._asm.duplicate("velocity", obj):
+                raise _Bad("duplicate", "same report as the previous line")
+            return [self._asm.velocity(fields, host, line_no, byte_offset)]
+        if kind == "position_local":
+            return [self._position(obj, line_no, byte_offset)]
+        if kind == "response":
+            raise _Bad("ignored_response", str(obj.get("response_to", "")))
+        raise _Bad("unknown_message", f"type {kind!r}")
 
     def _position(self, obj: dict, line_no: int, offset: int) -> DeadReckoningReport:
         try:
@@ -362,10 +375,6 @@ class JsonStreamParser:
             raise _Bad("duplicate", "same dead-reckoning report as the previous one")
         return self._asm.position(values[0], values[1:4], values[4], values[5:8],
                                   int(_number(obj.get("status", 0), "status")), line_no, offset)
-
-    def finish(self) -> list:
-        """Reports in an unterminated last line (end of file or connection)."""
-        return [r for line, no, off in self._buffer.flush() for r in self.parse_line(line, no, off)]
 
 
 _SENTENCE_FIELDS = {"wrz": 11, "wrx": 8, "wru": 5, "wrt": 4, "wrp": 9}
@@ -411,41 +420,16 @@ def split_sentence(line: bytes) -> tuple[str, list[str], int]:
     return command, fields, start
 
 
-class SerialSentenceParser:
+class SerialSentenceParser(_LineParser):
     """Parses A50 serial sentences (wrz, wru, wrp, wrx, wrt) into reports, checking each CRC-8."""
 
-    def __init__(self, source: str = "dvl-serial", start_time_s: float = 0.0,
-                 max_speed_m_s: float = MAX_SPEED_M_S, max_altitude_m: float = MAX_ALTITUDE_M):
-        self.stats = StreamStats(source)
-        self._asm = _Assembler(start_time_s, max_speed_m_s, max_altitude_m)
-        self._buffer = LineBuffer()
+    source = "dvl-serial"
 
-    def feed(self, chunk: bytes, host_time_s: float | None = None) -> list:
-        """Reports completed by a chunk of bytes from the serial port."""
-        return [r for line, no, off in self._buffer.feed(chunk)
-                for r in self.parse_line(line, no, off, host_time_s)]
-
-    def finish(self) -> list:
-        """Reports in an unterminated last line."""
-        return [r for line, no, off in self._buffer.flush() for r in self.parse_line(line, no, off)]
-
-    def parse_line(self, line: bytes, line_no: int, byte_offset: int, host_time_s: float | None = None) -> list:
-        """The report in one sentence line (a list of zero or one item)."""
-        if not line.strip():
-            return []
-        try:
-            command, fields, garbage = split_sentence(line)
-            if garbage:
-                self.stats.skip("garbage", line_no, byte_offset, f"{garbage} bytes before the sentence")
-            items = self._items(command, fields, host_time_s, line_no, byte_offset + garbage)
-        except _Bad as bad:
-            self.stats.skip(bad.reason, line_no, byte_offset, bad.detail)
-            return []
-        except (ValueError, TypeError) as e:
-            self.stats.skip("bad_field", line_no, byte_offset, f"{type(e).__name__}: {e}")
-            return []
-        self.stats.kept += 1
-        return items
+    def _parse(self, line: bytes, line_no: int, byte_offset: int, host_time_s: float | None) -> list:
+        command, fields, garbage = split_sentence(line)
+        if garbage:
+            self.stats.skip("garbage", line_no, byte_offset, f"{garbage} bytes before the sentence")
+        return self._items(command, fields, host_time_s, line_no, byte_offset + garbage)
 
     def _items(self, command: str, fields: list[str], host_time_s, line_no: int, offset: int) -> list:
         if command in _IGNORED:
