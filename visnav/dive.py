@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.config import ConfigError, read_toml
+from visnav.rotations import euler_matrix
 
 FORMAT = "dive/1"
 CALIBRATION = "calibration.yaml"
@@ -30,12 +31,7 @@ SENSORS = ("stereo", "imu", "dvl", "depth", "gps", "mag", "sonar")
 
 def rpy_to_matrix(rpy_deg) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll) for (roll, pitch, yaw) in degrees."""
-    r, p, y = np.radians(np.asarray(rpy_deg, dtype=float))
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    return rz @ ry @ rx
+    return euler_matrix(np.radians(np.asarray(rpy_deg, dtype=float)))[0]
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter1d
 
 from stereo_rig.config import field, non_negative, positive
+from visnav.rotations import euler_matrix
 
 GRID_S = 0.05  # sample spacing of the path before the splines, s
 
@@ -71,15 +72,6 @@ class VehicleState:
         T = np.tile(np.eye(4), (len(self.t_s), 1, 1))
         T[:, :3, :3], T[:, :3, 3] = self.R_world_body, self.position_m
         return T
-
-
-def euler_matrix(rpy_rad: np.ndarray) -> np.ndarray:
-    """(N,3,3) R = Rz(yaw) Ry(pitch) Rx(roll) for (N,3) roll, pitch, yaw in radians."""
-    r, p, y = np.moveaxis(np.atleast_2d(rpy_rad), -1, 0)
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack([np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-                     np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-                     np.stack([-sp, cp * sr, cp * cr], -1)], -2)
 
 
 def euler_rates_to_body(rpy_rad: np.ndarray, rpy_dot: np.ndarray) -> np.ndarray:
