@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from stereo_rig.calibrate import Board, calibrate_stereo, pair_files, parse_board
 from stereo_rig.calibration import write_calibration_yaml
+from visnav.json_out import write_json
 
 
 def calibrate_command(args: argparse.Namespace) -> int:
@@ -26,8 +26,7 @@ def calibrate_command(args: argparse.Namespace) -> int:
           f"{report.square_size:.4g} (board {report.board_square:g}), baseline "
           f"{report.baseline:.4g}; views {summary['counts']}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+        write_json(summary, args.json)
     return 0
 
 

@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from stereo_rig.cameras import OpenCVCamera, VideoFileCamera
 from stereo_rig.capture import CaptureConfig, StereoCapture
 from stereo_rig.config import ConfigError, load_section, read_toml
 from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
+from visnav.json_out import write_json
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "capture.toml"
 
@@ -62,7 +62,7 @@ def capture_command(args) -> int:
           f"right {stats.lost['right']}; T_acq = {1e3 / stats.max_frame_rate_hz if stats.max_frame_rate_hz else 0:.1f} ms "
           f"-> at most {stats.max_frame_rate_hz:.1f} pairs/s")
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1))
+        write_json(report, args.json)
     return 0
 
 

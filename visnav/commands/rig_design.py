@@ -2,10 +2,9 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 from stereo_rig.rig_design import WATER_REFRACTIVE_INDEX, Camera, design_rig
+from visnav.json_out import write_json
 
 
 def rig_design_command(args: argparse.Namespace) -> int:
@@ -19,8 +18,7 @@ def rig_design_command(args: argparse.Namespace) -> int:
         print("note: max_height_mm is the paper's equation 3 as printed, R*F/(L*G), kept for the command contract; "
               "a pixel covers the GSD asked for at height_for_gsd_mm (R*F*G/L): plan with that (docs/rig.md)")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(design, indent=2) + "\n")
+        write_json(design, args.json)
     return 0
 
 

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import platform
 import sys
@@ -20,6 +18,7 @@ from recon.dense import METHODS, check_disparity_range, compute_disparity, defau
 from recon.evaluate import evaluate_scene, read_scene
 from recon.images import ImageError, StereoPair, read_pair
 from stereo_rig.calibration import CalibrationError, StereoCalibration, load_calibration, write_calibration_yaml
+from visnav.json_out import write_json
 
 # Looked for beside the left image and up to two folders above it (KITTI sequence, dive folder, StereoPi set).
 CALIBRATION_NAMES = ("calibration.yaml", "calib.txt", "calib_reference")
@@ -157,22 +156,6 @@ def bench(scene_dirs, methods, config, repeats: int = 3, show=print) -> dict:
                  + (f"  depth error {r['depth_error_mm']:.1f} mm" if "depth_error_mm" in r else ""))
         scenes.append({"scene": scene.name, "results": rows})
     return {"scenes": scenes, "machine": machine_info()}
-
-
-def _json_safe(x):
-    """`x` with NaN and infinite floats as None, so that the document is strict JSON."""
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_json_safe(v) for v in x]
-    return None if isinstance(x, float) and not math.isfinite(x) else x
-
-
-def write_json(doc: dict, path: str | Path) -> None:
-    """Write `doc` as strict JSON (NaN as null) to `path`, creating its folder."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_json_safe(doc), indent=2) + "\n")
 
 
 def bench_command(args) -> int:

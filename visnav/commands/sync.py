@@ -16,14 +16,14 @@ import numpy as np
 
 from stereo_rig.sync import (SyncError, estimate_offset, flash_offset, moving_target_offset, read_video,
                              stereo_residuals, sync_acceptance)
+from visnav.json_out import write_json
 
 CONTRACT_KEYS = ("offset_s", "offset_frames", "uncertainty_s", "confidence")
 
 
 def _write_json(path: str | None, data: dict) -> None:
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(data, indent=2) + "\n")
+        write_json(data, path)
 
 
 def video_command(args: argparse.Namespace) -> int:

@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from visnav.json_out import write_json
+
 import numpy as np
 
 
@@ -33,8 +35,7 @@ def traj_command(args) -> int:
     errors = compare(est, ref, args.align, args.delta)
     result = {"estimate": str(args.est), "reference": str(args.ref), "format": args.format, **errors.as_dict()}
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        write_json(result, args.json)
     print(f"{errors.poses} poses over {errors.path_length_m:.2f} m: end {errors.end_error_percent:.2f} % "
           f"({errors.end_error_m:.3f} m), rotation {errors.rotation_drift_deg_per_m:.4f} deg/m, "
           f"ATE {errors.ate_rmse_m:.3f} m, RPE({errors.rpe_delta_frames}) {errors.rpe_trans_rmse_m:.3f} m "
