@@ -67,13 +67,12 @@ def load_stereo_config(path: str | Path | None = None) -> StereoConfig:
         return StereoConfig()
     path = Path(path or DEFAULT_CONFIG)
     doc = read_toml(path)
-    readers = {"sgbm": lambda t, where: load_section(SgbmConfig, t, where),
-               "quasidense": lambda t, where: load_section(QuasiDenseConfig, t, where),
-               "propagation": PropagationConfig.from_table}
-    unknown = sorted(set(doc) - set(readers))
+    sections = {"sgbm": SgbmConfig, "quasidense": QuasiDenseConfig, "propagation": PropagationConfig}
+    unknown = sorted(set(doc) - set(sections))
     if unknown:
-        raise ConfigError(f"{path}: unknown section [{unknown[0]}] (known: {', '.join(readers)})")
-    return StereoConfig(**{name: read(doc.get(name), f"{path}: [{name}]") for name, read in readers.items()})
+        raise ConfigError(f"{path}: unknown section [{unknown[0]}] (known: {', '.join(sections)})")
+    return StereoConfig(**{name: load_section(kind, doc.get(name), f"{path}: [{name}]")
+                           for name, kind in sections.items()})
 
 
 def default_max_disparity(width: int) -> int:

@@ -20,7 +20,7 @@ Disparity follows x_right = x_left - d, NaN where there is no match.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field as dc_field, replace
+from dataclasses import dataclass, field as dc_field
 from functools import partial
 
 import cv2
@@ -32,7 +32,7 @@ from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, detect_harris
 from recon.refine import fill_occlusions, fill_small_holes, redecide_steps, step_band, support_lut
 from recon.seed_matching import SeedMatchConfig, match_seeds
-from stereo_rig.config import field, load_section
+from stereo_rig.config import field
 
 
 @dataclass(frozen=True)
@@ -72,14 +72,6 @@ class PropagationConfig:
     harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
     seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
     flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)
-
-    @classmethod
-    def from_table(cls, table: dict | None, where: str = "[propagation]") -> "PropagationConfig":
-        """The configuration from a TOML table with optional [harris], [seeds] and [flow] sub-tables."""
-        table = dict(table or {})
-        subs = {name: load_section(kind, table.pop(name, None), f"{where}.{name}")
-                for name, kind in (("harris", HarrisConfig), ("seeds", SeedMatchConfig), ("flow", FlowFilterConfig))}
-        return replace(load_section(cls, table, where), **subs)
 
 
 N_LEVELS = 64  # score levels of the best-first queue; level 0 holds flat-area continuations

@@ -62,6 +62,7 @@ def load_section(cls, values: dict | None, where: str = ""):
 
     `where` prefixes error messages (for example ``"configs/stereo.toml: [propagation]"``).
     Each field's `metadata` may hold ``check``: a predicate, with ``why`` saying what it wants.
+    A field whose type is itself a section dataclass is read from a sub-table (``[propagation.harris]``).
     """
     values = dict(values or {})
     hints = typing.get_type_hints(cls)
@@ -72,6 +73,11 @@ def load_section(cls, values: dict | None, where: str = ""):
     kwargs = {}
     for name, value in values.items():
         key = f"{where}.{name}" if where else name
+        if dataclasses.is_dataclass(hints[name]):  # a sub-table, itself a section
+            if not isinstance(value, dict):
+                raise ConfigError(f"{key}: expected a table, got {value!r}")
+            kwargs[name] = load_section(hints[name], value, key)
+            continue
         checked = _check_value(value, hints[name], key)
         check = fields[name].metadata.get("check")
         if check is not None and not check(checked):

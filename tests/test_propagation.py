@@ -12,7 +12,7 @@ from recon.harris import HarrisConfig, adaptive_threshold, detect_harris
 from recon.propagation import PropagationConfig, match_propagation
 from recon.refine import fill_occlusions, fill_small_holes, step_band, support_lut, support_ncc
 from recon.seed_matching import SeedMatchConfig, match_seeds
-from stereo_rig.config import ConfigError
+from stereo_rig.config import ConfigError, load_section
 
 
 def texture(h, w, seed=0, blur=1.2):
@@ -229,14 +229,16 @@ def test_seed_matches_are_right(criterion):
 
 
 def test_config_table_rejects_unknown_and_bad_keys():
-    cfg = PropagationConfig.from_table({"min_ncc": 0.6, "harris": {"min_points": 100}})
+    cfg = load_section(PropagationConfig, {"min_ncc": 0.6, "harris": {"min_points": 100}})
     assert cfg.min_ncc == 0.6 and cfg.harris.min_points == 100
     with pytest.raises(ConfigError, match="min_nc"):
-        PropagationConfig.from_table({"min_nc": 0.6})
+        load_section(PropagationConfig, {"min_nc": 0.6})
     with pytest.raises(ConfigError, match=r"harris\.k"):
-        PropagationConfig.from_table({"harris": {"k": 2.0}})
+        load_section(PropagationConfig, {"harris": {"k": 2.0}})
     with pytest.raises(ConfigError, match="criterion"):
-        PropagationConfig.from_table({"seeds": {"criterion": "sad"}})
+        load_section(PropagationConfig, {"seeds": {"criterion": "sad"}})
+    with pytest.raises(ConfigError, match="flow: expected a table"):
+        load_section(PropagationConfig, {"flow": 3})
 
 
 @pytest.mark.parametrize("scene", ["motorcycle", "tsukuba", "venus"])

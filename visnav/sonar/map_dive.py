@@ -24,7 +24,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from stereo_rig.config import read_toml
+from stereo_rig.config import load_section, read_toml
 from visnav.dive import SONAR, Dive, Mount
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.sonar.scan_formation import SonarMap
@@ -46,7 +46,7 @@ def load_mapping_config(path: str | Path | None) -> MappingConfig:
     if path is None and not DEFAULT_CONFIG.exists():
         return MappingConfig()
     path = Path(path or DEFAULT_CONFIG)
-    return MappingConfig.from_table(read_toml(path).get("map"), f"{path}: [map]")
+    return load_section(MappingConfig, read_toml(path).get("map"), f"{path}: [map]")
 
 
 def beam_yaw_body(R_body_sensor: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:

@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field as dc_field, replace
+from dataclasses import dataclass, field as dc_field
 from typing import Literal
 
 import numpy as np
 
-from stereo_rig.config import field, load_section
+from stereo_rig.config import field
 from visnav.sonar.pose_graph import GraphConfig, PoseGraph, relative
 from visnav.sonar.registration import RegistrationConfig, register_scans
 from visnav.sonar.scan_formation import ScanConfig, ScanLines, SonarMap, render_map
@@ -43,14 +43,6 @@ class MappingConfig:
     scan: ScanConfig = dc_field(default_factory=ScanConfig)
     registration: RegistrationConfig = dc_field(default_factory=RegistrationConfig)
     graph: GraphConfig = dc_field(default_factory=GraphConfig)
-
-    @classmethod
-    def from_table(cls, table: dict | None, where: str = "[map]") -> "MappingConfig":
-        """The configuration from a TOML table with optional scan, registration and graph sub-tables."""
-        table = dict(table or {})
-        subs = {name: load_section(kind, table.pop(name, None), f"{where}.{name}")
-                for name, kind in (("scan", ScanConfig), ("registration", RegistrationConfig), ("graph", GraphConfig))}
-        return replace(load_section(cls, table, where), **subs)
 
 
 @dataclass
