@@ -69,6 +69,35 @@ class SiftPnpBaseline:
         return Motion(np.linalg.inv(T_c_p), np.eye(6) * 1e-6, len(inl), len(ia), 0.0, True, 1.0)
 
 
+def five_point_rotation(a: np.ndarray, b: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Rotation of camera b in camera a's frame from the left images alone: SIFT matches, OpenCV's five-point
+    essential matrix in RANSAC and recoverPose (independent of the stereo pipeline and of the reference)."""
+    sift = cv2.SIFT_create(4000)
+    (ka, da), (kb, db) = sift.detectAndCompute(a, None), sift.detectAndCompute(b, None)
+    i, j = match_descriptors(da, db, 0.8)
+    pa, pb = cv2.KeyPoint_convert(ka)[i].astype(np.float64), cv2.KeyPoint_convert(kb)[j].astype(np.float64)
+    E, mask = cv2.findEssentialMat(pa, pb, K, cv2.RANSAC, 0.999, 0.5)
+    _, R, _, _ = cv2.recoverPose(E, pa, pb, K, mask=mask)
+    return R.T
+
+
+def reference_check(seq, gt: np.ndarray, ours: np.ndarray, window: int = 6) -> list[dict]:
+    """Per window of frames: angle (deg) between the relative rotations of the reference, ours and the
+    five-point estimate. Where the reference disagrees with two independent image-based estimates that agree
+    with each other, the reference is what is wrong."""
+    K = np.array([[seq.camera.fx, 0, seq.camera.cx], [0, seq.camera.fy, seq.camera.cy], [0, 0, 1]])
+    angle = lambda A, B: float(np.degrees(np.linalg.norm(cv2.Rodrigues(A.T @ B)[0])))
+    out = []
+    for a in range(0, len(gt) - window, window):
+        b = a + window
+        R5 = five_point_rotation(seq.load(a)[0], seq.load(b)[0], K)
+        R_ref, R_ours = gt[a][:3, :3].T @ gt[b][:3, :3], ours[a][:3, :3].T @ ours[b][:3, :3]
+        out.append({"frames": [a, b], "reference_vs_five_point_deg": round(angle(R_ref, R5), 3),
+                    "ours_vs_five_point_deg": round(angle(R_ours, R5), 3),
+                    "ours_vs_reference_deg": round(angle(R_ours, R_ref), 3)})
+    return out
+
+
 def run(method, seq, idx):
     """(poses, seconds) of `method` over frames `idx` of `seq`."""
     t = seq.t_s[idx] if np.all(np.diff(seq.t_s[idx]) > 0) else seq.t_s[idx[::-1]]
@@ -113,6 +142,8 @@ def evaluate(folder: Path, variants) -> list[dict]:
                 late = compare(poses[12:], gt[idx][12:])   # see docs/odometry.md: reference frames 0-11
                 entry[label]["from_frame_12"] = {"end_error_percent": round(late.end_error_percent, 3),
                                                  "rotation_drift_deg_per_m": round(late.rotation_drift_deg_per_m, 5)}
+            if label == "ours" and name == "all":
+                entry["reference_check"] = reference_check(seq, gt, poses)
         for label in methods:
             if label.startswith("ours"):
                 entry[label]["speed_ratio_to_baseline"] = round(entry[label]["pairs_per_s"]

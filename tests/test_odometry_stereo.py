@@ -99,3 +99,42 @@ def test_large_motion_is_retried_with_full_size_sift(shared_data):
     m = results[True]
     assert m.valid and m.inliers > results[False].inliers
     assert np.linalg.norm(m.T_p_c[:3, 3] - truth[:3, 3]) < 0.05 * np.linalg.norm(truth[:3, 3])
+
+
+def _drive(offset_px: float, n_frames: int = 6, noise_px: float = 0.15):
+    """Frames along a forward drive whose measured disparities are the true ones minus offset_px; the
+    estimator's motions and its final offset estimate."""
+    rng = np.random.default_rng(3)
+    pts_w, desc = _scene(rng, 600)
+    step = _motion([0.0, 0.01, 0.0], [0.05, 0.0, 1.2])
+    vo, poses, frames = StereoOdometry(CAM), [np.eye(4)], []
+    for _ in range(n_frames):
+        pts = (pts_w - poses[-1][:3, 3]) @ poses[-1][:3, :3]
+        f = _frame(CAM, pts, desc, rng, noise_px)
+        frames.append(StereoFrame(f.left, f.features, f.disparity - offset_px, f.points))
+        poses.append(poses[-1] @ step)
+    motions = [vo.motion(a, b) for a, b in zip(frames, frames[1:])]
+    return step, motions, vo.offset
+
+
+@pytest.mark.parametrize("offset_px", [0.0, 0.3])
+def test_disparity_offset_is_estimated_and_removes_the_scale_bias(offset_px):
+    step, motions, estimate = _drive(offset_px)
+    assert abs(estimate.value_px - offset_px) < 0.05 and estimate.sigma_px < 0.1
+    scale = np.array([np.linalg.norm(m.T_p_c[:3, 3]) for m in motions]) / np.linalg.norm(step[:3, 3])
+    assert np.all(np.abs(scale[1:] - 1) < 0.004), scale
+
+
+def test_without_offset_estimation_an_offset_biases_the_scale():
+    from dataclasses import replace
+    from visnav.odometry.stereo import MotionConfig, StereoOdometryConfig
+    rng = np.random.default_rng(4)
+    pts_p, desc = _scene(rng)
+    T_p_c = _motion([0.0, 0.01, 0.0], [0.05, 0.0, 1.2])
+    pts_c = (pts_p - T_p_c[:3, 3]) @ T_p_c[:3, :3]
+    a, b = (_frame(CAM, p, desc, rng, 0.05) for p in (pts_p, pts_c))
+    shifted = [StereoFrame(f.left, f.features, f.disparity - 0.3, f.points) for f in (a, b)]
+    off = StereoOdometry(CAM, StereoOdometryConfig(motion=replace(MotionConfig(), estimate_disparity_offset=False)))
+    m = off.motion(*shifted)
+    assert off.offset is None and m.disparity_offset is None
+    assert np.linalg.norm(m.T_p_c[:3, 3]) > 1.005 * np.linalg.norm(T_p_c[:3, 3])    # depths too large

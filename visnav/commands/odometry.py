@@ -39,8 +39,15 @@ def odometry_command(args) -> int:
     else:
         from visnav.odometry.stereo import open_stereo
         n, t_s, prepare, measure = open_stereo(sequence, args.format, args.features, args.fast)
+    offset = []                        # the stereo pair's disparity offset estimate (docs/odometry.md), latest last
+
+    def measured(prev, curr):
+        m = measure(prev, curr)
+        if getattr(m, "disparity_offset", None) is not None:
+            offset.append(m.disparity_offset)
+        return m
     start = time.perf_counter()
-    result = run_odometry(n, t_s, prepare, measure, report=note, progress=_progress(n))
+    result = run_odometry(n, t_s, prepare, measured, report=note, progress=_progress(n))
     seconds = time.perf_counter() - start
     write_kitti_poses(args.out, result.poses)
     if args.velocities:
@@ -49,6 +56,9 @@ def odometry_command(args) -> int:
     note(f"{n} frames in {seconds:.1f} s ({(n - 1) / seconds:.1f} pairs/s); {valid}/{len(result.rows)} motions "
          f"measured, {len(result.predicted)} poses predicted at constant velocity, {len(result.skipped)} frames skipped; "
          f"poses -> {args.out}" + (f", velocities -> {args.velocities}" if args.velocities else ""))
+    if offset:
+        note(f"disparity offset of the stereo pair: {offset[-1].value_px:+.3f} +- {offset[-1].sigma_px:.3f} px "
+             "(estimated from the motion; docs/odometry.md)")
     return 0
 
 

@@ -22,7 +22,7 @@ from stereo_rig.config import field
 from visnav.odometry.camera import StereoCamera
 from visnav.odometry.features import Detector, FeatureConfig, Features, match_descriptors, track_points
 from visnav.odometry.quality import quality_score
-from visnav.odometry.refine import refine_motion
+from visnav.odometry.refine import OffsetPrior, StereoObservations, refine_motion
 from visnav.odometry.rigid import RigidError, ransac_rigid
 from visnav.odometry.stereo_match import StereoMatchConfig, match_rows
 
@@ -50,6 +50,16 @@ class MotionConfig:
     # that pair; the one with more inliers is kept.
     retry_full_size: bool = True
     retry_below_inliers: int = field(60, lambda v: v >= 0, "non-negative inlier count")
+    # The disparity offset of the pair (refine.py: a relative yaw error of the cameras that rectification
+    # cannot see) is estimated with every motion, from a prior of 0 +- disparity_offset_sigma_px, each pair
+    # adding its information (divided by covariance_scale); older pairs fade over about
+    # disparity_offset_memory_pairs pairs, so a slow change (temperature) is followed.
+    estimate_disparity_offset: bool = True
+    disparity_offset_sigma_px: float = field(0.5, lambda v: v > 0, "positive px")
+    disparity_offset_memory_pairs: float = field(100.0, lambda v: v >= 1, "at least 1 pair")
+    # only pairs whose disparities spread (std / mean) at least this much say anything of the offset: in a
+    # scene at one depth (a flat seabed below) an offset and a scale change look the same
+    disparity_offset_min_spread: float = field(0.3, lambda v: v >= 0, "non-negative (std / mean of disparity)")
 
 
 @dataclass(frozen=True)
@@ -77,7 +87,8 @@ class Motion:
     (so it is the later camera's pose in the earlier camera's frame); covariance: 6x6 of the left
     perturbation xi = (translation m, rotation vector rad) in the earlier frame; inliers: match count used;
     matches: candidates; rms_px: inlier reprojection RMS; valid: usable; score: quality in [0, 1];
-    observed: which of (vx, vy, vz, wx, wy, wz) the method measures (the others are NaN in the velocities)."""
+    observed: which of (vx, vy, vz, wx, wy, wz) the method measures (the others are NaN in the velocities);
+    disparity_offset: the stereo pair's disparity offset estimate after this motion (None: estimation off)."""
     T_p_c: np.ndarray
     covariance: np.ndarray
     inliers: int
@@ -87,6 +98,7 @@ class Motion:
     score: float
     reason: str = ""
     observed: tuple[bool, ...] = (True,) * 6
+    disparity_offset: OffsetPrior | None = None
 
 
 def invalid_motion(matches: int, inliers: int, reason: str) -> Motion:
@@ -104,6 +116,8 @@ class StereoOdometry:
         full = cfg.features.detector == "sift" and cfg.motion.retry_full_size
         self._full_size = Detector(replace(cfg.features, **FULL_SIZE_SIFT)) if full else None
         self._pool = ThreadPoolExecutor(max_workers=1)
+        m = cfg.motion
+        self.offset = OffsetPrior(0.0, m.disparity_offset_sigma_px ** -2) if m.estimate_disparity_offset else None
 
     def frame(self, left: np.ndarray, right: np.ndarray, detector: Detector | None = None) -> StereoFrame:
         """Detect features in the left image (while the window statistics of both images are computed in a
@@ -141,15 +155,28 @@ class StereoOdometry:
 
     def motion(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None = None) -> Motion:
         """The Motion from `prev` to `curr` (`right`: curr's right image, needed in Harris mode); when it fails
-        on shrunk images, measured again with full-size SIFT (see MotionConfig.retry_full_size)."""
+        on shrunk images, measured again with full-size SIFT (see MotionConfig.retry_full_size). Updates the
+        disparity offset estimate (`offset`) with what the kept motion says."""
         m = self._measure(prev, curr, right)
         weak = not m.valid or m.inliers < self.cfg.motion.retry_below_inliers
         shrunk = prev.left.shape[1] > self.cfg.features.sift_max_width_px
-        if not weak or self._full_size is None or not shrunk or prev.right is None or curr.right is None:
-            return m
-        again = self._measure(self.frame(prev.left, prev.right, self._full_size),
-                              self.frame(curr.left, curr.right, self._full_size), right)
-        return again if again.valid and (not m.valid or again.inliers > m.inliers) else m
+        if weak and self._full_size is not None and shrunk and prev.right is not None and curr.right is not None:
+            again = self._measure(self.frame(prev.left, prev.right, self._full_size),
+                                  self.frame(curr.left, curr.right, self._full_size), right)
+            m = again if again.valid and (not m.valid or again.inliers > m.inliers) else m
+        if m.valid and m.disparity_offset is not None:
+            self.offset = m.disparity_offset
+        return m
+
+    def _offset_update(self, posterior: OffsetPrior) -> OffsetPrior:
+        """The next pair's prior: this pair's information discounted by covariance_scale (the per-match
+        model's optimism), all of it faded by the memory."""
+        cfg, prior = self.cfg.motion, self.offset
+        gained = max(0.0, posterior.information - prior.information) / cfg.covariance_scale
+        fade = 1.0 - 1.0 / cfg.disparity_offset_memory_pairs
+        info = prior.information + gained
+        value = (prior.information * prior.value_px + gained * posterior.value_px) / info
+        return OffsetPrior(value, info * fade)
 
     def _measure(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None) -> Motion:
         ip, ic, curr = self.associate(prev, curr, right)
@@ -157,9 +184,10 @@ class StereoOdometry:
         n = len(ip)
         if n < cfg.min_inliers:
             return invalid_motion(n, 0, f"{n} matches (fewer than {cfg.min_inliers})")
-        X_p, X_c = prev.points[ip], curr.points[ic]
-        m_p = cam.measure(prev.features.xy[ip], prev.disparity[ip])
-        m_c = cam.measure(curr.features.xy[ic], curr.disparity[ic])
+        obs = StereoObservations(curr.features.xy[ic].astype(np.float64), curr.disparity[ic],
+                                 prev.features.xy[ip].astype(np.float64), prev.disparity[ip])
+        held = self.offset.value_px if self.offset else 0.0
+        X_c, m_c, X_p, m_p = obs.points(cam, held)
 
         def residual(R, t):       # R (K,3,3), t (K,3): T_p_c hypotheses; both reprojection directions
             fwd = cam.project(np.einsum("kij,nj->kni", R, X_c) + t[:, None, :]) - m_p
@@ -175,17 +203,23 @@ class StereoOdometry:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
         sel = np.flatnonzero(inl)
-        T, cov, err = refine_motion(T, cam, X_c[sel], m_c[sel], X_p[sel], m_p[sel], cfg.huber_px)
-        # re-select inliers with the refined motion and refine once more on them
-        R, t = T[None, :3, :3], T[None, :3, 3]
+        spread = obs.subset(sel).disparity_spread() >= cfg.disparity_offset_min_spread
+        offset = self.offset if self.offset and spread else held       # estimated, or held
+        fit = refine_motion(T, cam, obs.subset(sel), cfg.huber_px, offset)
+        # re-select inliers with the refined motion (and offset) and refine once more on them
+        if fit.offset is not None:
+            X_c, m_c, X_p, m_p = obs.points(cam, fit.offset.value_px)
+        R, t = fit.T_p_c[None, :3, :3], fit.T_p_c[None, :3, 3]
         sel = np.flatnonzero(residual(R, t)[0] < cfg.ransac_threshold_px)
         if len(sel) < cfg.min_inliers:
             return invalid_motion(n, len(sel), f"{len(sel)} inliers (fewer than {cfg.min_inliers})")
-        T, cov, err = refine_motion(T, cam, X_c[sel], m_c[sel], X_p[sel], m_p[sel], cfg.huber_px)
+        fit = refine_motion(fit.T_p_c, cam, obs.subset(sel), cfg.huber_px, offset)
+        T, cov, err = fit.T_p_c, fit.covariance, fit.error_px
         rms = float(np.sqrt(np.mean(err ** 2)))
         score = quality_score(len(sel), n, prev.features.xy[ip[sel]], prev.left.shape, rms, cfg.good_inliers,
                               cfg.quality_residual_px, int(np.count_nonzero(near[sel])))
-        return Motion(T, cov * cfg.covariance_scale, len(sel), n, rms, bool(np.all(np.isfinite(cov))), float(score))
+        return Motion(T, cov * cfg.covariance_scale, len(sel), n, rms, bool(np.all(np.isfinite(cov))), float(score),
+                      disparity_offset=self._offset_update(fit.offset) if fit.offset else self.offset)
 
 
 def fast_config(equalize: bool = False) -> StereoOdometryConfig:
