@@ -10,6 +10,10 @@ with the odometry's kind of noise): the same run with `--aiding auto` (vision th
 `--transect-dive` adds a dive of `visnav sim configs/scenarios/transect.toml` (vision from VEL.csv or its pairs),
 evaluated up to its resurfacing; "drift" there is the error's growth since GPS aiding ended, and
 "gps_start_error_m" the error of the mean of the fixes at the start against truth (what no velocity aid removes).
+The scenario's GPS is the survey team's RTK receiver (transect_sim); the same dive is evaluated again with the
+simulator's default consumer GPS (transect_sim_consumer_gps): only its nav/gps.nmea is simulated anew (from
+the scenario, `--transect-scenario`, with [gps] reset to the defaults but the antenna's mount), in a folder
+linking the dive's other files, with the same vision velocities; the dive's truth must be the scenario's.
 Tanks (no GPS indoors, start aligned; mean +- std of the horizontal error): `configs/scenarios/tank_paper.toml`
 (datasheet-level A50 and Xsens-class IMU: the comparison with the paper) and `configs/scenarios/tank.toml`
 (a deliberately degraded DVL: 4 % scale factor, 3 deg mount yaw, a 4 mm/s slowly varying bias), the latter
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -89,17 +94,56 @@ def gps_start_error_m(nav_input, truth) -> float | None:
     return float(np.linalg.norm((gps.ne_m[k0:k1] - antenna[:, :2]).mean(axis=0)))
 
 
-def dive_pair(folder: Path, config: FilterConfig, velocities=None) -> dict:
-    """auto and dvl modes on a simulated dive folder with truth."""
-    from visnav.nav.run import load_input
+def dive_pair(folder: Path, nav_input, config: FilterConfig) -> dict:
+    """auto and dvl modes on the streams of a simulated dive folder with truth."""
     from visnav.trajectory import read_tum
 
-    nav_input = load_input(folder, config, velocities)
     truth = read_tum(nav_input.truth_path)
     res = {m: navigate(nav_input.streams, nav_input.mounts, config, m, nav_input.latitude_deg) for m in ("auto", "dvl")}
-    return {"dive": str(folder), "vision_reports": 0 if nav_input.streams.vision is None else
-            int(nav_input.streams.vision.valid.sum()), "gps_start_error_m": gps_start_error_m(nav_input, truth),
-            **_pair(res["auto"], res["dvl"], truth.t_s, truth.position_m, nav_input.streams.gps is None)}
+    gps = nav_input.streams.gps
+    qualities = [] if gps is None else sorted({gps.quality_at(k) for k in np.flatnonzero(gps.fix)})
+    return {"dive": str(folder), "gps_fix_qualities": qualities, "vision_reports": 0 if nav_input.streams.vision is None
+            else int(nav_input.streams.vision.valid.sum()), "gps_start_error_m": gps_start_error_m(nav_input, truth),
+            **_pair(res["auto"], res["dvl"], truth.t_s, truth.position_m, gps is None)}
+
+
+def consumer_gps_dive(dive: Path, scenario_path: Path, out: Path) -> Path:
+    """`out`: the files of `dive` (linked, stereo pairs left out) but nav/gps.nmea, simulated anew for the
+    scenario with its [gps] reset to the simulator's default consumer receiver (its antenna mount kept)."""
+    from visnav.sim.nav_sensors import GpsConfig
+    from visnav.sim.scenario import load_scenario
+    from visnav.sim.simulate import Progress, rng_for, write_gps
+    from visnav.sim.vehicle import plan_path
+    from visnav.sim.world import make_world
+    from visnav.trajectory import read_tum
+
+    s = load_scenario(scenario_path)
+    s = dataclasses.replace(s, gps=GpsConfig(position_m=s.gps.position_m, rotation_rpy_deg=s.gps.rotation_rpy_deg))
+    world = make_world(s.world)
+    path = plan_path(s.trajectory, world.seabed_depth_m, rng_for(s.dive.seed, "trajectory"))
+    truth = read_tum(dive / "truth/trajectory.tum")
+    off = np.abs(path.state(truth.t_s[::50] - s.dive.start_time_s).position_m - truth.position_m[::50]).max()
+    if off > 1e-3:
+        raise SystemExit(f"{dive}: its truth is {off:.3f} m off {scenario_path}'s path: not a dive of that scenario")
+    for src in dive.rglob("*"):
+        rel = src.relative_to(dive)
+        if src.is_file() and rel.parts[0] != "stereo" and rel != Path("nav/gps.nmea"):
+            (out / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(src.resolve(), out / rel)
+    write_gps(out, world, path, s, Progress(enabled=False))
+    return out
+
+
+def transect_dives(dive: Path, scenario: Path, config: FilterConfig, velocities, tmp: Path) -> dict:
+    """The transect dive as simulated (RTK GPS) and with the consumer GPS, the same vision velocities."""
+    from visnav.nav.run import load_input
+
+    rtk = load_input(dive, config, velocities)
+    consumer_folder = consumer_gps_dive(dive, scenario, tmp / "consumer_gps")
+    consumer = load_input(consumer_folder, config)
+    consumer.streams.vision = rtk.streams.vision
+    return {"transect_sim": dive_pair(dive, rtk, config),
+            "transect_sim_consumer_gps": dive_pair(consumer_folder, consumer, config)}
 
 
 def tank(folder: Path | None, config: FilterConfig) -> dict:
@@ -139,15 +183,17 @@ def main(argv=None) -> int:
                         help="filter settings for the simulator's dives (default: %(default)s)")
     parser.add_argument("--transect-dive", type=Path, help="a dive of `visnav sim configs/scenarios/transect.toml`")
     parser.add_argument("--velocities", type=Path, help="its vision velocities (VEL.csv)")
+    parser.add_argument("--transect-scenario", type=Path, default=ROOT / "configs" / "scenarios" / "transect.toml",
+                        help="the scenario of --transect-dive (default: %(default)s)")
     parser.add_argument("--tank-dive", type=Path, help="a dive of `visnav sim configs/scenarios/tank.toml`")
     parser.add_argument("--tank-paper-dive", type=Path, help="a dive of `visnav sim configs/scenarios/tank_paper.toml`")
     parser.add_argument("--no-sim-tank", action="store_true", help="tank from the synthetic generator instead")
     args = parser.parse_args(argv)
     config = load_filter_config(args.config)
     doc = {"transect_synthetic": [synthetic_transect(seed) for seed in range(args.seeds)]}
-    if args.transect_dive:
-        doc["transect_sim"] = dive_pair(args.transect_dive, config, args.velocities)
     with tempfile.TemporaryDirectory() as tmp:
+        if args.transect_dive:
+            doc.update(transect_dives(args.transect_dive, args.transect_scenario, config, args.velocities, Path(tmp)))
         def dive(given, scenario):
             return given or (None if args.no_sim_tank else simulate_tank(scenario, Path(tmp) / scenario))
         doc["tank_paper"] = tank(dive(args.tank_paper_dive, "tank_paper"), config)
@@ -159,13 +205,15 @@ def main(argv=None) -> int:
             doc["tank_degraded_declared_bias"] = tank(degraded, declared)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
-    for r in doc["transect_synthetic"] + ([doc["transect_sim"]] if "transect_sim" in doc else []):
+    sims = [(name, doc[name]) for name in ("transect_sim", "transect_sim_consumer_gps") if name in doc]
+    for name, r in [(f"transect {r['seed']}", r) for r in doc["transect_synthetic"]] + sims:
         v, b = r["vision_aided"], r["inertial_through_gap"]
-        print(f"transect {r.get('seed', 'sim')}: vision-aided {v['final_error_percent_of_distance']:.3f} % of "
-              f"{v['distance_m']:.0f} m, drift {v['drift_percent_of_distance']:.3f} % since the last fix "
-              f"(3-sigma containment {v['containment_3sigma']['all_axes']:.3f}, NEES "
-              f"{v['nees_mean']:.2f}); inertial through the gap {b['final_error_percent_of_distance']:.1f} % "
-              f"({r['baseline_over_vision_final_error']:.0f}x the vision-aided error); targets {r['targets']}")
+        print(f"{name}: vision-aided {v['final_horizontal_error_m']:.2f} m = "
+              f"{v['final_error_percent_of_distance']:.3f} % of {v['distance_m']:.0f} m, drift "
+              f"{v['drift_percent_of_distance']:.3f} % since the last fix (3-sigma containment "
+              f"{v['containment_3sigma']['all_axes']:.3f}, NEES {v['nees_mean']:.2f}); inertial through the gap "
+              f"{b['final_error_percent_of_distance']:.1f} % ({r['baseline_over_vision_final_error']:.0f}x the "
+              f"vision-aided error); targets {r['targets']}")
     for name in ("tank_paper", "tank_degraded", "tank_degraded_declared_bias"):
         if name in doc:
             t = doc[name]

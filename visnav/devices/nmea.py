@@ -1,9 +1,13 @@
 """NMEA 0183 GPS: GGA and RMC sentences, checksum checked; the dive's ``nav/gps.nmea`` (``t_s,$..GGA,...``).
 
-The checksum is the XOR of every byte between ``$`` and ``*``, two hex digits. GGA gives position,
-fix quality (0 = no fix), satellites, HDOP and altitude above mean sea level (m); RMC gives position
-with status A (valid) or V (void). A fix is `valid` when GGA quality > 0 or RMC status is A; a
-sentence without a fix is kept as an invalid fix (lat/lon NaN), like an invalid DVL report.
+The checksum is the XOR of every byte between ``$`` and ``*``, two hex digits. GGA gives position, fix
+quality (field 6: 0 no fix, 1 GPS, 2 DGPS/SBAS, 3 PPS, 4 RTK fixed, 5 RTK float, 6 estimated (dead
+reckoning), 7 manual, 8 simulation), satellites, HDOP and altitude above mean sea level (m); RMC gives
+position with status A (valid) or V (void), and no quality (read as 1). A fix is `valid` when GGA quality
+> 0 or RMC status is A (what the navigation filter does with each quality is its own choice:
+docs/navigation.md); a sentence without a fix is kept as an invalid fix (lat/lon NaN), like an invalid DVL
+report. Positions are read with any number of decimals of minutes: survey (RTK) receivers write 7 (0.2 mm),
+consumer ones 4 or 5.
 """
 from __future__ import annotations
 
@@ -114,17 +118,25 @@ def read_gps_nmea(path) -> GpsLog:
     return GpsLog(fixes, stats)
 
 
+def format_angle(value_deg: float, degree_digits: int, hemispheres: str, minute_decimals: int) -> str:
+    """``ddmm.mmmm,N`` (degree_digits 2, hemispheres "NS") or ``dddmm.mmmm,E`` (3, "EW") with
+    `minute_decimals` decimals of minutes (7: 0.2 mm of latitude)."""
+    a = abs(value_deg)
+    degrees, minutes = int(a), round((a - int(a)) * 60.0, minute_decimals)
+    if minutes >= 60.0:                 # rounded up to the next degree
+        degrees, minutes = degrees + 1, 0.0
+    width = 3 + minute_decimals
+    return (f"{degrees:0{degree_digits}d}{minutes:0{width}.{minute_decimals}f},"
+            f"{hemispheres[0] if value_deg >= 0 else hemispheres[1]}")
+
+
 def gga_sentence(t_s: float, lat_deg: float, lon_deg: float, alt_m: float = 0.0, quality: int = 1,
-                 satellites: int = 8, hdop: float = 1.0) -> str:
-    """A GGA sentence for a fix (UTC time of day from `t_s`), with its checksum; for simulators and tests."""
+                 satellites: int = 8, hdop: float = 1.0, minute_decimals: int = 7) -> str:
+    """A GGA sentence for a fix (UTC time of day from `t_s`), with its checksum; for simulators and tests.
+    `minute_decimals`: 7 as RTK receivers write it (cm positions need at least 5)."""
     hms = t_s % 86400.0
     hh, mm, ss = int(hms // 3600), int(hms % 3600 // 60), hms % 60
-
-    def dm(value: float, digits: int) -> str:
-        a = abs(value)
-        return f"{int(a):0{digits}d}{(a - int(a)) * 60:07.4f}"
-
-    body = (f"GPGGA,{hh:02d}{mm:02d}{ss:05.2f},{dm(lat_deg, 2)},{'N' if lat_deg >= 0 else 'S'},"
-            f"{dm(lon_deg, 3)},{'E' if lon_deg >= 0 else 'W'},{quality},{satellites:02d},{hdop:.1f},"
+    body = (f"GPGGA,{hh:02d}{mm:02d}{ss:05.2f},{format_angle(lat_deg, 2, 'NS', minute_decimals)},"
+            f"{format_angle(lon_deg, 3, 'EW', minute_decimals)},{quality},{satellites:02d},{hdop:.1f},"
             f"{alt_m:.1f},M,0.0,M,,")
     return f"${body}*{nmea_checksum(body):02X}"

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 from stereo_rig.config import ConfigError, field, load_section, read_toml
 from visnav.nav.aiding import AidingConfig
@@ -11,6 +12,15 @@ from visnav.nav.eskf import DvlErrors, ImuNoise
 _positive = (lambda v: v > 0, "positive")
 _nonneg = (lambda v: v >= 0, "non-negative")
 DEFAULT_PATH = Path(__file__).resolve().parents[2] / "configs" / "nav.toml"
+ESTIMATED_FIX = 6       # GGA quality of a dead-reckoned position: not a fix
+
+
+class GpsFixModel(NamedTuple):
+    """The error of one kind of fix, per unit HDOP: its correlated part (m, the filter's GPS error state; 0:
+    none) and its white part (m), one sigma per horizontal axis."""
+    kind: str
+    sigma_m: float
+    white_sigma_m: float
 
 
 @dataclass(frozen=True)
@@ -34,15 +44,34 @@ class FilterConfig:
     mag_inclination_deg: float = field(float("nan"), lambda v: not abs(v) > 90, "in [-90, 90] or nan")
     mag_direction_sigma: float = field(0.01, *_positive)   # per component of the unit field vector
     mag_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)   # hard-iron offset, magnetometer units
-    gps_sigma_m: float = field(2.0, *_positive)            # correlated error, times the fix's HDOP (1 without)
-    gps_correlation_s: float = field(30.0, *_positive)     # correlation time of that error
-    gps_white_sigma_m: float = field(0.2, *_positive)      # white part of each fix's error (noise, rounding)
+    # GPS fixes by their GGA quality (1 autonomous, also RMC and unknown qualities; 2 DGPS/SBAS; 5 RTK float;
+    # 4 RTK fixed; 6, dead reckoning, is not used): correlated part (the filter's GPS error state) and white part
+    # of the error, m, both times the fix's HDOP (1 without)
+    gps_sigma_m: float = field(2.0, *_positive)            # autonomous: correlated
+    gps_white_sigma_m: float = field(0.2, *_positive)      # autonomous: white (noise, rounding)
+    gps_dgps_sigma_m: float = field(0.5, *_nonneg)
+    gps_dgps_white_sigma_m: float = field(0.1, *_positive)
+    gps_rtk_float_sigma_m: float = field(0.2, *_nonneg)
+    gps_rtk_float_white_sigma_m: float = field(0.05, *_positive)
+    gps_rtk_fixed_sigma_m: float = field(0.0, *_nonneg)
+    gps_rtk_fixed_white_sigma_m: float = field(0.02, *_positive)
+    gps_correlation_s: float = field(30.0, *_positive)     # correlation time of the correlated parts
     gps_interval_s: float = field(0.0, *_nonneg)           # fuse at most one fix per interval (0: every fix)
     gravity_m_s2: float = field(0.0, *_nonneg)             # 0: normal gravity at the origin (9.80665 without one)
     earth_rate: bool = True                                # compensate the Earth rate when a latitude is known
     imu: ImuNoise = dc_field(default_factory=ImuNoise)
     dvl: DvlErrors = dc_field(default_factory=DvlErrors)
     aiding: AidingConfig = dc_field(default_factory=AidingConfig)
+
+    def gps_fix_model(self, quality: int) -> GpsFixModel | None:
+        """The error model of a fix of GGA `quality` (per unit HDOP); None for an estimated (dead-reckoning)
+        position, which is not a fix."""
+        if quality == ESTIMATED_FIX:
+            return None
+        models = {2: GpsFixModel("dgps", self.gps_dgps_sigma_m, self.gps_dgps_white_sigma_m),
+                  4: GpsFixModel("rtk_fixed", self.gps_rtk_fixed_sigma_m, self.gps_rtk_fixed_white_sigma_m),
+                  5: GpsFixModel("rtk_float", self.gps_rtk_float_sigma_m, self.gps_rtk_float_white_sigma_m)}
+        return models.get(quality, GpsFixModel("autonomous", self.gps_sigma_m, self.gps_white_sigma_m))
 
 
 def load_filter_config(path: str | Path | None = None) -> FilterConfig:

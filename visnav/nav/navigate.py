@@ -146,12 +146,14 @@ def _initial_state(streams: Streams, mounts: dict, config: FilterConfig, notes: 
 
 
 def _gps_at_start(streams: Streams, config: FilterConfig) -> int | None:
-    """Index of a GPS fix within the first init_window_s, or None."""
+    """Index of the first GPS fix (not a dead-reckoned position) when it lies within the first init_window_s,
+    or None."""
     gps = streams.gps
-    if gps is None or not gps.fix.any():
+    if gps is None:
         return None
-    k = int(np.argmax(gps.fix))
-    return k if gps.t_s[k] < streams.imu.t_s[0] + config.init_window_s else None
+    fixes = (int(k) for k in np.flatnonzero(gps.fix) if config.gps_fix_model(gps.quality_at(k)) is not None)
+    k = next(fixes, None)
+    return k if k is not None and gps.t_s[k] < streams.imu.t_s[0] + config.init_window_s else None
 
 
 def _events(streams: Streams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -174,7 +176,7 @@ class Navigator:
 
     def __init__(self, start: _Start, t0_s: float, f0_b, w0_b, mounts: dict,
                  config: FilterConfig, mode: str = "auto", latitude_deg: float | None = None,
-                 gps_sigma_at_start: float | None = None):
+                 gps_sigma_at_start: float | None = None, gps_quality_at_start: int = 1):
         self.config = config
         strap = Strapdown(latitude_deg, config.gravity_m_s2 or None, config.earth_rate)
         known = np.isfinite(start.gyro_bias)
@@ -186,12 +188,16 @@ class Navigator:
         kf.P[V, V] = np.eye(3) * start.v_sigma ** 2
         kf.P[BG, BG] = np.diag(np.where(known, start.gyro_bias_sigma, config.imu.initial_gyro_bias) ** 2)
         kf.t_s = float(t0_s)
+        self.gps_kind = None        # the kind of fix (GpsFixModel.kind) whose correlated error the GPS state holds
         if gps_sigma_at_start is not None:
-            # the start position is a fix: its error is the fix's correlated error (a state) plus its white part
-            corr = np.eye(2) * gps_sigma_at_start ** 2
-            white = config.gps_white_sigma_m * gps_sigma_at_start / config.gps_sigma_m
-            kf.P[0:2, 0:2] = corr + np.eye(2) * white ** 2
-            kf.P[0:2, GE] = kf.P[GE, 0:2] = -corr
+            # the start position is a fix: its error is (corr / sigma_gps) e_g, the share of its kind in the GPS
+            # error state (sigma_gps: gps_sigma_at_start), plus its white part
+            model = config.gps_fix_model(gps_quality_at_start)
+            hdop = gps_sigma_at_start / config.gps_sigma_m
+            corr, white = model.sigma_m * hdop, model.white_sigma_m * hdop
+            kf.P[0:2, 0:2] = np.eye(2) * (corr ** 2 + white ** 2)
+            kf.P[0:2, GE] = kf.P[GE, 0:2] = -np.eye(2) * corr * gps_sigma_at_start
+            self.gps_kind = model.kind
         self.policy = AidingPolicy(config.aiding, mode)
         self.mode = mode
         self.lever = {name: mounts.get(name, IDENTITY) for name in ("dvl", "stereo", "depth", "gps")}
@@ -252,16 +258,36 @@ class Navigator:
         m = updates.sensor_velocity(self.kf, "vision", v_c, cov, self.lever["stereo"])
         return self.kf.update(m.kind, m.y, m.H, m.R, t_s)
 
-    def gps(self, t_s: float, ne_m, fix: bool, sigma_m: float) -> bool:
-        """A GPS fix (north, east in the local frame; sigma_m: gps_sigma_m times its HDOP); True when fused."""
-        usable = gps_usable(fix, float(self.kf.nav.p_n[2]), self.config.aiding)
+    def gps(self, t_s: float, ne_m, fix: bool, sigma_m: float, quality: int = 1) -> bool:
+        """A GPS fix (north, east in the local frame; sigma_m: gps_sigma_m times its HDOP; GGA `quality`, whose
+        error model FilterConfig.gps_fix_model gives); True when fused. A dead-reckoned position (quality 6) is
+        never fused: it is counted as rejected ("gps_estimated")."""
+        model = self.config.gps_fix_model(quality)
+        if fix and model is None:
+            self.kf.rejected["gps_estimated"] = self.kf.rejected.get("gps_estimated", 0) + 1
+        usable = model is not None and gps_usable(fix, float(self.kf.nav.p_n[2]), self.config.aiding)
         self.policy.report(Source.GPS, t_s, usable)
         if not (usable and self.policy.active(t_s) == Source.GPS) or t_s - self.last_gps_s < self.config.gps_interval_s:
             return False
         self.last_gps_s = t_s
-        white = self.config.gps_white_sigma_m * sigma_m / self.config.gps_sigma_m     # scaled by the fix's HDOP
-        m = updates.gps_position(self.kf, ne_m, white, self.lever["gps"])
+        if model.kind != self.gps_kind:
+            self._restart_gps_error(model.kind)
+        hdop = sigma_m / self.config.gps_sigma_m
+        m = updates.gps_position(self.kf, ne_m, model.white_sigma_m * hdop, self.lever["gps"],
+                                 model.sigma_m * hdop / self.kf.gps_sigma_m)
         return self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def _restart_gps_error(self, kind: str) -> None:
+        """A fix of another kind (RTK after autonomous, autonomous after RTK...) has an error of its own,
+        independent of the last kind's: the GPS error state is marginalised out (its estimate and correlations
+        dropped, the position's estimate and covariance kept) and starts again from its prior."""
+        kf = self.kf
+        kf.flush()
+        kf.gps_bias[:] = 0.0
+        kf.P[GE, :] = 0.0
+        kf.P[:, GE] = 0.0
+        kf.P[GE, GE] = np.eye(2) * kf.gps_sigma_m ** 2
+        self.gps_kind = kind
 
     def sample(self) -> None:
         """Record the state now: time, position, attitude, one-sigmas, position covariance."""
@@ -286,7 +312,8 @@ def start_navigator(streams: Streams, mounts: dict, config: FilterConfig, mode: 
     k = _gps_at_start(streams, config)
     imu = streams.imu
     return Navigator(start, imu.t_s[0], imu.f_b[0], imu.w_b[0], mounts, config, mode, latitude_deg,
-                     None if k is None else float(streams.gps.sigma_m[k]))
+                     None if k is None else float(streams.gps.sigma_m[k]),
+                     1 if k is None else streams.gps.quality_at(k))
 
 
 def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = FilterConfig(), mode: str = "auto",
@@ -308,7 +335,8 @@ def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = 
                                    None if s.dvl.altitude_m is None else float(s.dvl.altitude_m[i])),
         _VISION: lambda i, t: nav.vision(t, s.vision.v_s[i], s.vision.cov[i], bool(s.vision.valid[i]),
                                          0 if s.vision.inliers is None else int(s.vision.inliers[i])),
-        _GPS: lambda i, t: nav.gps(t, s.gps.ne_m[i], bool(s.gps.fix[i]), float(s.gps.sigma_m[i])),
+        _GPS: lambda i, t: nav.gps(t, s.gps.ne_m[i], bool(s.gps.fix[i]), float(s.gps.sigma_m[i]),
+                                   s.gps.quality_at(i)),
     }
     ev_t, ev_code, ev_idx = _events(streams)
     j = int(np.searchsorted(ev_t, imu.t_s[0], side="left"))    # reports before the first sample are skipped

@@ -145,8 +145,8 @@ def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path |
     if dive.has(GPS):
         log = nmea.read_gps_nmea(dive.path(GPS))
         streams.skips["gps"] = log.stats.summary()
-        fixes = [f for f in log.fixes if f.kind == "GGA"] or log.fixes
-        valid = [f for f in fixes if f.valid]
+        fixes = [f for f in log.fixes if f.kind == "GGA"] or log.fixes     # RMC (quality 1): autonomous
+        valid = [f for f in fixes if f.valid and config.gps_fix_model(f.quality) is not None]
         if origin is None and valid:
             origin = (valid[0].lat_deg, valid[0].lon_deg)
             notes.append(f"origin: first GPS fix {origin[0]:.7f}, {origin[1]:.7f}")
@@ -155,7 +155,7 @@ def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path |
                            for f in fixes])
             hdop = np.array([f.hdop if math.isfinite(f.hdop) and f.hdop > 0 else 1.0 for f in fixes])
             streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
-                                    config.gps_sigma_m * hdop)
+                                    config.gps_sigma_m * hdop, np.array([f.quality for f in fixes]))
     if velocities is not None:
         streams.vision = read_velocities_csv(velocities)
     elif dive.has(STEREO) and (Path(folder) / STEREO / "frames.csv").exists():

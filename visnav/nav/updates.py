@@ -7,7 +7,8 @@ a sensor's mount gives R_body_sensor and its lever arm (position in the body fra
     - the DVL's, with its scale factor k, mounting correction C and velocity bias b_d:
                                                                    v_d = (1 + k) C^T v_s + b_d
     - depth of the pressure port:                                  d = p_d + (R_nb l_b)_d
-    - horizontal position of the GPS antenna, plus the fixes' correlated error: p_ne = (p_n + R_nb l_b)_ne + e_g
+    - horizontal position of the GPS antenna, with the fix's share a of the correlated GPS error e_g:
+                                                                   p_ne = (p_n + R_nb l_b)_ne + a e_g
     - heading of the tilt-compensated magnetic field + declination: psi = atan2(R_nb[1,0], R_nb[0,0])
     - or, with a known field direction u_n (declination and inclination), the field's direction: u_b = R_bn u_n
 """
@@ -88,15 +89,17 @@ def depth(kf: ErrorStateKF, depth_m: float, sigma_m: float, lever: Lever = IDENT
     return Measurement("depth", y, H, np.array([[sigma_m ** 2]]))
 
 
-def gps_position(kf: ErrorStateKF, ne_m: np.ndarray, sigma_m: float, lever: Lever = IDENTITY) -> Measurement:
+def gps_position(kf: ErrorStateKF, ne_m: np.ndarray, sigma_m: float, lever: Lever = IDENTITY,
+                 correlated: float = 1.0) -> Measurement:
     """Horizontal position (north, east; m in the local frame) of the GPS antenna; `sigma_m` is the white part
-    of the fix's error (the correlated part is the filter's GPS error state)."""
+    of the fix's error, `correlated` the factor a of the filter's GPS error state in it (the fix's correlated
+    sigma over the state's; 0: none, as for an RTK fixed solution)."""
     arm_n = kf.nav.R_nb @ lever.l_b
     H = np.zeros((2, N_STATES))
     H[0, 0] = H[1, 1] = 1.0
     H[:, TH] = -skew(arm_n)[:2]
-    H[:, GE] = np.eye(2)
-    y = np.asarray(ne_m, float) - (kf.nav.p_n + arm_n)[:2] - kf.gps_bias
+    H[:, GE] = np.eye(2) * correlated
+    y = np.asarray(ne_m, float) - (kf.nav.p_n + arm_n)[:2] - correlated * kf.gps_bias
     return Measurement("gps", y, H, np.eye(2) * sigma_m ** 2)
 
 

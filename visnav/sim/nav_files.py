@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from visnav.devices.dvl_a50 import Beam, velocity_message
-from visnav.devices.nmea import gga_sentence, nmea_checksum
+from visnav.devices.nmea import format_angle, gga_sentence, nmea_checksum
 from visnav.sim.nav_sensors import DvlReports
 
 WGS84_A_M = 6378137.0
@@ -80,36 +80,37 @@ def _sentence(body: str) -> str:
     return f"${body}*{nmea_checksum(body):02X}"
 
 
-def _angle(value_deg: float, width: int, hemispheres: str) -> str:
-    """ddmm.mmmmmm (width 2) or dddmm.mmmmmm (width 3), then the hemisphere letter."""
-    a = abs(value_deg)
-    return f"{int(a):0{width}d}{(a - int(a)) * 60.0:09.6f},{hemispheres[0] if value_deg >= 0 else hemispheres[1]}"
+RMC_MODE = {1: "A", 2: "D", 4: "R", 5: "F"}   # RMC mode indicator (NMEA 4.1) of a GGA fix quality
 
 
 def gps_sentences(t_s: float, lat_deg: float, lon_deg: float, fix: bool, speed_m_s: float, course_deg: float,
-                  satellites: int, hdop: float) -> tuple[str, str]:
-    """A GGA and an RMC sentence at Unix time t_s; without a fix, the empty fields a receiver sends."""
+                  satellites: int, hdop: float, quality: int = 1, minute_decimals: int = 4) -> tuple[str, str]:
+    """A GGA (fix `quality`, positions with `minute_decimals` decimals of minutes) and an RMC sentence (6
+    decimals) at Unix time t_s; without a fix, the empty fields a receiver sends."""
     centis = round(t_s * 100)
     g = time.gmtime(centis // 100)
     hms = f"{g.tm_hour:02d}{g.tm_min:02d}{g.tm_sec:02d}.{centis % 100:02d}"
     date = f"{g.tm_mday:02d}{g.tm_mon:02d}{g.tm_year % 100:02d}"
     if not fix:
         return _sentence(f"GPGGA,{hms},,,,,0,00,99.9,,M,,M,,"), _sentence(f"GPRMC,{hms},V,,,,,,,{date},,,N")
-    rmc = (f"GPRMC,{hms},A,{_angle(lat_deg, 2, 'NS')},{_angle(lon_deg, 3, 'EW')},"
-           f"{speed_m_s * KNOTS_PER_M_S:.2f},{course_deg % 360:.1f},{date},,,A")
-    return gga_sentence(t_s, lat_deg, lon_deg, 0.0, 1, satellites, hdop), _sentence(rmc)
+    rmc = (f"GPRMC,{hms},A,{format_angle(lat_deg, 2, 'NS', 6)},{format_angle(lon_deg, 3, 'EW', 6)},"
+           f"{speed_m_s * KNOTS_PER_M_S:.2f},{course_deg % 360:.1f},{date},,,{RMC_MODE.get(quality, 'A')}")
+    return gga_sentence(t_s, lat_deg, lon_deg, 0.0, quality, satellites, hdop, minute_decimals), _sentence(rmc)
 
 
 def write_nmea(path: Path, t_s: np.ndarray, position_m: np.ndarray, velocity_m_s: np.ndarray, fix: np.ndarray,
-               origin_lat_lon: tuple[float, float], satellites: int, hdop: float) -> None:
-    """A GGA then an RMC line per epoch (fix time t_s), each stamped when its last byte arrived at 9600 baud."""
+               origin_lat_lon: tuple[float, float], satellites: int, hdop: float, quality: int = 1,
+               minute_decimals: int = 4) -> None:
+    """A GGA then an RMC line per epoch (fix time t_s), each stamped when its last byte arrived at 9600 baud;
+    GGA with the receiver's fix `quality` and `minute_decimals` (see `gps_sentences`)."""
     lat, lon = ned_to_lat_lon(position_m[:, 0], position_m[:, 1], origin_lat_lon)
     with _open(path) as f:
         for k, t in enumerate(t_s):
             speed = float(np.hypot(velocity_m_s[k, 0], velocity_m_s[k, 1]))
             course = math.degrees(math.atan2(velocity_m_s[k, 1], velocity_m_s[k, 0]))
             received = t
-            for sentence in gps_sentences(t, lat[k], lon[k], bool(fix[k]), speed, course, satellites, hdop):
+            for sentence in gps_sentences(t, lat[k], lon[k], bool(fix[k]), speed, course, satellites, hdop, quality,
+                                          minute_decimals):
                 received += (len(sentence) + 2) * SERIAL_S_PER_CHAR
                 f.write(f"{received:.6f},{sentence}\n")
 

@@ -17,7 +17,9 @@ since the dive start; `simulate.py` adds the dive's start time and writes the fi
   (`max_rate_hz` up to `rate_altitude_m`, then as 1/altitude, at least `min_rate_hz`); while it searches
   for the bottom it pings at `search_rate_hz`.
 - depth: the pressure sensor's depth (or its absolute pressure) with white noise and a bias.
-- GPS: fixes only while the antenna is out of the water, with a first-order Gauss-Markov position error.
+- GPS: fixes only while the antenna is out of the water, with a first-order Gauss-Markov position error; the
+  receiver's kind is the GGA fix quality it reports (1 GPS, 2 DGPS/SBAS, 4 RTK fixed, 5 RTK float), its
+  error `horizontal_noise_m` / `correlation_s` whatever the kind (a survey RTK receiver: 0.02 m, 1 s).
 - magnetometer: a constant world field (NED, uT) in the sensor frame, plus hard-iron offset and noise.
 """
 from __future__ import annotations
@@ -306,9 +308,13 @@ def simulate_depth(path: VehiclePath, cfg: DepthConfig, rng: np.random.Generator
 
 # ---------------------------------------------------------------------------------------------------- GPS
 
+RTK_QUALITIES = (4, 5)
+
+
 @dataclass(frozen=True)
 class GpsConfig(Mounted):
-    """[gps]: a GNSS receiver whose antenna (the mount position) has a fix only above the water."""
+    """[gps]: a GNSS receiver whose antenna (the mount position) has a fix only above the water. Defaults: a
+    consumer GPS (fix quality 1, 1 m per axis, 30 s correlation, GGA to 0.0001 minute)."""
     position_m: tuple[float, ...] = field((0.0, 0.0, -0.3), _three, "[x, y, z] metres, body FRD")
     rate_hz: float = field(1.0, lambda v: 0 < v <= 20, "in (0, 20] Hz")
     horizontal_noise_m: float = field(1.0, non_negative, "metres (per axis), non-negative")
@@ -316,8 +322,16 @@ class GpsConfig(Mounted):
     max_antenna_depth_m: float = field(0.0, lambda v: -1 <= v <= 1, "-1 to 1 metres")
     satellites: int = field(10, lambda v: 0 <= v <= 40, "0 to 40")
     hdop: float = field(0.9, positive, "positive")
+    fix_quality: int = field(1, lambda v: v in (1, 2, 4, 5), "1 (GPS), 2 (DGPS), 4 (RTK fixed) or 5 (RTK float)")
+    minute_decimals: int = field(4, lambda v: 4 <= v <= 8, "4 to 8 decimals of minutes in GGA")
 
     ERRORS: ClassVar[tuple[str, ...]] = ("horizontal_noise_m",)
+
+    def validate(self, where: str = "") -> None:
+        if self.fix_quality in RTK_QUALITIES and self.minute_decimals < 6:
+            raise ConfigError(f"{where}.minute_decimals: {self.minute_decimals} rounds to "
+                              f"{1852 * 10.0 ** -self.minute_decimals:.3f} m: an RTK receiver (fix_quality "
+                              f"{self.fix_quality}) writes 7")
 
 
 def simulate_gps(path: VehiclePath, cfg: GpsConfig, rng: np.random.Generator):

@@ -134,7 +134,7 @@ def write_gps(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, pro
     t, p, v, fix = simulate_gps(path, s.gps, rng_for(s.dive.seed, "gps"))
     t = s.dive.start_time_s + t
     nav_files.write_nmea(out / dive_paths.GPS, t, p, v, fix, tuple(s.dive.origin_lat_lon_deg), s.gps.satellites,
-                         s.gps.hdop)
+                         s.gps.hdop, s.gps.fix_quality, s.gps.minute_decimals)
     events = transitions(t, fix, "gps_fix", "gps_fix_lost", lambda k: "antenna out of the water",
                          lambda k: "antenna under water")
     return "gps epochs", len(t), events
