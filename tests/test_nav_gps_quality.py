@@ -186,3 +186,23 @@ def test_dead_reckoned_fixes_are_refused_and_counted(surface_run, tmp_path):
     k = int(np.argmin(np.abs(traj.t_s - t_last)))
     j = np.searchsorted(surface_run.truth_t_s, traj.t_s[k] - 1e-6)
     assert np.linalg.norm(traj.position_m[k, :2] - truth[j, :2]) < 0.05
+
+
+def test_first_fix_after_the_start_places_an_unknown_start(surface_run):
+    """No fix for the first 6 s, then RTK fixes in a frame 40 m north of the start: the start position is
+    unknown among the fixes (not held at the origin), so the first fix is taken, none is rejected or forced,
+    and the position ends at cm in the fixes' frame."""
+    from dataclasses import replace
+    cfg = matched_config()
+    run = surface_run
+    gps = run.streams.gps
+    late = replace(_with_fixes(run, 4, np.array([40.0, 0.0]) + _white(4, len(gps.t_s))).gps,
+                   fix=gps.fix & (gps.t_s > gps.t_s[0] + 6.0))
+    res = navigate(replace(run.streams, gps=late), run.mounts, cfg)
+    assert "gps" not in res.rejected and "gps" not in res.forced and res.accepted["gps"] >= 5
+    assert any("start position is unknown" in n for n in res.notes)
+    t_last = gps.t_s[np.flatnonzero(late.fix)[-1]]
+    k = int(np.argmin(np.abs(res.t_s - t_last)))
+    j = np.searchsorted(run.truth_t_s, res.t_s[k] - 1e-6)
+    assert np.linalg.norm(res.p_n[k, :2] - (run.truth_p_n[j, :2] + [40.0, 0.0])) < 0.05
+    assert res.sigma[0, 0] > 100                                    # honest before the first fix

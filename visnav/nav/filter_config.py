@@ -32,6 +32,9 @@ class FilterConfig:
     init_window_s: float = field(1.0, *_positive)          # mean specific force for roll and pitch
     alignment_s: float = field(5.0, *_nonneg)              # still this long at the start: gyro bias (0: off)
     unknown_velocity_m_s: float = field(0.5, *_positive)   # initial velocity sigma when no aid gives it
+    # horizontal start position sigma when GPS fixes come later in the dive but none at its start: where the
+    # start lies among them is not known (without any fix the start defines the horizontal frame)
+    unknown_position_m: float = field(1000.0, *_positive)
     depth_sigma_m: float = field(0.05, *_positive)
     dvl_sigma_m_s: float = field(0.03, *_positive)         # when a report carries no covariance
     dvl_sigma_floor_m_s: float = field(0.003, *_nonneg)    # added to a report's own covariance (white part)

@@ -176,7 +176,8 @@ class Navigator:
 
     def __init__(self, start: _Start, t0_s: float, f0_b, w0_b, mounts: dict,
                  config: FilterConfig, mode: str = "auto", latitude_deg: float | None = None,
-                 gps_sigma_at_start: float | None = None, gps_quality_at_start: int = 1):
+                 gps_sigma_at_start: float | None = None, gps_quality_at_start: int = 1,
+                 position_unknown: bool = False):
         self.config = config
         strap = Strapdown(latitude_deg, config.gravity_m_s2 or None, config.earth_rate)
         known = np.isfinite(start.gyro_bias)
@@ -189,6 +190,8 @@ class Navigator:
         kf.P[BG, BG] = np.diag(np.where(known, start.gyro_bias_sigma, config.imu.initial_gyro_bias) ** 2)
         kf.t_s = float(t0_s)
         self.gps_kind = None        # the kind of fix (GpsFixModel.kind) whose correlated error the GPS state holds
+        if position_unknown:
+            kf.P[0:2, 0:2] = np.eye(2) * config.unknown_position_m ** 2
         if gps_sigma_at_start is not None:
             # the start position is a fix: its error is (corr / sigma_gps) e_g, the share of its kind in the GPS
             # error state (sigma_gps: gps_sigma_at_start), plus its white part
@@ -308,12 +311,17 @@ def start_navigator(streams: Streams, mounts: dict, config: FilterConfig, mode: 
                     latitude_deg: float | None = None, notes: list | None = None) -> Navigator:
     """A Navigator initialised from the first init_window_s of `streams` (see _initial_state), at the first
     IMU sample."""
-    start = _initial_state(streams, mounts, config, [] if notes is None else notes, latitude_deg)
+    notes = [] if notes is None else notes
+    start = _initial_state(streams, mounts, config, notes, latitude_deg)
     k = _gps_at_start(streams, config)
-    imu = streams.imu
+    gps, imu = streams.gps, streams.imu
+    later = k is None and gps is not None and any(
+        gps.fix[i] and config.gps_fix_model(gps.quality_at(i)) is not None for i in range(len(gps.t_s)))
+    if later:
+        notes.append(f"no GPS fix at the start but later ones: the start position is unknown among them "
+                     f"(+- {config.unknown_position_m:g} m horizontally until the first fix)")
     return Navigator(start, imu.t_s[0], imu.f_b[0], imu.w_b[0], mounts, config, mode, latitude_deg,
-                     None if k is None else float(streams.gps.sigma_m[k]),
-                     1 if k is None else streams.gps.quality_at(k))
+                     None if k is None else float(gps.sigma_m[k]), 1 if k is None else gps.quality_at(k), later)
 
 
 def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = FilterConfig(), mode: str = "auto",
