@@ -1,5 +1,6 @@
 """`visnav odometry` on a short real KITTI sequence, and its bad-input behaviour."""
 import csv
+import re
 import shutil
 
 import numpy as np
@@ -36,6 +37,9 @@ def test_odometry_writes_poses_and_velocities(shared_data, tmp_path, capsys):
     assert len(rows) == 4 and all(r["valid"] == "1" and r["pose_source"] == "measured" for r in rows)
     assert all(10 < float(r["vz"]) < 14 and float(r["var_vz"]) > 0 for r in rows)     # ~12 m/s at 10 Hz
     assert all(0 < float(r["quality"]) <= 1 and int(r["inliers"]) > 50 for r in rows)
+    offset = re.search(r"disparity offset of the stereo pair: ([-+.\d]+) \+- ([.\d]+) px, estimated .* in 4 pairs",
+                       capsys.readouterr().err)
+    assert offset and 0.1 < float(offset[1]) < 0.5 and float(offset[2]) < 0.1     # KITTI's: docs/odometry.md
 
 
 def test_corrupt_frame_is_skipped_and_reported(shared_data, tmp_path, capsys):

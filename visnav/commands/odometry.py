@@ -39,7 +39,7 @@ def odometry_command(args) -> int:
     else:
         from visnav.odometry.stereo import open_stereo
         n, t_s, prepare, measure = open_stereo(sequence, args.format, args.features, args.fast)
-    offset = []                        # the stereo pair's disparity offset estimate (docs/odometry.md), latest last
+    offset = []                        # the stereo pair's disparity offset estimates (docs/odometry.md), latest last
 
     def measured(prev, curr):
         m = measure(prev, curr)
@@ -57,8 +57,11 @@ def odometry_command(args) -> int:
          f"measured, {len(result.predicted)} poses predicted at constant velocity, {len(result.skipped)} frames skipped; "
          f"poses -> {args.out}" + (f", velocities -> {args.velocities}" if args.velocities else ""))
     if offset:
-        note(f"disparity offset of the stereo pair: {offset[-1].value_px:+.3f} +- {offset[-1].sigma_px:.3f} px "
-             "(estimated from the motion; docs/odometry.md)")
+        note(f"disparity offset of the stereo pair: {offset[-1].value_px:+.3f} +- {offset[-1].sigma_px:.3f} px, "
+             f"estimated from the motion in {len(offset)} pairs (docs/odometry.md)")
+    elif args.mode == "stereo":
+        note("disparity offset of the stereo pair not estimated: no pair's scene spanned enough depth "
+             "(docs/odometry.md)")
     return 0
 
 

@@ -88,7 +88,8 @@ class Motion:
     perturbation xi = (translation m, rotation vector rad) in the earlier frame; inliers: match count used;
     matches: candidates; rms_px: inlier reprojection RMS; valid: usable; score: quality in [0, 1];
     observed: which of (vx, vy, vz, wx, wy, wz) the method measures (the others are NaN in the velocities);
-    disparity_offset: the stereo pair's disparity offset estimate after this motion (None: estimation off)."""
+    disparity_offset: the stereo pair's disparity offset estimate updated by this motion (None: not estimated
+    here: estimation off, or too little spread of depth)."""
     T_p_c: np.ndarray
     covariance: np.ndarray
     inliers: int
@@ -219,7 +220,7 @@ class StereoOdometry:
         score = quality_score(len(sel), n, prev.features.xy[ip[sel]], prev.left.shape, rms, cfg.good_inliers,
                               cfg.quality_residual_px, int(np.count_nonzero(near[sel])))
         return Motion(T, cov * cfg.covariance_scale, len(sel), n, rms, bool(np.all(np.isfinite(cov))), float(score),
-                      disparity_offset=self._offset_update(fit.offset) if fit.offset else self.offset)
+                      disparity_offset=self._offset_update(fit.offset) if fit.offset else None)
 
 
 def fast_config(equalize: bool = False) -> StereoOdometryConfig:
