@@ -30,6 +30,9 @@ from scipy.spatial.transform import Rotation
 from visnav.odometry.camera import StereoCamera
 
 
+MIN_SIGMA_PX = 0.02     # floor of the measurement sigma: no matcher is better (identical frames fit exactly)
+
+
 @dataclass(frozen=True)
 class StereoObservations:
     """Matched features of two frames: left-image points (N x 2 px) and measured disparities (N px) of the
@@ -187,7 +190,7 @@ def refine_motion(T_p_c: np.ndarray, cam: StereoCamera, obs: StereoObservations,
     def system(T, delta, X):
         S, b, *back, norms, ssq = _schur_system(X, T[:3, :3].copy(), T[:3, 3].copy(), delta, m_p, m_c, params,
                                                 huber_px, k)
-        sigma2 = max(ssq / dof, 1e-12)           # the robust residual variance scales the information
+        sigma2 = max(ssq / dof, MIN_SIGMA_PX ** 2)   # the robust residual variance scales the information
         S, b = S / sigma2, b / sigma2
         if prior:
             S[6, 6] += prior.information
