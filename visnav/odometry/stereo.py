@@ -6,9 +6,10 @@ frame. Between consecutive pairs the features are associated (SIFT descriptors, 
 Lucas-Kanade tracking for Harris points); RANSAC on minimal Arun SVD solutions of the
 3D-3D matches picks the inliers, scored by stereo reprojection error in both pairs so
 that far points with poor depth are judged where they are accurate (in the image);
-minimal samples are drawn from near points only. The motion is then refined by
-Gauss-Newton on the reprojection errors of all inliers, far points included, which
-constrain the rotation (`refine.py`).
+minimal samples are drawn from near points only. The motion is then refined by a
+two-frame bundle adjustment on all inliers, far points included, which constrain the
+rotation, with the pair's disparity offset estimated alongside where the scene spans
+depths and carried from pair to pair (`refine.py`).
 """
 from __future__ import annotations
 
