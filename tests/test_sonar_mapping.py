@@ -57,6 +57,29 @@ def test_a_line_is_rendered_where_its_frame_puts_it():
     assert abs((ix2 - ix) * cell - 0.5) <= cell
 
 
+def test_map_fills_between_beams_but_keeps_sampled_cells():
+    """A full turn in 1.8 deg steps to 10 m over a 2 cm grid: at 10 m the beams are 31 cm apart. Every cell of
+    the swept annulus has a value, cells hit by a line keep their own mean, and nothing is filled beyond
+    half a gap from the sweep."""
+    from visnav.sonar.scan_formation import fill_radius_cells, render_map
+    store = ScanLines(0.02, 10.0, ScanConfig(min_range_m=0.0, intensity_threshold=0.0))
+    angles = np.radians(np.arange(0, 360, 1.8))
+    for k, a in enumerate(angles):
+        store.add(0, np.array([0.0, 0.0, a]), np.full(500, 0.2 + 0.6 * (k % 2)), 10.0)   # odd lines brighter
+    nodes = np.zeros((1, 3))
+    m = render_map(store, nodes, 0.02)
+    assert fill_radius_cells(store, nodes, 0.02) == 8
+    north = m.north0_m - np.arange(m.mean.shape[0])[:, None] * 0.02
+    east = m.east0_m + np.arange(m.mean.shape[1])[None, :] * 0.02
+    r = np.hypot(north, east)
+    assert np.isfinite(m.mean[(r > 0.5) & (r < 9.9)]).all()
+    assert np.isnan(m.mean[r > 10.4]).all()
+    line = store.points(np.array([1]), nodes)                  # an odd line's own cells keep 0.8
+    rows = np.rint((m.north0_m - line[0]) / 0.02).astype(int)
+    cols = np.rint((line[1] - m.east0_m) / 0.02).astype(int)
+    assert np.median(m.mean[rows, cols][200:]) > 0.7
+
+
 def test_beam_yaw_follows_the_mount():
     a = np.radians([0.0, 90.0])
     assert np.allclose(beam_yaw_body(np.eye(3), a), a)

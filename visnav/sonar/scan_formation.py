@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from stereo_rig.config import field
@@ -128,7 +129,9 @@ class SonarMap:
 
 
 def render_map(store: ScanLines, nodes_est: np.ndarray, cell_m: float) -> SonarMap:
-    """Every line placed with the node estimates, averaged on a north-up grid of `cell_m`."""
+    """Every line placed with the node estimates, averaged on a north-up grid of `cell_m`. Cells between
+    neighbouring lines (far out, consecutive beams lie further apart than a cell) take the mean of the
+    samples within half the widest gap (`fill_radius_cells`); cells a sample fell in keep their own mean."""
     x, y, v = store.points(np.arange(len(store)), nodes_est)
     north0 = np.ceil(x.max() / cell_m) * cell_m
     east0 = np.floor(y.min() / cell_m) * cell_m
@@ -137,8 +140,21 @@ def render_map(store: ScanLines, nodes_est: np.ndarray, cell_m: float) -> SonarM
     r, c = np.rint((north0 - x) / cell_m).astype(np.int64), np.rint((y - east0) / cell_m).astype(np.int64)
     ok = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
     flat = r[ok] * cols + c[ok]
-    total = np.bincount(flat, weights=v[ok], minlength=rows * cols)
-    count = np.bincount(flat, minlength=rows * cols)
-    with np.errstate(invalid="ignore"):
-        mean = np.where(count > 0, total / np.maximum(count, 1), np.nan).reshape(rows, cols).astype(np.float32)
-    return SonarMap(mean, float(north0), float(east0), cell_m)
+    total = np.bincount(flat, weights=v[ok], minlength=rows * cols).reshape(rows, cols)
+    count = np.bincount(flat, minlength=rows * cols).reshape(rows, cols).astype(np.float64)
+    k = 2 * fill_radius_cells(store, nodes_est, cell_m) + 1
+    near_total, near_count = (cv2.boxFilter(a, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+                              for a in (total, count))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, total / count, np.where(near_count > 0, near_total / near_count, np.nan))
+    return SonarMap(mean.astype(np.float32), float(north0), float(east0), cell_m)
+
+
+def fill_radius_cells(store: ScanLines, nodes_est: np.ndarray, cell_m: float, cap: int = 10) -> int:
+    """Half the arc (cells, at most `cap`) between consecutive beams at the full range: the median world
+    yaw step of the lines times the range."""
+    if len(store) < 2:
+        return 0
+    yaw = store.frames(np.arange(len(store)), nodes_est)[:, 2]
+    step = np.median(np.abs(np.angle(np.exp(1j * np.diff(yaw)))))
+    return int(min(cap, np.ceil(step * store.bins * store.step_m / (2 * cell_m))))
