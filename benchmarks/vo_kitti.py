@@ -7,7 +7,9 @@ also the fast setting, SIFT on the half-size image, the earlier default, SIFT on
 Harris + Lucas-Kanade option), and are scored with visnav.trajectory_metrics
 (end-point error % of distance, rotation drift deg/m, ATE). Speed: frame pairs per second, measured here
 (the machine may be shared: compare the ratio) and
-CPU seconds per pair (all threads; less sensitive to other load than wall time). Writes benchmarks/results/vo_kitti.json.
+CPU seconds per pair (all threads; less sensitive to other load than wall time). For ours on all frames also:
+the reference checked against a five-point estimate (`reference_check`) and the velocity errors in units of
+the reported sigma (`velocity_errors_from_frame_12`). Writes benchmarks/results/vo_kitti.json.
 usage: python benchmarks/vo_kitti.py [SEQ_DIR ...] [--variants all,step2,step3,step5,reversed] [--json PATH]
 """
 from __future__ import annotations
@@ -99,7 +101,7 @@ def reference_check(seq, gt: np.ndarray, ours: np.ndarray, window: int = 6) -> l
 
 
 def run(method, seq, idx):
-    """(poses, seconds) of `method` over frames `idx` of `seq`."""
+    """(poses, seconds, CPU seconds, invalid motions, velocity rows) of `method` over frames `idx` of `seq`."""
     t = seq.t_s[idx] if np.all(np.diff(seq.t_s[idx]) > 0) else seq.t_s[idx[::-1]]
     start, cpu = time.perf_counter(), time.process_time()
 
@@ -108,7 +110,28 @@ def run(method, seq, idx):
         return method.frame(left, right), right
     result = run_odometry(len(idx), t, prepare, lambda p, c: method.motion(p[0], c[0], c[1]))
     return (result.poses, time.perf_counter() - start, time.process_time() - cpu,
-            sum(not r.valid for r in result.rows))
+            sum(not r.valid for r in result.rows), result.rows)
+
+
+def velocity_errors(rows, gt: np.ndarray, t_s: np.ndarray, first: int = 12) -> dict:
+    """Velocity errors against the reference (4x4 poses) over the pairs from `first` on (where the reference is
+    measured), in units of the reported standard deviation, RMS per axis (1: the covariance is honest), as
+    they are and with their mean removed; and that mean: the translation per pair's length ratio and its
+    direction's yaw and pitch (deg) against the reference's."""
+    err, sigma, true = [], [], []
+    for k, r in enumerate(rows[first:], first):
+        if r.valid:
+            dt = t_s[k + 1] - t_s[k]
+            true.append((np.linalg.inv(gt[k]) @ gt[k + 1])[:3, 3])
+            err.append(r.velocity[:3] * dt - true[-1])
+            sigma.append(np.sqrt(r.variance[:3]) * dt)
+    err, sigma, true = np.array(err), np.array(sigma), np.array(true)
+    rms = lambda z: {axis: round(float(v), 2) for axis, v in zip(("vx", "vy", "vz"), np.sqrt(np.mean(z ** 2, axis=0)))}
+    est = true + err
+    angle = lambda a, b: round(float(np.degrees(np.mean(np.arctan2(a, est[:, 2]) - np.arctan2(b, true[:, 2])))), 3)
+    return {"over_sigma_rms": rms(err / sigma), "over_sigma_rms_mean_removed": rms((err - err.mean(0)) / sigma),
+            "length_ratio": round(float(np.mean(np.linalg.norm(est, axis=1) / np.linalg.norm(true, axis=1))), 4),
+            "direction_yaw_deg": angle(est[:, 0], true[:, 0]), "direction_pitch_deg": angle(est[:, 1], true[:, 1])}
 
 
 def evaluate(folder: Path, variants) -> list[dict]:
@@ -131,7 +154,7 @@ def evaluate(folder: Path, variants) -> list[dict]:
         for label, make in methods.items():
             method = make()
             method.frame(*seq.load(0))                     # warm-up (numba compilation, OpenCV buffers)
-            poses, seconds, cpu_s, invalid = run(method, seq, idx)
+            poses, seconds, cpu_s, invalid, rows = run(method, seq, idx)
             e = compare(poses, gt[idx])
             entry[label] = {"end_error_percent": round(e.end_error_percent, 3),
                             "rotation_drift_deg_per_m": round(e.rotation_drift_deg_per_m, 5),
@@ -144,6 +167,7 @@ def evaluate(folder: Path, variants) -> list[dict]:
                                                  "rotation_drift_deg_per_m": round(late.rotation_drift_deg_per_m, 5)}
             if label == "ours" and name == "all":
                 entry["reference_check"] = reference_check(seq, gt, poses)
+                entry[label]["velocity_errors_from_frame_12"] = velocity_errors(rows, gt, seq.t_s)
         for label in methods:
             if label.startswith("ours"):
                 entry[label]["speed_ratio_to_baseline"] = round(entry[label]["pairs_per_s"]
