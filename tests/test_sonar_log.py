@@ -83,13 +83,18 @@ def damage(raw: bytes, records):
     return bytes(data), mid
 
 
-@pytest.mark.parametrize("chunk", [64, 1 << 20])
-def test_damaged_copy_keeps_every_intact_message(real_log, tmp_path, chunk):
-    path, raw = real_log
+def damaged_copy(raw: bytes, folder):
+    """`damage` written to folder/damaged.bin: (its path, the real log's records, the garbage's offset)."""
     expected = independent_records(raw)
     data, mid = damage(raw, expected)
-    bad = tmp_path / "damaged.bin"
+    bad = folder / "damaged.bin"
     bad.write_bytes(data)
+    return bad, expected, mid
+
+
+@pytest.mark.parametrize("chunk", [64, 1 << 20])
+def test_damaged_copy_keeps_every_intact_message(real_log, tmp_path, chunk):
+    bad, expected, mid = damaged_copy(real_log[1], tmp_path)
     reader = ViewerLogReader(bad, chunk_bytes=chunk)
     got = list(reader)
     shift = lambda off: off + 50 if off >= mid else off
@@ -101,7 +106,7 @@ def test_damaged_copy_keeps_every_intact_message(real_log, tmp_path, chunk):
     assert ("truncated", shift(expected[-1][0])) in kinds
     assert any(i.offset == expected[30][0] for i in reader.issues)
     used = sum(r.frame.offset - r.offset + len(r.frame.payload) + 10 for r in got)
-    assert used + sum(i.size for i in reader.issues) == len(data) - reader._data_offset
+    assert used + sum(i.size for i in reader.issues) == bad.stat().st_size - reader._data_offset
 
 
 def test_scan_line_checks_in_a_log(tmp_path):
@@ -165,11 +170,7 @@ def test_export_cli_on_the_real_log(real_log, tmp_path, capsys):
 
 
 def test_export_cli_reports_damage_with_offsets(real_log, tmp_path, capsys):
-    path, raw = real_log
-    expected = independent_records(raw)
-    data, mid = damage(raw, expected)
-    bad = tmp_path / "damaged.bin"
-    bad.write_bytes(data)
+    bad, expected, mid = damaged_copy(real_log[1], tmp_path)
     assert main(["sonar", "export", str(bad), "--csv", str(tmp_path / "d.csv")]) == 0
     _, rows = read_csv(tmp_path / "d.csv")
     assert len(rows) == len(expected) - 3

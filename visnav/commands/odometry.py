@@ -43,7 +43,7 @@ def odometry_command(args) -> int:
 
     def measured(prev, curr):
         m = measure(prev, curr)
-        if getattr(m, "disparity_offset", None) is not None:
+        if m.disparity_offset is not None:
             offset.append(m.disparity_offset)
         return m
     start = time.perf_counter()

@@ -145,15 +145,19 @@ def _initial_state(streams: Streams, mounts: dict, config: FilterConfig, notes: 
     return start
 
 
-def _gps_at_start(streams: Streams, config: FilterConfig) -> int | None:
-    """Index of the first GPS fix (not a dead-reckoned position) when it lies within the first init_window_s,
-    or None."""
+def _first_fix(streams: Streams, config: FilterConfig) -> int | None:
+    """Index of the first GPS fix (not a dead-reckoned position), or None."""
     gps = streams.gps
     if gps is None:
         return None
     fixes = (int(k) for k in np.flatnonzero(gps.fix) if config.gps_fix_model(gps.quality_at(k)) is not None)
-    k = next(fixes, None)
-    return k if k is not None and gps.t_s[k] < streams.imu.t_s[0] + config.init_window_s else None
+    return next(fixes, None)
+
+
+def _gps_at_start(streams: Streams, config: FilterConfig) -> int | None:
+    """Index of the first GPS fix when it lies within the first init_window_s, or None."""
+    k = _first_fix(streams, config)
+    return k if k is not None and streams.gps.t_s[k] < streams.imu.t_s[0] + config.init_window_s else None
 
 
 def _events(streams: Streams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -315,8 +319,7 @@ def start_navigator(streams: Streams, mounts: dict, config: FilterConfig, mode: 
     start = _initial_state(streams, mounts, config, notes, latitude_deg)
     k = _gps_at_start(streams, config)
     gps, imu = streams.gps, streams.imu
-    later = k is None and gps is not None and any(
-        gps.fix[i] and config.gps_fix_model(gps.quality_at(i)) is not None for i in range(len(gps.t_s)))
+    later = k is None and _first_fix(streams, config) is not None
     if later:
         notes.append(f"no GPS fix at the start but later ones: the start position is unknown among them "
                      f"(+- {config.unknown_position_m:g} m horizontally until the first fix)")

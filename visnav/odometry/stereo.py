@@ -205,9 +205,10 @@ class StereoOdometry:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
         sel = np.flatnonzero(inl)
-        spread = obs.subset(sel).disparity_spread() >= cfg.disparity_offset_min_spread
+        inliers = obs.subset(sel)
+        spread = inliers.disparity_spread() >= cfg.disparity_offset_min_spread
         offset = self.offset if self.offset and spread else held       # estimated, or held
-        fit = refine_motion(T, cam, obs.subset(sel), cfg.huber_px, offset)
+        fit = refine_motion(T, cam, inliers, cfg.huber_px, offset)
         # re-select inliers with the refined motion (and offset) and refine once more on them
         if fit.offset is not None:
             X_c, m_c, X_p, m_p = obs.points(cam, fit.offset.value_px)
