@@ -22,6 +22,7 @@ COMMANDS = {
     "traj": ("visnav.commands.traj", "compare a trajectory with a reference: ATE, RPE, end-point drift"),
     "nav": ("visnav.commands.nav", "INS aided by GPS, DVL, vision and depth: the dive's trajectory"),
     "sonar": ("visnav.commands.sonar", "Ping360 logs: export to CSV, live acquisition, sonar mapping"),
+    "map": ("visnav.commands.map", "one fused, refined 3D model of a dive: mesh, cloud, trajectory"),
     "capture": ("visnav.commands.capture", "synchronised stereo capture into a dive folder"),
     "sync": ("visnav.commands.sync", "measure the time offset between the two cameras of a rig"),
     "rig-design": ("visnav.commands.rig_design", "rig geometry from the ground sample distance wanted"),

@@ -1,0 +1,122 @@
+"""Signed-distance fusion of many depth maps into one surface (Bleier et al. 2017, after Curless & Levoy).
+
+Each voxel holds a truncated signed distance s and a weight w. A depth map integrated at its camera pose
+updates every voxel within the truncation band of its surface by the weighted average
+    s <- (w s + f d) / (w + f),    w <- min(w + f, w_max)
+with uniform weights f = 1 as in the paper, so noise averages out over views, while the cap w_max keeps the
+model able to follow a surface that a later, better view corrects. At extraction, voxels seen fewer than
+`min_weight` times are dropped (the paper's weight filter: real surfaces are seen more often than outliers).
+Storage is sparse (Open3D's VoxelBlockGrid: a hash map of small dense blocks), so memory grows with the
+observed surface, not with the bounding box. Frames: world (any right-handed metric frame, here the dive's
+local NED) and camera (x right, y down, z forward); T_world_cam takes camera points to the world.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from recon.depth import DepthMap
+from stereo_rig.config import field
+
+
+@dataclass(frozen=True)
+class TsdfConfig:
+    """Voxel size (m), truncation band (voxels each side), weight cap and filter, block side (voxels)."""
+    voxel_m: float = field(0.01, lambda v: 0.001 <= v <= 1.0, "metres in [0.001, 1]")
+    trunc_voxels: float = field(4.0, lambda v: 1.0 <= v <= 32.0, "voxels in [1, 32]")
+    max_weight: float = field(20.0, lambda v: v >= 1, ">= 1")
+    min_weight: float = field(2.0, lambda v: v >= 0, "non-negative")
+    block_resolution: int = field(8, lambda v: v in (4, 8, 16), "4, 8 or 16")
+    max_depth_m: float = field(6.0, lambda v: v > 0, "positive")
+
+    def validate(self, where: str):
+        from stereo_rig.config import ConfigError
+        if self.min_weight > self.max_weight:
+            raise ConfigError(f"{where}.min_weight: {self.min_weight} exceeds max_weight ({self.max_weight})")
+
+
+class TsdfError(ValueError):
+    """A depth map or pose that cannot be integrated."""
+
+
+def check_pose(T_world_cam: np.ndarray, where: str = "pose") -> np.ndarray:
+    """`T_world_cam` as a float64 4 x 4 rigid transform, or TsdfError saying what is wrong with it."""
+    T = np.asarray(T_world_cam, np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise TsdfError(f"{where}: expected a finite 4 x 4 transform, got shape {T.shape}")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or abs(np.linalg.det(R) - 1) > 1e-6:
+        raise TsdfError(f"{where}: the rotation part is not a rotation (R^T R differs from I by "
+                        f"{np.abs(R.T @ R - np.eye(3)).max():.2e}, det {np.linalg.det(R):.6f})")
+    if np.abs(T[3] - (0, 0, 0, 1)).max() > 0:
+        raise TsdfError(f"{where}: last row {T[3].tolist()} is not [0, 0, 0, 1]")
+    return T
+
+
+class TsdfVolume:
+    """A sparse TSDF volume with colour; integrate depth maps, then extract a mesh or a cloud."""
+
+    def __init__(self, config: TsdfConfig = TsdfConfig()):
+        import open3d as o3d
+
+        self.config, self._o3d = config, o3d
+        c = o3d.core
+        self._device = c.Device("CPU:0")
+        self._grid = o3d.t.geometry.VoxelBlockGrid(
+            ("tsdf", "weight", "color"), (c.float32, c.float32, c.float32), ((1), (1), (3)),
+            config.voxel_m, config.block_resolution, 1000, self._device)
+        self.frames = 0
+
+    def _tensor(self, array) -> "o3d.core.Tensor":
+        return self._o3d.core.Tensor(np.ascontiguousarray(array))
+
+    def integrate(self, depth: DepthMap, T_world_cam: np.ndarray) -> int:
+        """Fuse one depth map seen from `T_world_cam`; returns the number of voxel blocks it touched."""
+        T = check_pose(T_world_cam)
+        if not (depth.depth_m > 0).any():
+            return 0
+        cfg, geometry = self.config, self._o3d.t.geometry
+        image = geometry.Image(self._tensor(depth.depth_m.astype(np.float32)))
+        colour = geometry.Image(self._tensor(depth.colour.astype(np.float32) / 255.0))
+        K = self._tensor(depth.K.astype(np.float64))
+        extrinsic = self._tensor(np.linalg.inv(T))
+        blocks = self._grid.compute_unique_block_coordinates(image, K, extrinsic, 1.0, cfg.max_depth_m,
+                                                             cfg.trunc_voxels)
+        self._grid.integrate(blocks, image, colour, K, K, extrinsic, 1.0, cfg.max_depth_m, cfg.trunc_voxels)
+        self._cap_weights(blocks)
+        self.frames += 1
+        return int(blocks.shape[0])
+
+    def _cap_weights(self, blocks) -> None:
+        """w <- min(w, w_max) in the blocks just integrated (VoxelBlockGrid has no cap of its own)."""
+        index, _ = self._grid.hashmap().find(blocks)
+        weight = self._grid.attribute("weight").numpy()     # shares the grid's memory
+        touched = index.numpy().astype(np.int64)
+        weight[touched] = np.minimum(weight[touched], self.config.max_weight)
+
+    @property
+    def block_count(self) -> int:
+        return int(self._grid.hashmap().size())
+
+    def memory_bytes(self) -> int:
+        """Bytes held by the allocated voxel blocks (tsdf, weight and colour: 5 float32 per voxel)."""
+        return self.block_count * self.config.block_resolution ** 3 * 5 * 4
+
+    def extract_mesh(self):
+        """The zero-level surface of voxels with weight >= min_weight, as an Open3D legacy TriangleMesh (world
+        frame, vertex colours and normals); empty when nothing passed the filter."""
+        o3d = self._o3d
+        if self.block_count == 0:
+            return o3d.geometry.TriangleMesh()
+        mesh = self._grid.extract_triangle_mesh(weight_threshold=self.config.min_weight).to_legacy()
+        if len(mesh.vertices):
+            mesh.compute_vertex_normals()
+        return mesh
+
+    def extract_cloud(self):
+        """The surface points of voxels with weight >= min_weight, with colours and normals (legacy PointCloud)."""
+        o3d = self._o3d
+        if self.block_count == 0:
+            return o3d.geometry.PointCloud()
+        return self._grid.extract_point_cloud(weight_threshold=self.config.min_weight).to_legacy()

@@ -1,0 +1,69 @@
+"""`visnav map DIVE_DIR --out DIR`: one fused, refined 3D model of a dive (mesh, cloud, trajectory, map.json)."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from pathlib import Path
+
+from recon.dense import METHODS
+from visnav.mapping.config import load_map_config
+from visnav.mapping.run import REFINERS, MapRequest, map_dive
+
+DEVICES = ("cpu", "cuda")
+
+
+def _voxel(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.001 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a voxel of 0.001 to 1 m")
+    return value
+
+
+def map_command(args) -> int:
+    """`visnav map`: see the sub-command's help."""
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="visnav map: %(message)s")
+    config = load_map_config(args.config)
+    if args.voxel_m is not None:
+        config = dataclasses.replace(config, fusion=dataclasses.replace(config.fusion, voxel_m=args.voxel_m))
+    request = MapRequest(Path(args.dive), Path(args.out), Path(args.trajectory) if args.trajectory else None,
+                         args.method, args.refine, args.device, args.workers)
+    doc = map_dive(request, config)
+    spans = ", ".join(f"{a - doc['frames'][0]['t_s']:.1f}-{b - doc['frames'][0]['t_s']:.1f} s"
+                      for a, b in doc["low_visibility"]) or "none"
+    print(f"visnav map: {doc['pairs_fused']} of {doc['pairs']} pairs fused ({doc['pairs_skipped']} skipped), "
+          f"{doc['vertices']} vertices, {doc['points']} points at {1000 * doc['voxel_m']:g} mm voxels; "
+          f"low visibility {spans}; poses from {doc['trajectory_source']}; {doc['seconds']:.1f} s -> {args.out}",
+          file=sys.stderr)
+    return 0
+
+
+def add_map(parser: argparse.ArgumentParser) -> None:
+    """Arguments of `visnav map`."""
+    parser.epilog = ("example:\n  visnav map out/demo/dive --out out/demo/map\n"
+                     "  visnav map DIVE --trajectory DIVE/truth/trajectory.tum --voxel-m 0.02 --refine none --out out/map")
+    parser.usage = ("visnav map DIVE_DIR --out DIR [--trajectory TRAJ.tum] [--voxel-m 0.01] "
+                    "[--method propagation|sgbm] [--refine icp|colmap|none] [--device cpu|cuda]")
+    parser.add_argument("dive", metavar="DIVE_DIR", help="a dive folder with stereo pairs and calibration.yaml")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="output folder: mesh.ply, cloud.ply, cloud.laz, trajectory.tum, map.json")
+    parser.add_argument("--trajectory", metavar="TRAJ.tum", help="body poses in the dive's local NED (TUM), e.g. "
+                        "from `visnav nav` (default: the dive's aided INS, else visual odometry alone)")
+    parser.add_argument("--voxel-m", type=_voxel, metavar="M", help="voxel size in metres (default: configs/map.toml, 0.01)")
+    parser.add_argument("--method", choices=[m for m in METHODS if m != "quasidense"], default="propagation",
+                        help="dense stereo method (default: %(default)s)")
+    parser.add_argument("--refine", choices=REFINERS, default="icp",
+                        help="pose refinement: registration against the model in a pose graph (icp), offline "
+                             "bundle adjustment (colmap) or none (default: %(default)s)")
+    parser.add_argument("--device", choices=DEVICES, default="cpu", help="where dense matching runs (default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=2, metavar="N", help="pairs matched at once (default: %(default)s)")
+    parser.add_argument("--config", metavar="FILE", help="map settings TOML (default: configs/map.toml)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="progress and notes on stderr")
+    parser.set_defaults(run=map_command)
+
+
+PARSERS = {"map": add_map}

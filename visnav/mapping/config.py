@@ -1,0 +1,83 @@
+"""Settings of `visnav map` (configs/map.toml), one typed section each."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field as dc_field
+from pathlib import Path
+
+from recon.tsdf import TsdfConfig
+from recon.visibility import VisibilityConfig
+from stereo_rig.config import ConfigError, field, load_section, read_toml
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "map.toml"
+
+
+@dataclass(frozen=True)
+class StereoSettings:
+    """Dense stereo per pair. window_radius 0 picks, per pair, the smallest correlation window whose predicted
+    disparity noise is at most target_sigma_px (recon.visibility.window_radius_for), up to max_window_radius."""
+    window_radius: int = field(0, lambda v: 0 <= v <= 7, "0 (auto) to 7 px")
+    target_sigma_px: float = field(0.1, lambda v: v > 0, "positive")
+    min_window_radius: int = field(2, lambda v: 1 <= v <= 7, "1 to 7 px")
+    max_window_radius: int = field(4, lambda v: 1 <= v <= 7, "1 to 7 px")
+    min_density: float = field(0.05, lambda v: 0 <= v < 1, "in [0, 1)")
+
+    def validate(self, where: str):
+        if self.min_window_radius > self.max_window_radius:
+            raise ConfigError(f"{where}.min_window_radius: {self.min_window_radius} exceeds max_window_radius")
+
+
+@dataclass(frozen=True)
+class PoolingSettings:
+    """Depth pooled to one sample per voxel footprint (recon.depth.pool_depth)."""
+    enabled: bool = True
+    min_window: int = field(3, lambda v: v >= 1 and v % 2 == 1, "odd, >= 1")
+    min_valid: float = field(0.5, lambda v: 0 < v <= 1, "in (0, 1]")
+    max_spread: float = field(0.005, lambda v: v > 0, "positive (share of the depth)")
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """Pose refinement by registration against the model (visnav/mapping/refine.py)."""
+    # relative-motion uncertainty of the trajectory between two pairs: a share of the distance travelled and a
+    # floor (m), rotation deg per metre travelled and a floor (deg)
+    trajectory_sigma_share: float = field(0.02, lambda v: v > 0, "positive")
+    trajectory_sigma_floor_m: float = field(0.002, lambda v: v > 0, "positive")
+    trajectory_sigma_deg_per_m: float = field(1.0, lambda v: v > 0, "positive")
+    trajectory_sigma_floor_deg: float = field(0.05, lambda v: v > 0, "positive")
+    min_overlap: float = field(0.2, lambda v: 0 < v <= 1, "in (0, 1]")     # share of a pair's box
+    max_model_pairs: int = field(6, lambda v: v >= 1, ">= 1")              # most overlapping pairs in a model
+    icp_max_distance_voxels: float = field(3.0, lambda v: v > 0, "positive")
+    icp_iterations: int = field(30, lambda v: v >= 1, ">= 1")
+    min_fitness: float = field(0.3, lambda v: 0 < v <= 1, "in (0, 1]")
+    min_overlap_points: int = field(500, lambda v: v >= 10, ">= 10")
+    # registration residual floor (m): the model's own error, so that many points do not claim sub-mm poses
+    sigma_floor_m: float = field(0.003, lambda v: v > 0, "positive")
+    # correspondences that count as independent in a registration's information (neighbours share windows)
+    max_independent_samples: int = field(200, lambda v: v >= 1, ">= 1")
+    loop_huber_k: float = field(1.345, lambda v: v > 0, "positive")
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    stereo: StereoSettings = dc_field(default_factory=StereoSettings)
+    visibility: VisibilityConfig = dc_field(default_factory=VisibilityConfig)
+    pooling: PoolingSettings = dc_field(default_factory=PoolingSettings)
+    fusion: TsdfConfig = dc_field(default_factory=TsdfConfig)
+    refine: RefineSettings = dc_field(default_factory=RefineSettings)
+
+
+SECTIONS = {"stereo": StereoSettings, "visibility": VisibilityConfig, "pooling": PoolingSettings,
+            "fusion": TsdfConfig, "refine": RefineSettings}
+
+
+def load_map_config(path: str | Path | None = None) -> MapConfig:
+    """Settings from `path` (default configs/map.toml; built-in defaults when that file is absent)."""
+    if path is None and not DEFAULT_CONFIG.is_file():
+        return MapConfig()
+    path = Path(path or DEFAULT_CONFIG)
+    doc = read_toml(path)
+    unknown = sorted(set(doc) - set(SECTIONS))
+    if unknown:
+        raise ConfigError(f"{path}: unknown section [{unknown[0]}] (known: {', '.join(SECTIONS)})")
+    return MapConfig(**{name: load_section(kind, doc.get(name), f"{path}: [{name}]")
+                        for name, kind in SECTIONS.items()})

@@ -1,0 +1,133 @@
+"""Each stereo pair of a dive to a depth map ready for fusion, or to the reason it cannot be used.
+
+Per pair: rectify both images (the calibration's rectification, left camera 1), judge visibility from the
+left image (recon.visibility), match densely (recon.dense), convert to metric depth in the rectified left
+camera and pool it to one sample per voxel footprint (recon.depth). A pair that is turbid, dark, blurred or
+textureless, or whose matching covers almost nothing, is skipped with its reason, never fused.
+"""
+from __future__ import annotations
+
+import dataclasses
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import cv2
+import numpy as np
+
+from recon.dense import StereoConfig, compute_disparity, default_max_disparity
+from recon.depth import DepthMap, depth_from_disparity, pool_depth, pooling_factor
+from recon.visibility import Visibility, measure_visibility, window_radius_for
+from stereo_rig.calibration import StereoCalibration
+from stereo_rig.pairs import PairReader, PairsError
+from visnav.mapping.config import MapConfig
+
+
+@dataclass
+class FrameResult:
+    """One pair: its index and left time (Unix s), the pooled depth map (None when skipped), why it was
+    skipped ('' when used), the visibility measures, the matched share and the window radius used."""
+    index: int
+    t_s: float
+    depth: DepthMap | None
+    reason: str
+    visibility: Visibility | None = None
+    density: float = 0.0
+    window_radius: int = 0
+    pooling: int = 1
+
+    @property
+    def used(self) -> bool:
+        return self.depth is not None
+
+    def as_dict(self) -> dict:
+        return {"index": self.index, "t_s": self.t_s, "used": self.used, "reason": self.reason,
+                "density": round(self.density, 4), "window_radius": self.window_radius, "pooling": self.pooling,
+                "samples": 0 if self.depth is None else int((self.depth.depth_m > 0).sum()),
+                "visibility": None if self.visibility is None else self.visibility.as_dict()}
+
+
+class PairDepth:
+    """Turns the pairs of one stereo folder into FrameResults (thread-safe: OpenCV and numba release the GIL)."""
+
+    def __init__(self, reader: PairReader, calib: StereoCalibration, method: str, stereo: StereoConfig,
+                 config: MapConfig):
+        self.reader, self.method, self.stereo, self.config = reader, method, stereo, config
+        self.rect = calib if calib.P1 is not None else calib.rectify()
+        self.maps = self.rect.rectify_maps()
+        self.max_disparity = default_max_disparity(calib.image_size[0])
+
+    @property
+    def K(self) -> np.ndarray:
+        """Intrinsics (px) of the rectified left camera."""
+        return np.asarray(self.rect.P1[:3, :3], np.float64)
+
+    def _load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        left, right = self.reader.load(i, cv2.IMREAD_COLOR)
+        size = tuple(self.rect.image_size)
+        for name, img in (("left", left), ("right", right)):
+            if (img.shape[1], img.shape[0]) != size:
+                raise PairsError(f"{self.reader.folder / name}: pair {self.reader.records[i].index} is "
+                                 f"{img.shape[1]}x{img.shape[0]} px, the calibration {size[0]}x{size[1]} px")
+        return left, right
+
+    def _rectified(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        m1x, m1y, m2x, m2y = self.maps
+        left = cv2.remap(left, m1x, m1y, cv2.INTER_LINEAR)
+        right = cv2.remap(right, m2x, m2y, cv2.INTER_LINEAR)
+        return cv2.cvtColor(left, cv2.COLOR_BGR2GRAY), cv2.cvtColor(right, cv2.COLOR_BGR2GRAY), left[:, :, ::-1]
+
+    def _stereo_config(self, radius: int) -> StereoConfig:
+        return dataclasses.replace(self.stereo, propagation=dataclasses.replace(self.stereo.propagation,
+                                                                                 window_radius=radius))
+
+    def __call__(self, i: int) -> FrameResult:
+        record = self.reader.records[i]
+        result = FrameResult(record.index, record.t_left_s, None, "")
+        try:
+            left, right = self._load(i)
+        except PairsError as exc:
+            result.reason = f"unreadable: {exc}"
+            return result
+        cfg, raw_grey = self.config, cv2.cvtColor(left, cv2.COLOR_BGR2GRAY)
+        result.visibility = measure_visibility(raw_grey, cfg.visibility)
+        if not result.visibility.usable:
+            result.reason = result.visibility.reason
+            return result
+        s = cfg.stereo
+        radius = s.window_radius or window_radius_for(raw_grey, s.target_sigma_px, s.min_window_radius,
+                                                      s.max_window_radius)
+        grey_l, grey_r, rgb = self._rectified(left, right)
+        result.window_radius = radius
+        disparity = compute_disparity(grey_l, grey_r, self.method, self.max_disparity, self._stereo_config(radius))
+        result.density = float(np.isfinite(disparity).mean())
+        if result.density < s.min_density:
+            result.reason = f"no match: disparity for {100 * result.density:.1f} % of the image (< {100 * s.min_density:g} %)"
+            return result
+        depth = DepthMap(depth_from_disparity(disparity, self.rect.Q, cfg.fusion.max_depth_m), rgb, self.K)
+        result.depth, result.pooling = self._pool(depth)
+        return result
+
+    def _pool(self, depth: DepthMap) -> tuple[DepthMap, int]:
+        p = self.config.pooling
+        if not p.enabled:
+            return depth, 1
+        z = depth.depth_m[depth.depth_m > 0]
+        factor = pooling_factor(float(np.median(z)), depth.K[0, 0], self.config.fusion.voxel_m)
+        window = max(p.min_window, factor + 1 - factor % 2)
+        return pool_depth(depth, factor, window, p.min_valid, p.max_spread), factor
+
+
+def frame_results(process: PairDepth, workers: int = 1,
+                  progress: Callable[[int, int], None] = lambda done, total: None) -> Iterator[FrameResult]:
+    """The FrameResult of every listed pair, in order, computed `workers` pairs at a time."""
+    n = len(process.reader)
+    if workers <= 1:
+        for i in range(n):
+            yield process(i)
+            progress(i + 1, n)
+        return
+    with ThreadPoolExecutor(workers) as pool:
+        for k, result in enumerate(pool.map(process, range(n))):
+            yield result
+            progress(k + 1, n)

@@ -1,0 +1,169 @@
+"""`visnav map` on a dive folder: poses, per-pair depth, refinement, fusion, and the files of the map.
+
+Poses come from a given body trajectory (TUM, local NED), else from the dive's aided INS (when it has an
+IMU), else from stereo visual odometry alone (the body then starts at the origin, level, heading north).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from recon.dense import load_stereo_config
+from stereo_rig.calibration import load_calibration
+from stereo_rig.pairs import PairReader
+from visnav import dive as dive_files
+from visnav.dive import Dive
+from visnav.mapping.build import FusedMap, fuse_frames
+from visnav.mapping.config import MapConfig
+from visnav.mapping.frames import PairDepth, frame_results
+from visnav.mapping.outputs import (low_visibility_spans, write_cloud, write_map_json, write_mesh,
+                                    write_trajectory)
+from visnav.mapping.poses import T_body_rectified, camera_pose, corrected_trajectory, covered
+from visnav.trajectory import Trajectory, read_tum
+
+log = logging.getLogger("visnav.map")
+REFINERS = ("icp", "colmap", "none")
+
+
+class MapInputError(ValueError):
+    """A dive that cannot be mapped: no stereo, no calibration, no usable pose."""
+
+
+@dataclass(frozen=True)
+class MapRequest:
+    """What `visnav map` was asked: the dive, the output folder and the options of the command contract."""
+    dive: Path
+    out: Path
+    trajectory: Path | None = None
+    method: str = "propagation"
+    refine: str = "icp"
+    device: str = "cpu"
+    workers: int = 2
+
+
+def dive_trajectory(dive: Dive, out: Path) -> tuple[Trajectory, str]:
+    """The dive's own body trajectory and what it came from: the aided INS when the dive has an IMU, else the
+    stereo visual odometry alone. The trajectory is written to out/nav.tum."""
+    path = out / "nav.tum"
+    if dive.has(dive_files.IMU):
+        from visnav.nav.filter_config import load_filter_config
+        from visnav.nav.run import run_nav
+
+        run_nav(dive.folder, path, "auto", load_filter_config(None))
+        return read_tum(path), f"aided INS (visnav nav, written to {path})"
+    return odometry_trajectory(dive, path), f"stereo visual odometry alone (written to {path}; the body starts " \
+                                            "at the origin, level, heading north)"
+
+
+def odometry_trajectory(dive: Dive, path: Path) -> Trajectory:
+    """Body poses from the stereo odometry's camera poses: T_world_body = T_body_cam P_k T_body_cam^-1 with the
+    first camera at the mount's pose of a body at the origin (VO poses: rectified left camera)."""
+    from visnav.odometry.pipeline import run_odometry
+    from visnav.odometry.stereo import open_stereo
+
+    n, t_s, prepare, measure = open_stereo(dive.folder, "dive")
+    result = run_odometry(n, t_s, prepare, measure, report=log.info)
+    calib = load_calibration(dive.path(dive_files.CALIBRATION)).rectify()
+    T_bc = T_body_rectified(dive.info.sensors["stereo"].T_body_sensor, calib.R1)
+    body = np.einsum("ij,njk,kl->nil", T_bc, result.poses, np.linalg.inv(T_bc))
+    traj = Trajectory.from_poses(np.asarray(t_s, float), body)
+    write_trajectory(traj, path)
+    return traj
+
+
+def _check_dive(dive: Dive) -> None:
+    if "stereo" not in dive.info.sensors:
+        raise MapInputError(f"{dive.folder / 'dive.toml'}: no [sensors.stereo]: the dive has no stereo camera to map with")
+    if not (dive.path(dive_files.STEREO) / "frames.csv").is_file():
+        raise MapInputError(f"{dive.path(dive_files.STEREO) / 'frames.csv'}: no such file: the dive has no stereo pairs")
+    if not dive.has(dive_files.CALIBRATION):
+        raise MapInputError(f"{dive.path(dive_files.CALIBRATION)}: no such file: the stereo pairs need a calibration")
+
+
+def make_refiner(kind: str, config: MapConfig):
+    if kind == "none":
+        return None
+    if kind == "icp":
+        from visnav.mapping.refine import IcpRefiner
+        return IcpRefiner(config.refine, config.fusion)
+    raise MapInputError(f"--refine {kind}: not available yet (choose icp or none)")
+
+
+def map_dive(request: MapRequest, config: MapConfig) -> dict:
+    """Build and write the map of a dive; returns the map.json document."""
+    started = time.perf_counter()
+    dive = Dive(request.dive)
+    _check_dive(dive)
+    out = request.out
+    out.mkdir(parents=True, exist_ok=True)
+    if request.trajectory is not None:
+        traj, source = read_tum(request.trajectory), f"given: {request.trajectory}"
+    else:
+        traj, source = dive_trajectory(dive, out)
+    log.info("poses from %s", source)
+    reader = PairReader(dive.path(dive_files.STEREO))
+    calib = load_calibration(dive.path(dive_files.CALIBRATION)).rectify()
+    process = PairDepth(reader, calib, request.method, load_stereo_config(), config)
+    T_bc = T_body_rectified(dive.info.sensors["stereo"].T_body_sensor, calib.R1)
+    pose_of = lambda t: camera_pose(traj, t, T_bc) if covered(traj, t) else None
+    fused = fuse_frames(frame_results(process, request.workers, _progress), pose_of, config.fusion,
+                        make_refiner(request.refine, config))
+    if not fused.fused:
+        reasons = "; ".join(sorted({f.reason for f in fused.frames}))[:300]
+        raise MapInputError(f"{reader.folder}: none of the {len(fused.frames)} pairs could be fused ({reasons})")
+    refined = _refined_trajectory(traj, fused, T_bc)
+    doc = map_document(dive, request, config, fused, source)
+    _write(out, fused, refined, doc)
+    doc["seconds"] = round(time.perf_counter() - started, 2)
+    return doc
+
+
+def _progress(done: int, total: int) -> None:
+    if done == total or done % max(1, total // 10) == 0:
+        log.info("pairs %d/%d", done, total)
+
+
+def _refined_trajectory(traj: Trajectory, fused: FusedMap, T_bc: np.ndarray) -> Trajectory:
+    keys = sorted(fused.poses_out)
+    t_s = np.array([next(f.t_s for f in fused.frames if f.index == k) for k in keys])
+    before = np.array([fused.poses_in[k] for k in keys])
+    after = np.array([fused.poses_out[k] for k in keys])
+    return corrected_trajectory(traj, t_s, before, after)
+
+
+def map_document(dive: Dive, request: MapRequest, config: MapConfig, fused: FusedMap, source: str) -> dict:
+    """map.json: frame, origin, voxel, pairs fused and skipped with reasons, counts, low-visibility spans."""
+    frames = fused.frames
+    t_s = np.array([f.t_s for f in frames])
+    unusable = np.array([not f.used and f.visibility is not None and not f.visibility.usable
+                         or f.reason.startswith("no match") for f in frames])
+    origin = dive.info.origin_lat_lon
+    spans = low_visibility_spans(t_s, unusable)
+    return {
+        "frame": "local NED of the dive (x north, y east, z down), metres",
+        "origin": None if origin is None else {"lat_deg": origin[0], "lon_deg": origin[1]},
+        "voxel_m": config.fusion.voxel_m,
+        "method": request.method, "refine": request.refine, "device": request.device,
+        "trajectory_source": source,
+        "pairs": len(frames), "pairs_fused": len(fused.fused), "pairs_skipped": len(fused.skipped),
+        "skipped": [{"index": f.index, "t_s": f.t_s, "reason": f.reason} for f in fused.skipped],
+        "vertices": len(fused.mesh.vertices), "triangles": len(fused.mesh.triangles),
+        "points": len(fused.cloud.points),
+        "low_visibility": spans,
+        "coverage": [{"t_start_s": a, "t_end_s": b, "source": "none"} for a, b in spans],
+        "fusion": fused.stats,
+        "frames": [f.as_dict() for f in frames],
+    }
+
+
+def _write(out: Path, fused: FusedMap, refined: Trajectory, doc: dict) -> None:
+    if len(fused.mesh.vertices):
+        write_mesh(fused.mesh, out / "mesh.ply")
+    if len(fused.cloud.points):
+        write_cloud(fused.cloud, out / "cloud.ply")
+    write_trajectory(refined, out / "trajectory.tum")
+    write_map_json(doc, out / "map.json")
