@@ -37,6 +37,17 @@ class Registration:
 FAILED = Registration(np.eye(4), 0.0, float("nan"), 0, np.zeros((6, 6)))
 
 
+def flatten_illumination(rgb: np.ndarray, scale: float = 1 / 16) -> np.ndarray:
+    """RGB uint8 divided by its own low-pass (Gaussian of `scale` times the width), so that the fall-off of lamps
+    carried by the vehicle, which moves with the camera, does not look like texture that moved (uint8, mid-grey
+    128 = the local mean)."""
+    import cv2
+
+    c = np.asarray(rgb, np.float32)
+    low = cv2.GaussianBlur(c, (0, 0), max(1.0, scale * c.shape[1]))
+    return np.clip(c / np.maximum(low, 1.0) * 128.0, 0, 255).astype(np.uint8)
+
+
 def _intensity(rgb: np.ndarray) -> np.ndarray:
     return np.asarray(rgb, np.float64).mean(axis=-1)
 
@@ -97,13 +108,23 @@ def organized_normals(depth: DepthMap) -> tuple[np.ndarray, np.ndarray]:
     return points, normals
 
 
+def _covered(points: np.ndarray, target, cover_m: float) -> np.ndarray:
+    """Mask of `points` within cover_m of a point of the `target` cloud."""
+    from scipy.spatial import cKDTree
+
+    distance, _ = cKDTree(np.asarray(target.points)).query(points, distance_upper_bound=cover_m)
+    return np.isfinite(distance)
+
+
 def register_to_cloud(depth: DepthMap, T_world_cam: np.ndarray, target, max_distance_m: float, iterations: int,
-                      sigma_floor_m: float, max_samples: int = 200) -> Registration:
+                      sigma_floor_m: float, max_samples: int = 200, cover_m: float | None = None) -> Registration:
     """Register `depth`, placed at T_world_cam, to `target` (an Open3D PointCloud in the world with normals
-    and colours). FAILED when fewer than 10 points correspond."""
+    and colours), using only the source points within cover_m (default max_distance_m / 2) of the target.
+    FAILED when fewer than 10 points correspond."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
+    cover_m = max_distance_m / 3 if cover_m is None else cover_m
     points, normals = organized_normals(depth)
     R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
     keep = np.linalg.norm(normals, axis=-1) > 0
@@ -112,9 +133,15 @@ def register_to_cloud(depth: DepthMap, T_world_cam: np.ndarray, target, max_dist
     world = points @ R.T + t
     intensity = _intensity(depth.colour.astype(np.float64) / 255.0)
     gradient = surface_gradient(world, normals @ R.T, intensity)[keep]
-    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(world[keep]))
-    source.normals = o3d.utility.Vector3dVector((normals @ R.T)[keep])
-    source.colors = o3d.utility.Vector3dVector(depth.colour[keep].astype(np.float64) / 255.0)
+    # only the part of the source that the target covers: points beyond the model's edge would otherwise match
+    # its boundary and pull the source back along its motion
+    inside = _covered(world[keep], target, cover_m)
+    if inside.sum() < 10:
+        return FAILED
+    gradient = gradient[inside]
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(world[keep][inside]))
+    source.normals = o3d.utility.Vector3dVector((normals @ R.T)[keep][inside])
+    source.colors = o3d.utility.Vector3dVector(depth.colour[keep][inside].astype(np.float64) / 255.0)
     criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=iterations)
     try:
         result = reg.registration_colored_icp(source, target, max_distance_m, np.eye(4),

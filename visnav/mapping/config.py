@@ -44,6 +44,8 @@ class RefineSettings:
     trajectory_sigma_floor_m: float = field(0.002, lambda v: v > 0, "positive")
     trajectory_sigma_deg_per_m: float = field(1.0, lambda v: v > 0, "positive")
     trajectory_sigma_floor_deg: float = field(0.05, lambda v: v > 0, "positive")
+    stride: int = field(2, lambda v: v >= 1, ">= 1")                        # depth samples used: every n-th
+    model_voxels: float = field(2.0, lambda v: v >= 1, ">= 1")              # model points: one per n voxels
     min_overlap: float = field(0.2, lambda v: 0 < v <= 1, "in (0, 1]")     # share of a pair's box
     max_model_pairs: int = field(6, lambda v: v >= 1, ">= 1")              # most overlapping pairs in a model
     icp_max_distance_voxels: float = field(3.0, lambda v: v > 0, "positive")
@@ -55,6 +57,7 @@ class RefineSettings:
     # correspondences that count as independent in a registration's information (neighbours share windows)
     max_independent_samples: int = field(200, lambda v: v >= 1, ">= 1")
     loop_huber_k: float = field(1.345, lambda v: v > 0, "positive")
+    gate_chi2: float = field(22.46, lambda v: v > 0, "positive")   # chi-square, 6 dof: 22.46 is p = 0.001
 
 
 @dataclass(frozen=True)

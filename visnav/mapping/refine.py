@@ -1,16 +1,25 @@
 """Pose refinement: each pair registered against the model built so far, the corrections fed to a pose graph.
 
-Nodes are the camera poses T_world_cam of the fused pairs (GTSAM Pose3, iSAM2). The model a new pair meets is
-the surface of the earlier pairs that overlap it, placed at their current estimates and pooled to one point a
+Nodes are the camera poses T_world_cam of the fused pairs (GTSAM Pose3). The model a new pair meets is the
+surface of the earlier pairs that overlap it, placed at their current estimates and pooled to one point a
 voxel (normals and colours averaged). Factors:
-- between consecutive pairs, the trajectory's relative motion, with an uncertainty that grows with the
-  distance travelled (RefineSettings: a share of it, and degrees per metre);
+- between consecutive pairs, the trajectory's relative motion;
 - the registration against the recent pairs that overlap (recon.register: coloured point-to-plane ICP, with
   its information matrix), as a relative pose from the one that overlaps most;
 - where the pair also overlaps pairs of an earlier pass (a survey line flown again), a second registration
   against those alone: a loop closure, under a Huber kernel so that a wrong match cannot pull the graph far.
-The first pose is held at the trajectory's pose, so the refined map stays in the trajectory's frame. Nothing
-is moved silently: every correction comes out of the graph and `report()` says how far each pose moved.
+
+How far to trust the trajectory is not assumed but measured. Each pair is registered against the earlier
+pairs placed at their trajectory poses, so each registration measures how far the images disagree with the
+trajectory locally. The trajectory's relative-motion error between two pairs is modelled as s times a shape
+that grows with the distance travelled (RefineSettings: a share of it, and degrees per metre), and the scale s
+is the maximum-likelihood fit to those disagreements given the registrations' own uncertainty (each term
+refitted without those beyond the gate, so a few bad registrations do not inflate it). A trajectory the images agree with (a good navigation
+solution, or the truth) gets a small s and is left nearly as it is; a drifting one gets a large s and follows
+the registrations. Registrations that disagree with the trajectory beyond chi-square `gate_chi2` at that s
+are dropped and counted. The refined poses come from one batch solve of the graph (Levenberg-Marquardt); the
+first pose is held at the trajectory's pose, so the map stays in the trajectory's frame; `report()` says how
+far each pose moved.
 """
 from __future__ import annotations
 
@@ -20,12 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from recon.depth import DepthMap
-from recon.register import organized_normals, register_to_cloud
+from recon.register import flatten_illumination, organized_normals, register_to_cloud
 from recon.tsdf import TsdfConfig
 from visnav.mapping.config import RefineSettings
 
 PRIOR_SIGMAS = np.array([1e-5] * 3 + [1e-5] * 3)      # rad, m: the first pose is the trajectory's
 BOX_PAD_M = 0.05
+SCALE_RANGE = (1e-3, 1e2)                              # s searched within these bounds
+MIN_INNOVATIONS = 5                                    # registrations needed to fit s (else s = 1)
 
 
 @dataclass
@@ -47,68 +58,95 @@ class _Surface:
         return np.stack([world.min(0) - BOX_PAD_M, world.max(0) + BOX_PAD_M])
 
 
+@dataclass(frozen=True)
+class _Measurement:
+    """A registration as a relative pose ref -> key with its information (6 x 6, in the measured pose's
+    tangent space, GTSAM order: rotation, translation); `loop` for closures against an earlier pass."""
+    ref: int
+    key: int
+    relative: np.ndarray
+    information: np.ndarray
+    loop: bool
+
+
 def _overlap(a: np.ndarray, b: np.ndarray) -> float:
     """Share of box a's volume inside box b."""
     inter = np.clip(np.minimum(a[1], b[1]) - np.maximum(a[0], b[0]), 0, None)
     return float(np.prod(inter) / max(np.prod(a[1] - a[0]), 1e-12))
 
 
+def _registration_view(depth: DepthMap, stride: int) -> DepthMap:
+    """Every `stride`-th sample of a depth map's grid (K scaled to match), its colours flattened (lamps)."""
+    K = depth.K.copy()
+    K[:2] /= stride
+    return DepthMap(np.ascontiguousarray(depth.depth_m[::stride, ::stride]),
+                    np.ascontiguousarray(flatten_illumination(depth.colour)[::stride, ::stride]), K)
+
+
 class IcpRefiner:
-    """Sequential registration of pairs to the model, in an iSAM2 pose graph."""
+    """Registration of each pair to the model of the earlier ones; refined poses from a batch solve."""
 
     def __init__(self, config: RefineSettings, fusion: TsdfConfig):
         import gtsam
 
-        self.gtsam, self.config, self.voxel_m = gtsam, config, fusion.voxel_m
-        self.isam = gtsam.ISAM2(gtsam.ISAM2Params())
+        self.gtsam, self.config = gtsam, config
+        self.model_voxel_m = config.model_voxels * fusion.voxel_m
         self.keys: list[int] = []
         self.inputs: dict[int, np.ndarray] = {}
         self.surfaces: dict[int, _Surface] = {}
-        self.estimate: dict[int, np.ndarray] = {}
+        self.boxes: dict[int, np.ndarray] = {}
+        self.measurements: list[_Measurement] = []
+        self.refined: dict[int, np.ndarray] = {}
+        self.scales = (1.0, 1.0)
         self.log: list[dict] = []
 
     def _pose(self, T: np.ndarray):
         return self.gtsam.Pose3(np.asarray(T, float))
 
-    def _trajectory_noise(self, step: np.ndarray):
+    def _step_covariances(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Unit-scale world-frame covariances (6 x 6: rotation about north, east, down, then translation north,
+        east, down) of the trajectory's relative motion from pair a to b: the horizontal part (heading,
+        north, east: the drift of dead reckoning) and the vertical part (roll, pitch, depth: held by gravity
+        and the pressure sensor)."""
         c = self.config
-        distance = float(np.linalg.norm(step[:3, 3]))
-        s_t = max(c.trajectory_sigma_floor_m, c.trajectory_sigma_share * distance)
-        s_r = math.radians(max(c.trajectory_sigma_floor_deg, c.trajectory_sigma_deg_per_m * distance))
-        return self.gtsam.noiseModel.Diagonal.Sigmas(np.array([s_r] * 3 + [s_t] * 3))
+        distance = float(np.linalg.norm(self.inputs[b][:3, 3] - self.inputs[a][:3, 3]))
+        s_t = max(c.trajectory_sigma_floor_m, c.trajectory_sigma_share * distance) ** 2
+        s_r = math.radians(max(c.trajectory_sigma_floor_deg, c.trajectory_sigma_deg_per_m * distance)) ** 2
+        return np.diag([0, 0, s_r, s_t, s_t, 0]), np.diag([s_r, s_r, 0, 0, 0, s_t])
 
-    def add(self, key: int, T_input: np.ndarray, depth: DepthMap) -> np.ndarray:
-        """The refined T_world_cam of pair `key`, whose trajectory pose is T_input (call in time order)."""
-        g = self.gtsam
-        graph, values = g.NonlinearFactorGraph(), g.Values()
-        entry, surface = {"index": key}, _Surface.of(depth)
-        if not self.keys:
-            graph.add(g.PriorFactorPose3(key, self._pose(T_input), g.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
-            predicted = T_input
-        else:
-            prev = self.keys[-1]
-            step = np.linalg.inv(self.inputs[prev]) @ T_input
-            predicted = self.estimate[prev] @ step
-            graph.add(g.BetweenFactorPose3(prev, key, self._pose(step), self._trajectory_noise(step)))
-            recent, earlier = self._overlapping(surface.box(predicted))
-            for name, group in (("recent", recent), ("loop", earlier)):
-                factor = self._registration_factor(name, group, key, depth, predicted, entry)
-                if factor is not None:
-                    graph.add(factor)
-        values.insert(key, self._pose(predicted))
-        self.isam.update(graph, values)
+    def _trajectory_covariance(self, keys: list[int], scales) -> np.ndarray:
+        """Covariance (6 x 6) of the trajectory's relative motion along `keys`, at scales (s_h, s_v), in the
+        tangent space of the last pose (its camera frame)."""
+        s_h, s_v = scales
+        world = sum(s_h ** 2 * H + s_v ** 2 * V for H, V in
+                    (self._step_covariances(a, b) for a, b in zip(keys[:-1], keys[1:])))
+        A = np.kron(np.eye(2), self.inputs[keys[-1]][:3, :3].T)
+        return A @ world @ A.T
+
+    def _relative(self, a: int, b: int) -> np.ndarray:
+        return np.linalg.inv(self.inputs[a]) @ self.inputs[b]
+
+    def add(self, key: int, T_input: np.ndarray, depth: DepthMap) -> None:
+        """Register pair `key` (trajectory pose T_input) against the earlier pairs (call in time order)."""
+        entry = {"index": key}
+        source = _registration_view(depth, self.config.stride)
+        surface = _Surface.of(source)
+        box = surface.box(T_input)
+        recent, earlier = self._overlapping(box)
+        for name, group in (("recent", recent), ("loop", earlier)):
+            m = self._register(name, group, key, source, T_input, entry)
+            if m is not None:
+                self.measurements.append(m)
         self.keys.append(key)
-        self.inputs[key], self.surfaces[key] = T_input, surface
-        self._read_estimate()
+        self.inputs[key], self.surfaces[key], self.boxes[key] = T_input, surface, box
         self.log.append(entry)
-        return self.estimate[key]
 
     def _overlapping(self, box: np.ndarray) -> tuple[list[tuple[float, int]], list[tuple[float, int]]]:
-        """(overlap, key) of the earlier pairs that overlap `box`: those of the current pass (the recent run of
+        """(overlap, key) of the earlier pairs that overlap `box`: those of the current pass (the run of
         overlapping pairs back from the last one) and those of earlier passes, each sorted by overlap."""
         c, recent, earlier, in_run = self.config, [], [], True
         for k in reversed(self.keys):
-            share = _overlap(box, self.surfaces[k].box(self.estimate[k]))
+            share = _overlap(box, self.boxes[k])
             if share < c.min_overlap:
                 in_run = False
                 continue
@@ -116,58 +154,118 @@ class IcpRefiner:
         return sorted(recent, reverse=True), sorted(earlier, reverse=True)
 
     def _target(self, keys: list[int]):
-        """The model of `keys`: their surfaces at the current estimates, one point a voxel."""
+        """The model of `keys`: their surfaces at their trajectory poses, one point a model voxel."""
         import open3d as o3d
 
         pts, nrm, col = [], [], []
         for k in keys:
-            T, s = self.estimate[k], self.surfaces[k]
+            T, s = self.inputs[k], self.surfaces[k]
             pts.append(s.points @ T[:3, :3].T + T[:3, 3])
             nrm.append(s.normals @ T[:3, :3].T)
             col.append(s.colours)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(pts)))
         cloud.normals = o3d.utility.Vector3dVector(np.vstack(nrm))
         cloud.colors = o3d.utility.Vector3dVector(np.vstack(col))
-        cloud = cloud.voxel_down_sample(self.voxel_m)
+        cloud = cloud.voxel_down_sample(self.model_voxel_m)
         cloud.normalize_normals()
         return cloud
 
-    def _registration_factor(self, name: str, group, key: int, depth: DepthMap, predicted: np.ndarray, entry: dict):
-        """A BetweenFactor from the most overlapping pair of `group` to `key`, or None when there is no group or
-        the registration fails."""
-        c, g = self.config, self.gtsam
+    def _register(self, name: str, group, key: int, source: DepthMap, T_input: np.ndarray,
+                  entry: dict) -> _Measurement | None:
+        """The registration of `key` against `group` as a measurement from its most overlapping pair, or None."""
+        c = self.config
         if not group:
             return None
         group = group[:c.max_model_pairs]
-        reg = register_to_cloud(depth, predicted, self._target([k for _, k in group]),
-                                c.icp_max_distance_voxels * self.voxel_m, c.icp_iterations, c.sigma_floor_m,
+        reg = register_to_cloud(source, T_input, self._target([k for _, k in group]),
+                                c.icp_max_distance_voxels * self.model_voxel_m, c.icp_iterations, c.sigma_floor_m,
                                 c.max_independent_samples)
         ok = reg.ok and reg.fitness >= c.min_fitness and reg.matches >= c.min_overlap_points
         entry[name] = {"pairs": [k for _, k in group], "fitness": round(reg.fitness, 3), "matches": reg.matches,
-                       "rmse_mm": round(1000 * reg.rmse_m, 2) if reg.ok else None, "used": ok,
+                       "rmse_mm": round(1000 * reg.rmse_m, 2) if reg.ok else None, "registered": ok,
                        "correction_mm": round(1000 * float(np.linalg.norm(reg.correction[:3, 3])), 2)}
         if not ok:
             return None
-        measured = reg.correction @ predicted
+        measured = reg.correction @ T_input
         # world-frame information -> the tangent space of the measured pose (GTSAM's right perturbation)
         Ad = self._pose(measured).AdjointMap()
         information = Ad.T @ reg.information @ Ad
-        noise = g.noiseModel.Gaussian.Information(0.5 * (information + information.T) + np.eye(6) * 1e-9)
-        if name == "loop":
-            noise = g.noiseModel.Robust.Create(g.noiseModel.mEstimator.Huber.Create(c.loop_huber_k), noise)
         ref = group[0][1]
-        return g.BetweenFactorPose3(ref, key, self._pose(np.linalg.inv(self.estimate[ref]) @ measured), noise)
+        return _Measurement(ref, key, np.linalg.inv(self.inputs[ref]) @ measured,
+                            0.5 * (information + information.T) + np.eye(6) * 1e-9, name == "loop")
 
-    def _read_estimate(self) -> None:
-        result = self.isam.calculateEstimate()
-        self.estimate = {k: result.atPose3(k).matrix() for k in self.keys}
+    def _innovation(self, m: _Measurement) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """(innovation, registration covariance, the pairs it spans) of a measurement: its relative pose against
+        the trajectory's, in the measured pose's tangent space."""
+        keys = self.keys[self.keys.index(m.ref):self.keys.index(m.key) + 1]
+        e = self.gtsam.Pose3.Logmap(self._pose(np.linalg.inv(m.relative) @ self._relative(m.ref, m.key)))
+        return e, np.linalg.inv(m.information), keys
+
+    def _chi2(self, term, scales) -> float:
+        e, S, keys = term
+        return float(e @ np.linalg.solve(S + self._trajectory_covariance(keys, scales), e))
+
+    def _fit_scales(self, terms) -> tuple[float, float]:
+        """(s_h, s_v) by maximum likelihood over the innovation terms, refitted without the terms beyond
+        gate_chi2 at the last fit until the kept set settles (a few bad registrations must not inflate them)."""
+        from scipy.optimize import minimize
+
+        lo, hi = (math.log(v) for v in SCALE_RANGE)
+        kept, scales = list(terms), (1.0, 1.0)
+        for _ in range(10):
+            def nll(log_s, rows=kept) -> float:
+                sc = np.exp(np.clip(log_s, lo, hi))
+                total = 0.0
+                for e, S, keys in rows:
+                    C = S + self._trajectory_covariance(keys, sc)
+                    total += np.linalg.slogdet(C)[1] + float(e @ np.linalg.solve(C, e))
+                return total
+            fit = minimize(nll, np.log(scales), method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3})
+            scales = tuple(float(v) for v in np.exp(np.clip(fit.x, lo, hi)))
+            inside = [t for t in terms if self._chi2(t, scales) <= self.config.gate_chi2]
+            if len(inside) == len(kept) or len(inside) < MIN_INNOVATIONS:
+                break
+            kept = inside
+        return scales
+
+    def _gated(self, scales) -> list[_Measurement]:
+        kept = []
+        for m in self.measurements:
+            chi2 = self._chi2(self._innovation(m), scales)
+            entry = next(x for x in self.log if x["index"] == m.key)["loop" if m.loop else "recent"]
+            entry["chi2"], entry["used"] = round(chi2, 2), chi2 <= self.config.gate_chi2
+            if entry["used"]:
+                kept.append(m)
+        return kept
 
     def poses(self) -> dict[int, np.ndarray]:
-        """The refined poses of every pair added, as the whole graph now has them."""
-        return dict(self.estimate)
+        """The refined poses: the trajectory scale fitted, the registrations gated, one batch solve."""
+        g = self.gtsam
+        recent = [self._innovation(m) for m in self.measurements if not m.loop]
+        self.scales = self._fit_scales(recent) if len(recent) >= MIN_INNOVATIONS else (1.0, 1.0)
+        graph, initial = g.NonlinearFactorGraph(), g.Values()
+        graph.add(g.PriorFactorPose3(self.keys[0], self._pose(self.inputs[self.keys[0]]),
+                                     g.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
+        for a, b in zip(self.keys[:-1], self.keys[1:]):
+            cov = self._trajectory_covariance([a, b], self.scales) + np.eye(6) * 1e-12
+            graph.add(g.BetweenFactorPose3(a, b, self._pose(self._relative(a, b)), g.noiseModel.Gaussian.Covariance(cov)))
+        for m in self._gated(self.scales):
+            noise = g.noiseModel.Gaussian.Information(m.information)
+            if m.loop:
+                noise = g.noiseModel.Robust.Create(g.noiseModel.mEstimator.Huber.Create(self.config.loop_huber_k),
+                                                   noise)
+            graph.add(g.BetweenFactorPose3(m.ref, m.key, self._pose(m.relative), noise))
+        for k in self.keys:
+            initial.insert(k, self._pose(self.inputs[k]))
+        result = g.LevenbergMarquardtOptimizer(graph, initial).optimize()
+        self.refined = {k: result.atPose3(k).matrix() for k in self.keys}
+        return dict(self.refined)
 
     def report(self) -> dict:
-        moved = {k: float(np.linalg.norm(self.estimate[k][:3, 3] - self.inputs[k][:3, 3])) for k in self.keys}
-        used = lambda name: sum(1 for e in self.log if e.get(name, {}).get("used"))
-        return {"method": "icp", "pairs": len(self.log), "registered": used("recent"), "loop_closures": used("loop"),
-                "max_moved_m": max(moved.values(), default=0.0), "pairs_log": self.log}
+        moved = [float(np.linalg.norm(self.refined[k][:3, 3] - self.inputs[k][:3, 3])) for k in self.refined]
+        count = lambda name, flag: sum(1 for e in self.log if e.get(name, {}).get(flag))
+        return {"method": "icp", "pairs": len(self.log), "trajectory_scales": {"horizontal": self.scales[0], "vertical": self.scales[1]},
+                "registered": count("recent", "registered"), "used": count("recent", "used"),
+                "loop_registered": count("loop", "registered"), "loop_closures": count("loop", "used"),
+                "max_moved_m": max(moved, default=0.0), "median_moved_m": float(np.median(moved)) if moved else 0.0,
+                "pairs_log": self.log}

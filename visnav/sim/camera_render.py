@@ -13,7 +13,8 @@ grows with range. The sensor converts radiance x exposure to electrons (shot noi
 noise, and encodes with a gamma to 8 bits (a 16-bit table). Turbidity in [0, 1] raises
 attenuation, backscatter and blur (0: the clear-water values, 1: cameras nearly useless).
 After Jaffe (1990) and Akkaynak & Treibitz (2018, the revised formation model), much
-simplified: no shadows, single scattering only.
+simplified: no shadows, single scattering only. Moving bodies (`visnav.sim.moving`), given per
+render as rows, are intersected in the same kernel and occlude what lies behind them.
 """
 from __future__ import annotations
 
@@ -25,9 +26,10 @@ import numba as nb
 import numpy as np
 
 from stereo_rig.config import field
-from visnav.sim.raycast import HIT_NONE, HIT_STRUCTURE, HIT_TERRAIN, cast_one
+from visnav.sim.moving import COLUMNS as BODY_COLUMNS
+from visnav.sim.raycast import HIT_BODY, HIT_NONE, HIT_STRUCTURE, HIT_TERRAIN, cast_one, ellipsoid_hit
 from visnav.sim.noise import FAST
-from visnav.sim.texture import STRUCTURE, WALL, albedo_at, terrain_material
+from visnav.sim.texture import STRUCTURE, WALL, albedo_at, body_albedo_at, terrain_material
 from visnav.sim.threads import run_rows
 
 BLUR_LEVELS_PX = (0.0, 0.7, 1.4, 2.8, 5.6)  # Gaussian sigmas blended per pixel by range
@@ -98,11 +100,13 @@ def pixel_rays(K, D, size_wh) -> np.ndarray:
 
 
 def render_view(world, T_world_cam, calib_K, calib_D, size_wh, water: WaterConfig, turbidity: float,
-                exposure_s: float, rng: np.random.Generator, T_world_body=None) -> tuple[np.ndarray, np.ndarray]:
+                exposure_s: float, rng: np.random.Generator, T_world_body=None,
+                bodies=None) -> tuple[np.ndarray, np.ndarray]:
     """(image_bgr uint8 (h, w, 3), depth_m float32 (h, w)) of one camera at pose T_world_cam
     (camera frame x right, y down, z forward to world NED). depth_m is the z (optical-axis)
     depth, inf where nothing is hit within water.max_range_m. Lamps sit at
-    water.lamp_positions_m in the body frame at T_world_body (the camera frame when None)."""
+    water.lamp_positions_m in the body frame at T_world_body (the camera frame when None).
+    bodies: the moving bodies at this image's time (`moving.body_rows`), or None."""
     w, h = int(size_wh[0]), int(size_wh[1])
     rays_cam = pixel_rays(calib_K, calib_D, (w, h))
     T_wc = np.asarray(T_world_cam, np.float64)
@@ -110,27 +114,33 @@ def render_view(world, T_world_cam, calib_K, calib_D, size_wh, water: WaterConfi
     fx = float(np.mean(np.asarray(calib_K)[[0, 1], [0, 1]]))
     beta, veil_inf, lamps, axis = _lighting(origin, water, turbidity,
                                             T_wc if T_world_body is None else np.asarray(T_world_body, np.float64))
+    bodies = np.zeros((0, BODY_COLUMNS)) if bodies is None else np.ascontiguousarray(bodies, np.float64)
+    if bodies.ndim != 2 or bodies.shape[1] != BODY_COLUMNS:
+        raise ValueError(f"bodies must be (M, {BODY_COLUMNS}) rows (moving.body_rows), got {bodies.shape}")
     radiance_bgr = np.empty((h * w, 3), np.float32)
     sigma_px, depth = np.empty(h * w, np.float32), np.empty(h * w, np.float32)
     run_rows(_render_rows, h * w, origin, np.ascontiguousarray(T_wc[:3, :3]), rays_cam, float(water.max_range_m),
              *world.geometry, world.material, world.texture, fx, beta, *_attenuation_table(beta, water.max_range_m),
              veil_inf, float(water.daylight), lamps, axis, float(water.lamp_power), float(water.lamp_beam_exponent),
-             float(water.at_turbidity(turbidity)[2]), radiance_bgr, sigma_px, depth)
+             float(water.at_turbidity(turbidity)[2]), bodies, radiance_bgr, sigma_px, depth)
     image = _blur_by_range(radiance_bgr.reshape(h, w, 3), sigma_px.reshape(h, w))
     return _sensor(image, exposure_s, water, rng), depth.reshape(h, w)
 
 
 def render_pair(world, T_world_left, calib, water: WaterConfig, turbidity: float, exposure_s: float,
-                rng: np.random.Generator, T_world_body=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                rng: np.random.Generator, T_world_body=None, bodies=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(left_bgr, right_bgr, depth_left_m) of a stereo rig `calib` (stereo_rig StereoCalibration,
-    X_right = R X_left + T in metres) whose left camera is at T_world_left."""
+    X_right = R X_left + T in metres) whose left camera is at T_world_left; both see `bodies`
+    (`moving.body_rows`, or None) as they are at that time."""
     T_right_left = np.eye(4)
     T_right_left[:3, :3], T_right_left[:3, 3] = calib.R, np.ravel(calib.T)
     T_world_right = np.asarray(T_world_left, np.float64) @ np.linalg.inv(T_right_left)
     body = T_world_left if T_world_body is None else T_world_body
     size = tuple(calib.image_size)
-    left, depth = render_view(world, T_world_left, calib.K1, calib.D1, size, water, turbidity, exposure_s, rng, body)
-    right, _ = render_view(world, T_world_right, calib.K2, calib.D2, size, water, turbidity, exposure_s, rng, body)
+    left, depth = render_view(world, T_world_left, calib.K1, calib.D1, size, water, turbidity, exposure_s, rng, body,
+                              bodies)
+    right, _ = render_view(world, T_world_right, calib.K2, calib.D2, size, water, turbidity, exposure_s, rng, body,
+                           bodies)
     return left, right, depth
 
 
@@ -147,9 +157,9 @@ def _lighting(origin, water, turbidity, T_world_body):
 @nb.njit(cache=True, error_model="numpy", nogil=True)
 def _render_rows(lo, hi, origin, R, rays, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
                  boxes, cylinders, walls, has_walls, z_top, material, tex, fx, beta, atten, per_step, veil_inf,
-                 daylight, lamps, axis, power, exponent, blur_per_m, out_bgr, sigma_px, depth):
-    """Pixels lo..hi: cast the ray, texture and light the hit, write linear BGR radiance, blur
-    sigma (px) and z-depth (inf: no hit)."""
+                 daylight, lamps, axis, power, exponent, blur_per_m, bodies, out_bgr, sigma_px, depth):
+    """Pixels lo..hi: cast the ray (world, then the moving bodies), texture and light the hit, write
+    linear BGR radiance, blur sigma (px) and z-depth (inf: no hit)."""
     o = (origin[0], origin[1], origin[2])
     for i in range(lo, hi):  # scalars only: no array allocation per pixel
         x, y, z = rays[i, 0], rays[i, 1], rays[i, 2]
@@ -157,22 +167,41 @@ def _render_rows(lo, hi, origin, R, rays, max_range, grid, n0, e0, spacing, outs
              R[2, 0] * x + R[2, 1] * y + R[2, 2] * z)
         r, nn, ne, nz, what = cast_one(o, d, max_range, grid, n0, e0, spacing, outside_z, tiles, slopes, tile,
                                        boxes, cylinders, walls, has_walls, z_top)
+        hit_body = -1
+        for k in range(bodies.shape[0]):
+            tb, bn, be, bz = ellipsoid_hit(o, d, bodies, k)
+            if tb < min(r, max_range):
+                r, nn, ne, nz, what, hit_body = tb, bn, be, bz, HIT_BODY, k
         if what == HIT_NONE:
             for c in range(3):
                 out_bgr[i, 2 - c] = veil_inf[c]
             sigma_px[i], depth[i] = max_range * blur_per_m, np.inf
             continue
         pn, pe, pz = o[0] + r * d[0], o[1] + r * d[1], o[2] + r * d[2]
-        if what == HIT_TERRAIN:
-            m = terrain_material(material, n0, e0, spacing, pn, pe)
+        if what == HIT_BODY:
+            albedo = _body_albedo(bodies, hit_body, pn, pe, pz, r / fx, tex)
         else:
-            m = STRUCTURE if what == HIT_STRUCTURE else WALL
-        albedo = albedo_at(pn, pe, pz, r / fx, m, what == HIT_TERRAIN, tex)
+            if what == HIT_TERRAIN:
+                m = terrain_material(material, n0, e0, spacing, pn, pe)
+            else:
+                m = STRUCTURE if what == HIT_STRUCTURE else WALL
+            albedo = albedo_at(pn, pe, pz, r / fx, m, what == HIT_TERRAIN, tex)
         irr = _irradiance(pn, pe, pz, nn, ne, nz, beta, atten, per_step, daylight, lamps, axis, power, exponent)
         t = _transmission(beta, atten, per_step, r)
         for c in range(3):
             out_bgr[i, 2 - c] = albedo[c] * irr[c] * t[c] + veil_inf[c] * (1.0 - t[c])
         sigma_px[i], depth[i] = r * blur_per_m, r * z
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _body_albedo(bodies, k, pn, pe, pz, fp, tex):
+    """Albedo (r, g, b) of body row k at the world point (pn, pe, pz): its texture in its own frame."""
+    qn, qe, qz = pn - bodies[k, 0], pe - bodies[k, 1], pz - bodies[k, 2]
+    seed = bodies[k, 19]
+    x = bodies[k, 3] * qn + bodies[k, 6] * qe + bodies[k, 9] * qz + seed
+    y = bodies[k, 4] * qn + bodies[k, 7] * qe + bodies[k, 10] * qz + seed
+    z = bodies[k, 5] * qn + bodies[k, 8] * qe + bodies[k, 11] * qz
+    return body_albedo_at(x, y, z, fp, bodies[k, 15], bodies[k, 16], bodies[k, 17], bodies[k, 18], tex)
 
 
 def _attenuation_table(beta, max_range_m: float) -> tuple[np.ndarray, float]:

@@ -12,7 +12,9 @@ refines a crossing by regula falsi (Illinois) to 0.1 um.
 Boxes (rows: north, east, cos heading, sin heading, half length, half width, z top, z bottom)
 and cylinders (rows: north, east, radius, z top, z bottom) are intersected exactly, so their
 edges stay straight and sharp. `cast_one` (one ray, numba callable) also says what was hit, for
-the camera's fused kernel. Kernels are compiled with nogil and run over row ranges in threads
+the camera's fused kernel. Moving bodies (`visnav.sim.moving`: ellipsoids) are not part of the
+world's geometry: only the camera's kernel intersects them (`ellipsoid_hit`), the DVL and the
+sonar do not. Kernels are compiled with nogil and run over row ranges in threads
 (`visnav.sim.threads`).
 """
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 
 from visnav.sim.threads import run_rows
 
-HIT_NONE, HIT_TERRAIN, HIT_STRUCTURE, HIT_WALL = range(4)  # what a ray hit (cast_one)
+HIT_NONE, HIT_TERRAIN, HIT_STRUCTURE, HIT_WALL, HIT_BODY = range(5)  # what a ray hit (cast_one, bodies)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -162,6 +164,36 @@ def _cylinder_hit(o, d, cylinders, k):
         if t < best and pn * pn + pe * pe <= r2:
             best, nn, ne, nz = t, 0.0, 0.0, -1.0
     return best, nn, ne, nz
+
+
+@nb.njit(cache=True, error_model="numpy")
+def ellipsoid_hit(o, d, bodies, k):
+    """(range, unit normal n, e, z) of the ray o + t d (tuples, d unit, world NED) against the ellipsoid of
+    row k of `bodies` (`visnav.sim.moving.body_rows`: centre, R_world_body row-major, semi-axes, ...),
+    seen from outside; range inf when missed or when o lies inside it."""
+    on, oe, oz = o[0] - bodies[k, 0], o[1] - bodies[k, 1], o[2] - bodies[k, 2]
+    ia, ib, ic = 1.0 / bodies[k, 12], 1.0 / bodies[k, 13], 1.0 / bodies[k, 14]
+    # into the body frame (R^T), scaled to the unit sphere
+    lx = (bodies[k, 3] * on + bodies[k, 6] * oe + bodies[k, 9] * oz) * ia
+    ly = (bodies[k, 4] * on + bodies[k, 7] * oe + bodies[k, 10] * oz) * ib
+    lz = (bodies[k, 5] * on + bodies[k, 8] * oe + bodies[k, 11] * oz) * ic
+    dx = (bodies[k, 3] * d[0] + bodies[k, 6] * d[1] + bodies[k, 9] * d[2]) * ia
+    dy = (bodies[k, 4] * d[0] + bodies[k, 7] * d[1] + bodies[k, 10] * d[2]) * ib
+    dz = (bodies[k, 5] * d[0] + bodies[k, 8] * d[1] + bodies[k, 11] * d[2]) * ic
+    a = dx * dx + dy * dy + dz * dz
+    b = lx * dx + ly * dy + lz * dz
+    c = lx * lx + ly * ly + lz * lz - 1.0
+    disc = b * b - a * c
+    if c <= 0.0 or disc < 0.0 or b >= 0.0:
+        return np.inf, 0.0, 0.0, 0.0
+    t = (-b - np.sqrt(disc)) / a
+    # normal: the gradient of the implicit surface, (local point / radii^2) back in the world
+    gx, gy, gz = (lx + t * dx) * ia, (ly + t * dy) * ib, (lz + t * dz) * ic
+    nn = bodies[k, 3] * gx + bodies[k, 4] * gy + bodies[k, 5] * gz
+    ne = bodies[k, 6] * gx + bodies[k, 7] * gy + bodies[k, 8] * gz
+    nz = bodies[k, 9] * gx + bodies[k, 10] * gy + bodies[k, 11] * gz
+    s = 1.0 / np.sqrt(nn * nn + ne * ne + nz * nz)
+    return t, nn * s, ne * s, nz * s
 
 
 @nb.njit(cache=True, error_model="numpy")

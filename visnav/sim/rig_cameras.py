@@ -12,6 +12,7 @@ import numpy as np
 from stereo_rig.calibration import StereoCalibration
 from stereo_rig.cameras import SimulatedCamera
 from visnav.sim.camera_render import render_view
+from visnav.sim.moving import body_rows
 from visnav.sim.scenario import ScenarioConfig
 from visnav.sim.simulate import rng_for
 from visnav.sim.vehicle import plan_path
@@ -39,7 +40,8 @@ def simulated_rig(s: ScenarioConfig, t0_s: float | None = None) -> tuple[Simulat
             T_world_body = path.state(t).T_world_body()[0]
             K, D = intrinsics[side]
             image, _ = render_view(world, T_world_body @ T_body_cam[side], K, D, calib.image_size, s.water,
-                                   float(s.turbidity.at(t)), exposure_s * 10 ** (gain_db / 20), rng, T_world_body)
+                                   float(s.turbidity.at(t)), exposure_s * 10 ** (gain_db / 20), rng, T_world_body,
+                                   body_rows(s.moving, t))
             return image
         return SimulatedCamera(render, f"simulated {side} camera", delay_s=delay_s)
 

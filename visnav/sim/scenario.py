@@ -3,8 +3,10 @@
 Sections: [dive] (name, start time, sound speed, seed, origin), [world] (`world.WorldConfig`), [water]
 (`camera_render.WaterConfig`), [trajectory] (`vehicle.TrajectoryConfig`), [turbidity] (segments of low
 visibility), and one section per sensor, present when its table is: [stereo], [imu], [dvl], [depth], [gps],
-[mag], [sonar] (mounts in the body frame FRD as dive.toml writes them, and error models). Every key is
-optional; an unknown section or key, or an impossible value, is a ConfigError naming it.
+[mag], [sonar] (mounts in the body frame FRD as dive.toml writes them, and error models), and any number of
+[[moving]] rows (`moving.MovingBodyConfig`: ellipsoids moving through the world, seen by the cameras only;
+the DVL and the sonar ignore them). Every key is optional (but a body's start_ned_m); an unknown section
+or key, or an impossible value, is a ConfigError naming it.
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from stereo_rig.calibration import StereoCalibration
 from stereo_rig.config import ConfigError, field, load_section, positive, read_toml
 from visnav.dive import rpy_to_matrix
 from visnav.sim.camera_render import WaterConfig
+from visnav.sim.moving import MovingBodyConfig, check_bodies
 from visnav.sim.nav_sensors import DepthConfig, DvlConfig, GpsConfig, ImuConfig, MagConfig, Mounted, without_errors
 from visnav.sim.sonar_scan import SonarConfig
 from visnav.sim.sonar_sim import SonarSimError, sample_period_ticks_for_range
@@ -119,6 +122,7 @@ class ScenarioConfig:
     gps: GpsConfig | None = None
     mag: MagConfig | None = None
     sonar: SonarConfig | None = None
+    moving: tuple[MovingBodyConfig, ...] = ()
     source: str = ""
 
     def sensors(self) -> dict:
@@ -140,16 +144,22 @@ COMMON = {"dive": DiveConfig, "world": WorldConfig, "water": WaterConfig, "traje
 
 def scenario_from_dict(doc: dict, where: str = "scenario") -> ScenarioConfig:
     """The scenario of a parsed TOML document; errors are prefixed with `where` (the file)."""
-    known = {**COMMON, **SENSORS}
+    known = {**COMMON, **SENSORS, "moving": MovingBodyConfig}
     for name, table in doc.items():
         if name not in known:
             raise ConfigError(f"{where}: unknown section [{name}] (known: {', '.join(known)})")
-        if not isinstance(table, dict):
+        if name == "moving":
+            if not isinstance(table, list) or not all(isinstance(row, dict) for row in table):
+                raise ConfigError(f"{where}: moving must be an array of tables [[moving]], one per body")
+        elif not isinstance(table, dict):
             raise ConfigError(f"{where}: {name} must be a table [{name}]")
     sections = {name: load_section(kind, doc.get(name), f"{where}: [{name}]") for name, kind in COMMON.items()}
     sensors = {name: load_section(kind, doc[name], f"{where}: [{name}]") for name, kind in SENSORS.items()
                if name in doc}
-    scenario = ScenarioConfig(**sections, **sensors, source=where)
+    moving = tuple(load_section(MovingBodyConfig, row, f"{where}: [[moving]][{k}]")
+                   for k, row in enumerate(doc.get("moving", [])))
+    check_bodies(moving, where)
+    scenario = ScenarioConfig(**sections, **sensors, moving=moving, source=where)
     _check(scenario, where)
     return scenario
 

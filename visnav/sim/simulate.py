@@ -20,7 +20,8 @@ from stereo_rig.pairs import PairWriter
 from visnav import dive as dive_paths
 from visnav.dive import DiveInfo, write_dive_info
 from visnav.sim import nav_files
-from visnav.sim.camera_render import render_view
+from visnav.sim import moving
+from visnav.sim.camera_render import pixel_rays, render_view
 from visnav.sim.nav_sensors import (DvlReports, dvl_beams, sample_times, sensor_points, simulate_depth, simulate_dvl,
                                     simulate_gps, simulate_imu, simulate_mag)
 from visnav.sim.scenario import ScenarioConfig
@@ -216,7 +217,8 @@ def capture_times(path: VehiclePath, s: ScenarioConfig) -> np.ndarray:
 
 
 def write_stereo(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, progress: Progress):
-    """calibration.yaml and the rendered pairs (stereo/), and the visibility events."""
+    """calibration.yaml and the rendered pairs (stereo/), the visibility events, and truth/moving.csv (each
+    moving body at each pair's left time, with the share of the left view it covers) when there are bodies."""
     st, calib = s.stereo, s.stereo.calibration()
     write_calibration_yaml(calib, out / dive_paths.CALIBRATION)
     T_body_left = st.mount.T_body_sensor
@@ -226,18 +228,26 @@ def write_stereo(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, 
     writer, rng = PairWriter(out / dive_paths.STEREO), rng_for(s.dive.seed, "stereo")
     times = capture_times(path, s)
     progress.say(f"rendering {len(times)} stereo pairs ({st.image_size_px[0]}x{st.image_size_px[1]})")
+    truth = []
     for k, t_left in enumerate(times):
         t_right = t_left + st.right_time_offset_s
         images = []
-        for t, T_body_cam, K, D in ((t_left, T_body_left, calib.K1, calib.D1),
-                                    (t_right, T_body_right, calib.K2, calib.D2)):
+        for side, (t, T_body_cam, K, D) in enumerate(((t_left, T_body_left, calib.K1, calib.D1),
+                                                      (t_right, T_body_right, calib.K2, calib.D2))):
             T_world_body = path.state(t).T_world_body()[0]
-            image, _ = render_view(world, T_world_body @ T_body_cam, K, D, calib.image_size, s.water,
-                                   float(s.turbidity.at(t)), st.exposure_s, rng, T_world_body)
+            bodies = moving.body_rows(s.moving, t)
+            image, depth = render_view(world, T_world_body @ T_body_cam, K, D, calib.image_size, s.water,
+                                       float(s.turbidity.at(t)), st.exposure_s, rng, T_world_body, bodies)
             images.append(image)
+            if s.moving and side == 0:
+                shares = moving.view_shares(bodies, T_world_body @ T_body_cam, pixel_rays(K, D, calib.image_size),
+                                            depth)
+                truth += moving.truth_lines(s.moving, t, s.dive.start_time_s + t, k, shares)
         writer.write(images[0], images[1], s.dive.start_time_s + t_left, s.dive.start_time_s + t_right,
                      st.exposure_s)
         progress.step("stereo pairs", k + 1, len(times))
+    if s.moving:
+        moving.write_truth(out, truth)
     return "stereo pairs", len(times), visibility_events(path, s)
 
 

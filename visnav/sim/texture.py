@@ -55,6 +55,17 @@ def albedo_at(x, y, z, fp, material, planar, tex):
     return r, g, b
 
 
+@nb.njit(cache=True, error_model="numpy", fastmath=FAST)
+def body_albedo_at(x, y, z, fp, r, g, b, contrast, tex):
+    """Linear RGB albedo of a moving body of colour (r, g, b) at (x, y, z) metres in its own frame (the
+    texture moves with it): the world's luminance and grain noises in 3D, at `contrast`."""
+    luma = _noise(tex, 0, x, y, z, fp, False)
+    grain = _noise(tex, 1, x, y, z, fp, False)
+    spots = min(max((grain - 0.62) / 0.06, 0.0), 1.0)
+    gain = min(max(1.0 + 2.0 * contrast * (luma - 0.5), 0.1), 2.0) * (1.0 - 0.5 * contrast * spots)
+    return min(max(r * gain, 0.0), 1.0), min(max(g * gain, 0.0), 1.0), min(max(b * gain, 0.0), 1.0)
+
+
 @nb.njit(cache=True, error_model="numpy")
 def terrain_material(material, n0, e0, spacing, north, east):
     """Material of the floor node nearest (north, east) metres; SAND beyond the grid."""

@@ -1,0 +1,398 @@
+"""Spectral registration of two point clouds: no initial guess, robust to moving content in part of the view.
+
+After the spectral registration with multilayer resampling (SRMR, Bülow & Birk) that
+`../shared/papers/spectral-registration-dynamic-content.txt` evaluates on scans with a moving diver: both
+clouds are voxelised on one grid; the magnitude of the 3D Fourier transform, which a translation does not
+change, gives the rotation; 3D phase correlation of the re-rotated source gives the translation. Here:
+
+- Grid: `size`^3 cells of `voxel_m` centred on the source's median point, the same for both clouds. Each
+  point is splatted trilinearly with a weight (1, or its standardised intensity plus
+  `occupancy`) times a radial taper about the centre (flat to 0.35 of the side, cosine to 0 at 0.5). The
+  taper is symmetric about the rotation centre, so it does not bias the rotation, and it removes the grid's
+  and the footprints' outer edges.
+- Spectrum: log |F| less the log of the splat's transfer function (fixed to the grid's axes, it would pull
+  every angle to zero); only the half with k_z >= 0 (|F| is even).
+- Yaw (about the grid's z axis): |F| on spherical layers of radius 0.2 to 0.8 of Nyquist, one per frequency
+  bin (the paper's N1, N2), each on rings of elevation 0 to 60 deg; a yaw is a cyclic shift along azimuth,
+  measured by the correlation of all rings at once. |F| cannot tell yaw from yaw + 180 deg for a surface
+  like a seabed, so both are tried and the stronger translation peak wins.
+- Roll and pitch (small): the paper's rectangular resampling of each layer about the z pole, here at the
+  directions Rx(a) Ry(b) z for a, b within +-`tilt_range_deg`. A roll shifts this pattern along a exactly, a
+  pitch shifts it along b only approximately (the paper's section 5.7 describes the error, which grows with
+  both). 2D correlation of the windowed patches. The paper's look-up-table correction is not done.
+- Correlations divide the cross-power spectrum by |cross-power|^0.5 for angles (full phase correlation
+  made these snap to zero on smooth spectra) and by |cross-power| for the translation.
+- Translation: the source rotated about the grid centre and re-voxelised (rather than the spectrum rotated,
+  as the paper advises), 3D phase correlation with the target, parabolic sub-voxel peak.
+- Not in the paper: `polish` then maximises that translation peak over roll, pitch and yaw by parabolic
+  line searches (steps 0.5 then 0.2 deg). The peak is a smooth, symmetric function of the rotation error,
+  so this takes the resampling's error of 0.2 to 1 deg down to a few hundredths on clean data.
+
+Frames: both clouds in one metric frame (for `visnav map`, world NED: the seabed's normal is near z). The
+transform returned takes source points to the target: x_target = R x_source + t.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+from scipy import ndimage
+
+MIN_POINTS = 50
+LAYERS = (0.2, 0.8)                     # spherical layers, radii as shares of Nyquist (size / 2 bins)
+MAX_ELEVATION_DEG = 60.0                # rings of the yaw descriptor
+TAPER = (0.35, 0.5)                     # radial taper of the point weights, shares of the grid side
+WHITEN_ANGLE, WHITEN_SHIFT = 0.5, 1.0   # cross-power / |cross-power|^p (1: phase correlation, 0: plain)
+POLISH_STEPS_DEG = (0.5, 0.2)
+WORKERS = 2                             # FFT threads
+
+
+class SpectralRegistrationError(ValueError):
+    """Inputs that cannot be registered (shape, too few points, no overlap, bad settings)."""
+
+
+@dataclass(frozen=True)
+class SpectralResult:
+    """transform: 4x4, x_target = R x_source + t (m). rpy_deg: (roll, pitch, yaw) of R = Rz Ry Rx, degrees.
+    peak: the translation phase correlation's peak (1: identical grids, near 0: no match); peak_ratio: the peak
+    over the highest value more than 2 voxels from it (a second surface moving otherwise gives a second peak);
+    yaw_peak, tilt_peak: the angular correlations' peaks (1: a perfect match); source_in_grid,
+    target_in_grid: shares of the points within the taper."""
+    transform: np.ndarray
+    rpy_deg: tuple[float, float, float]
+    peak: float
+    peak_ratio: float
+    consensus: float
+    yaw_peak: float
+    tilt_peak: float
+    source_in_grid: float
+    target_in_grid: float
+    voxel_m: float
+    size: int
+
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def _rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _about(R: np.ndarray, centre: np.ndarray, t=np.zeros(3)) -> np.ndarray:
+    """4x4 of x -> R (x - centre) + centre + t."""
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, centre + t - R @ centre
+    return T
+
+
+def _check_points(points, name: str) -> np.ndarray:
+    p = np.asarray(points, np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise SpectralRegistrationError(f"{name}: expected an (N, 3) array of points, got shape {p.shape}")
+    if not np.isfinite(p).all():
+        raise SpectralRegistrationError(f"{name}: holds NaN or infinite coordinates")
+    if len(p) < MIN_POINTS:
+        raise SpectralRegistrationError(f"{name}: {len(p)} points, at least {MIN_POINTS} needed")
+    return p
+
+
+def _grid_weights(values, weights, n: int, name: str, occupancy: float) -> np.ndarray:
+    """(3, n): per point the correlation weight (occupancy + standardised value) x area, the area, area x value."""
+    v = np.zeros(n)
+    if values is not None:
+        v = np.asarray(values, np.float64).reshape(-1)
+        if len(v) != n or not np.isfinite(v).all():
+            raise SpectralRegistrationError(f"{name}_values: expected {n} finite values, one per point, got {len(v)}")
+        v = (v - v.mean()) / max(float(v.std()), 1e-12)
+    area = np.ones(n)
+    if weights is not None:
+        area = np.asarray(weights, np.float64).reshape(-1)
+        if len(area) != n or not np.isfinite(area).all() or (area < 0).any() or not area.any():
+            raise SpectralRegistrationError(f"{name}_weights: expected {n} finite non-negative weights, not all 0")
+        area = area / float(area.mean())
+    return np.stack([((occupancy if values is not None else 1.0) + v) * area, area, area * v])
+
+
+def voxelise(points: np.ndarray, weights: np.ndarray, centre: np.ndarray, voxel_m: float, size: int
+             ) -> tuple[np.ndarray, float]:
+    """(grids (k, size, size, size) float32, share of points within the taper): each row of weights (k, n)
+    times the radial taper, splatted trilinearly; cell (i, j, k) is centred at centre + (index - size / 2)
+    voxel_m."""
+    weights = np.atleast_2d(weights)
+    u = (points - centre) / voxel_m + size / 2
+    rho = np.linalg.norm(points - centre, axis=1) / (size * voxel_m)
+    lo, hi = TAPER
+    taper = 0.5 + 0.5 * np.cos(np.pi * np.clip((rho - lo) / (hi - lo), 0.0, 1.0))
+    base = np.floor(u).astype(np.int64)
+    inside = np.all((base >= 0) & (base < size - 1), axis=1) & (rho < hi)
+    base, f, taper = base[inside], (u - base)[inside], taper[inside]
+    taps = np.stack([1 - f, f], -1)                                           # (n, 3 axes, 2 taps)
+    m = np.arange(2)
+    offsets = ((m[:, None, None] * size + m[None, :, None]) * size + m[None, None, :]).ravel()
+    index = (((base[:, 0] * size + base[:, 1]) * size + base[:, 2])[:, None] + offsets).ravel()
+    spread = (taper[:, None, None, None] * taps[:, 0, :, None, None] * taps[:, 1, None, :, None]
+              * taps[:, 2, None, None, :]).reshape(len(taper), 8)
+    grids = np.stack([np.bincount(index, (spread * w[inside][:, None]).ravel(), minlength=size ** 3)
+                      for w in weights])
+    return grids.reshape(len(weights), size, size, size).astype(np.float32), float(inside.mean())
+
+
+def _splat_log_gain(size: int) -> np.ndarray:
+    """log of the trilinear splat's transfer function (sinc^2 per axis) on the half spectrum."""
+    s = 2 * np.log(np.maximum(np.abs(np.sinc(np.fft.fftshift(np.fft.fftfreq(size)))), 1e-3))
+    sz = 2 * np.log(np.maximum(np.abs(np.sinc(np.arange(size // 2 + 1) / size)), 1e-3))
+    return s[:, None, None] + s[None, :, None] + sz[None, None, :]
+
+
+def _log_magnitude(spectrum: np.ndarray) -> np.ndarray:
+    """log |F| less the splat's gain, axes 0 and 1 fftshifted, axis 2 the k_z >= 0 half (rfftn)."""
+    m = np.abs(np.fft.fftshift(spectrum, axes=(0, 1)))
+    return np.log(m + 1e-3 * max(float(m.mean()), 1e-300)) - _splat_log_gain(m.shape[0])
+
+
+def _sample(mag: np.ndarray, dirs: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """The half spectrum `mag` at radius x direction (bins, dirs with z >= 0): shape radii + dirs.shape[:-1]."""
+    c = mag.shape[0] / 2
+    pts = radii.reshape(-1, *([1] * (dirs.ndim - 1)), 1) * dirs[None] + np.array([c, c, 0.0])
+    coords = np.moveaxis(pts, -1, 0).reshape(3, -1)
+    return ndimage.map_coordinates(mag, coords, order=1, mode="nearest").reshape(pts.shape[:-1])
+
+
+def _layers(size: int) -> np.ndarray:
+    half = size / 2
+    return np.arange(math.ceil(LAYERS[0] * half), math.floor(LAYERS[1] * half) + 1, dtype=np.float64)
+
+
+def _subcell(surface: np.ndarray, idx: tuple[int, ...]) -> np.ndarray:
+    """Parabolic sub-cell position (wrapped to [-n/2, n/2)) of the maximum at idx."""
+    pos = np.array(idx, np.float64)
+    c = surface[idx]
+    for ax, i in enumerate(idx):
+        n = surface.shape[ax]
+        a = surface[idx[:ax] + ((i - 1) % n,) + idx[ax + 1:]]
+        b = surface[idx[:ax] + ((i + 1) % n,) + idx[ax + 1:]]
+        den = a - 2 * c + b
+        pos[ax] += float(np.clip(0.5 * (a - b) / den, -0.5, 0.5)) if den < 0 else 0.0
+        pos[ax] = (pos[ax] + n / 2) % n - n / 2
+    return pos
+
+
+def _peak(surface: np.ndarray) -> tuple[np.ndarray, float]:
+    """(sub-bin position of the maximum, wrapped to [-n/2, n/2), its value)."""
+    idx = np.unravel_index(int(np.argmax(surface)), surface.shape)
+    return _subcell(surface, idx), float(surface[idx])
+
+
+def _correlate(fs: np.ndarray, ft: np.ndarray, ndim: int, whiten: float) -> tuple[np.ndarray, float]:
+    """(peak position, peak share of a perfect match) of the correlation of descriptors whose FFTs over the
+    last `ndim` axes are fs, ft; any leading axes (layers, rings) are averaged."""
+    cross = ft * np.conj(fs)
+    norm = cross / np.maximum(np.abs(cross), 1e-300) ** whiten
+    lead = tuple(range(norm.ndim - ndim))
+    mean = norm.mean(axis=lead) if lead else norm
+    surface = np.fft.ifftn(mean).real
+    pos, value = _peak(surface)
+    return pos, value / max(float(np.abs(mean).mean()), 1e-300)
+
+
+def _yaw(mag_s: np.ndarray, mag_t: np.ndarray) -> tuple[float, float]:
+    """(yaw rad of Rz taking the source's spectrum to the target's, peak) from rings of the layers."""
+    n_az = 4 * mag_s.shape[0]
+    az = np.arange(n_az) * 2 * np.pi / n_az
+    el = np.radians(np.linspace(0.0, MAX_ELEVATION_DEG, 7))[:, None]
+    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.broadcast_to(np.sin(el), (7, n_az))], -1)
+    radii = _layers(mag_s.shape[0])
+    ring_s, ring_t = _sample(mag_s, dirs, radii), _sample(mag_t, dirs, radii)
+    pos, peak = _correlate(np.fft.fft(ring_s - ring_s.mean(-1, keepdims=True)),
+                           np.fft.fft(ring_t - ring_t.mean(-1, keepdims=True)), 1, WHITEN_ANGLE)
+    return float(pos[0]) * 2 * np.pi / n_az, peak
+
+
+def _tilt(mag_s: np.ndarray, mag_t: np.ndarray, range_deg: float) -> tuple[float, float, float]:
+    """(roll rad, pitch rad, peak) of Rx(roll) Ry(pitch) taking the source's spectrum to the target's, from the
+    rectangular resampling of the layers about the z pole."""
+    n = mag_s.shape[0]
+    step = 2 * math.radians(range_deg) / n
+    ang = (np.arange(n) - n / 2) * step
+    a, b = np.meshgrid(ang, ang, indexing="ij")
+    dirs = np.stack([np.sin(b), -np.sin(a) * np.cos(b), np.cos(a) * np.cos(b)], -1)      # Rx(a) Ry(b) z
+    radii = _layers(n)
+    window = np.outer(np.hanning(n), np.hanning(n))
+    ps, pt = _sample(mag_s, dirs, radii), _sample(mag_t, dirs, radii)
+    fs = np.fft.fft2((ps - ps.mean((-2, -1), keepdims=True)) * window)
+    ft = np.fft.fft2((pt - pt.mean((-2, -1), keepdims=True)) * window)
+    pos, peak = _correlate(fs, ft, 2, WHITEN_ANGLE)
+    return float(pos[0]) * step, float(pos[1]) * step, peak
+
+
+def _local_maxima(surface: np.ndarray, count: int, radius: int = 2) -> list[tuple[int, ...]]:
+    """Indices of the `count` highest maxima of a periodic surface, each the highest within `radius` cells."""
+    work, out, n = surface.copy(), [], surface.shape
+    for _ in range(count):
+        idx = np.unravel_index(int(np.argmax(work)), n)
+        if not np.isfinite(work[idx]):
+            break
+        out.append(idx)
+        box = np.ix_(*[np.arange(i - radius, i + radius + 1) % n[a] for a, i in enumerate(idx)])
+        work[box] = -np.inf
+    return out
+
+
+@dataclass
+class _Match:
+    """A translation hypothesis: shift (m), the correlation peak, its integer cell, its consensus and the peak
+    over the strongest other hypothesis."""
+    shift_m: np.ndarray
+    peak: float
+    cell: tuple[int, ...]
+    consensus: float
+    ratio: float = math.nan
+
+
+class _Pair:
+    """The target's grids and spectrum and the source's points on one grid; matches of the source moved by T.
+
+    Grids per cloud: the correlation weights (occupancy + standardised value) x area, the area alone and
+    area x value (for the consensus: the mean value of each cell)."""
+
+    def __init__(self, src, src_w, tgt, tgt_w, voxel_m: float, size: int, candidates: int):
+        self.src, self.src_w, self.voxel_m, self.size, self.candidates = src, src_w, voxel_m, size, candidates
+        self.centre = np.median(src, axis=0)
+        grids, self.target_share = voxelise(tgt, tgt_w, self.centre, voxel_m, size)
+        if not np.any(grids[1]):
+            raise SpectralRegistrationError("target_points: none lies on the source's grid (no overlap)")
+        self.spectrum_t = sfft.rfftn(grids[0], workers=WORKERS)
+        self.mag_t = _log_magnitude(self.spectrum_t)
+        self.occupied_t, self.value_t, self.tolerance = self._cells(grids)
+
+    @staticmethod
+    def _cells(grids: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(occupied cells, mean value per cell, half the spread of the values) of (weights, area, area x value)."""
+        area = grids[1]
+        occupied = area > 0.25 * float(area[area > 0].mean())
+        value = np.where(occupied, grids[2] / np.maximum(area, 1e-30), 0.0)
+        return occupied, value, 0.5 * max(float(value[occupied].std()), 1e-6)
+
+    def grids(self, T: np.ndarray) -> np.ndarray:
+        return voxelise(self.src @ T[:3, :3].T + T[:3, 3], self.src_w, self.centre, self.voxel_m, self.size)[0]
+
+    def magnitude(self, T: np.ndarray) -> np.ndarray:
+        return _log_magnitude(sfft.rfftn(self.grids(T)[0], workers=WORKERS))
+
+    def _consensus(self, occupied_s: np.ndarray, value_s: np.ndarray, cell: tuple[int, ...]) -> float:
+        """Share of the source's occupied cells, shifted by `cell`, that meet an occupied target cell of about the
+        same value: the static part of a scene agrees there, a moving part does not."""
+        occ = np.roll(occupied_s, cell, axis=(0, 1, 2))
+        val = np.roll(value_s, cell, axis=(0, 1, 2))
+        both = occ & self.occupied_t
+        agree = both & (np.abs(val - self.value_t) < self.tolerance)
+        return float(agree.sum()) / max(int(occupied_s.sum()), 1)
+
+    def match(self, T: np.ndarray, near: tuple[int, ...] | None = None, ratio: bool = False) -> _Match:
+        """The translation taking the source moved by T to the target: among the highest correlation peaks the
+        one with the largest consensus, or the peak nearest the cell `near` (within 2 cells)."""
+        grids = self.grids(T)
+        cross = self.spectrum_t * np.conj(sfft.rfftn(grids[0], workers=WORKERS))
+        cross /= np.maximum(np.abs(cross), 1e-30) ** WHITEN_SHIFT
+        surface = sfft.irfftn(cross, s=(self.size,) * 3, workers=WORKERS)
+        n = self.size
+        if near is not None:
+            box = np.ix_(*[np.arange(i - 2, i + 3) % n for i in near])
+            local = np.unravel_index(int(np.argmax(surface[box])), (5, 5, 5))
+            cell = tuple(int((near[a] - 2 + local[a]) % n) for a in range(3))
+            return _Match(_subcell(surface, cell) * self.voxel_m, float(surface[cell]), cell, math.nan)
+        cells = _local_maxima(surface, self.candidates if self.candidates > 1 or ratio else 1)
+        occupied_s, value_s, _ = self._cells(grids)
+        matches = [_Match(_subcell(surface, c) * self.voxel_m, float(surface[c]), c,
+                          self._consensus(occupied_s, value_s, c) if self.candidates > 1 else math.nan)
+                   for c in cells[:max(self.candidates, 1)]]
+        best = max(matches, key=lambda m: m.consensus) if self.candidates > 1 else matches[0]
+        others = [float(surface[c]) for c in cells if c != best.cell]
+        best.ratio = best.peak / max(max(others, default=1e-12), 1e-12)
+        return best
+
+    def rotated(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
+        return _about(R, self.centre) @ T
+
+    def moved(self, T: np.ndarray, m: _Match) -> np.ndarray:
+        return _about(np.eye(3), self.centre, m.shift_m) @ T
+
+
+def _line_search(f, max_steps: int = 8) -> float:
+    """The argument (in steps) of the maximum of f(k) near 0: walk while f rises, then a parabola through the
+    best integer step and its neighbours."""
+    values = {k: f(k) for k in (-1, 0, 1)}
+    best = max(values, key=values.get)
+    while best != 0 and abs(best) < max_steps:
+        nxt = best + (1 if best > 0 else -1)
+        values[nxt] = f(nxt)
+        if values[nxt] <= values[best]:
+            break
+        best = nxt
+    a, c, b = values[best - 1], values[best], values[best + 1] if best + 1 in values else f(best + 1)
+    den = a - 2 * c + b
+    return best + (float(np.clip(0.5 * (a - b) / den, -0.5, 0.5)) if den < 0 else 0.0)
+
+
+def _polish(pair: _Pair, T: np.ndarray, m: _Match) -> tuple[np.ndarray, _Match]:
+    """T improved by line searches of the chosen translation peak over roll, pitch and yaw (about the grid
+    centre), at each of POLISH_STEPS_DEG; returns the pose and the peak's match there."""
+    for step_deg in POLISH_STEPS_DEG:
+        d = math.radians(step_deg)
+        for axis in (_rx, _ry, _rz):
+            x = _line_search(lambda k: pair.match(pair.rotated(axis(k * d), T), near=m.cell).peak)
+            T = pair.rotated(axis(x * d), T)
+            m = pair.match(T, near=m.cell)
+    return T, m
+
+
+def spectral_register(source_points, target_points, voxel_m: float, size: int = 64, source_values=None,
+                      target_values=None, occupancy: float = 0.5, tilt: bool = True, tilt_range_deg: float = 30.0,
+                      yaw_ambiguity: bool = True, polish: bool = True, source_weights=None,
+                      target_weights=None, candidates: int = 5) -> SpectralResult:
+    """Register `source_points` (N, 3) to `target_points` (M, 3), metres in one frame, on a `size`^3 grid of
+    `voxel_m` cells centred on the source (its extent should fit in about 0.7 size voxel_m: the taper fades
+    points beyond 0.35 of the side and drops them beyond 0.5). Optional per-point values (an intensity, any
+    scale) are standardised and added to `occupancy` as each point's weight; without them a point weighs 1.
+    `tilt`: estimate roll and pitch (reliable within about a third of `tilt_range_deg`), else yaw only.
+    `yaw_ambiguity`: also try yaw + 180 deg. `polish`: refine the rotation on the translation peak."""
+    src, tgt = _check_points(source_points, "source_points"), _check_points(target_points, "target_points")
+    if isinstance(voxel_m, bool) or not isinstance(voxel_m, (int, float)) or not math.isfinite(voxel_m) or voxel_m <= 0:
+        raise SpectralRegistrationError(f"voxel_m: {voxel_m!r} must be a positive number of metres")
+    if not isinstance(size, (int, np.integer)) or isinstance(size, bool) or size % 2 or not 16 <= size <= 256:
+        raise SpectralRegistrationError(f"size: {size!r} must be an even integer from 16 to 256 (64 or 128 usual)")
+    if not 5.0 <= tilt_range_deg <= 60.0:
+        raise SpectralRegistrationError(f"tilt_range_deg: {tilt_range_deg!r} must be within [5, 60] degrees")
+    ws, wt = (_grid_weights(v, w, len(p), name, occupancy) for v, w, p, name in
+              ((source_values, source_weights, src, "source"), (target_values, target_weights, tgt, "target")))
+    pair = _Pair(src, ws, tgt, wt, float(voxel_m), int(size), candidates)
+    yaw, yaw_peak = _yaw(pair.magnitude(np.eye(4)), pair.mag_t)
+    hypotheses = []
+    for y in [yaw, yaw + np.pi] if yaw_ambiguity else [yaw]:
+        T, tilt_peak = pair.rotated(_rz(y), np.eye(4)), 0.0
+        if tilt:
+            roll, pitch, tilt_peak = _tilt(pair.magnitude(T), pair.mag_t, tilt_range_deg)
+            T = pair.rotated(_rx(roll) @ _ry(pitch), T)
+        m = pair.match(T)
+        hypotheses.append(((m.consensus, m.peak) if candidates > 1 else (m.peak,), tilt_peak, T, m))
+    _, tilt_peak, T, m = max(hypotheses, key=lambda h: h[0])
+    if polish:
+        T, m = _polish(pair, T, m)
+    m = pair.match(T, ratio=True)
+    T = pair.moved(T, m)
+    R = T[:3, :3]
+    rpy = (math.degrees(math.atan2(R[2, 1], R[2, 2])), math.degrees(-math.asin(max(-1.0, min(1.0, R[2, 0])))),
+           math.degrees(math.atan2(R[1, 0], R[0, 0])))
+    share = voxelise(src, ws[1], pair.centre, pair.voxel_m, pair.size)[1]
+    return SpectralResult(T, rpy, m.peak, m.ratio, m.consensus, yaw_peak, tilt_peak, share, pair.target_share,
+                          float(voxel_m), int(size))
