@@ -100,16 +100,33 @@ def baseline(dive: Path, traj: np.ndarray):
     return mesh, len(frames) / (time.perf_counter() - t0)
 
 
+def seabed_mesh(dive: Path):
+    """The true floor at the simulator's full grid (truth/seabed.npz; truth/seabed.ply is subsampled, which
+    turns the wreck's walls into ramps that sharp reconstructed edges lie centimetres from)."""
+    import open3d as o3d
+
+    z = np.load(dive / "truth" / "seabed.npz")
+    Z, spacing, (n0, e0) = z["z_down_m"], float(z["spacing_m"]), z["origin_ne_m"]
+    h, w = Z.shape
+    i, j = np.mgrid[0:h, 0:w]
+    V = np.stack([n0 + i * spacing, e0 + j * spacing, Z], -1).reshape(-1, 3)
+    a = (i[:-1, :-1] * w + j[:-1, :-1]).ravel()
+    F = np.concatenate([np.stack([a, a + 1, a + w], 1), np.stack([a + 1, a + w + 1, a + w], 1)])
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F))
+
+
 class Scorer:
-    """Distances to the dive's true seabed, and completeness over the baseline's surveyed surface."""
+    """Distances to the dive's true seabed (full grid; floaters also against truth/seabed.ply, as the check
+    sees them), and completeness over the baseline's surveyed surface."""
 
     def __init__(self, dive: Path, base_mesh):
         import open3d as o3d
 
         self.o3d = o3d
-        self.truth = self._scene(o3d.io.read_triangle_mesh(str(dive / "truth" / "seabed.ply")))
-        tv = np.asarray(o3d.io.read_triangle_mesh(str(dive / "truth" / "seabed.ply"))
-                        .sample_points_uniformly(300000, use_triangle_normal=False).points)
+        truth = seabed_mesh(dive)
+        self.truth = self._scene(truth)
+        self.truth_ply = self._scene(o3d.io.read_triangle_mesh(str(dive / "truth" / "seabed.ply")))
+        tv = np.asarray(truth.sample_points_uniformly(300000, use_triangle_normal=False).points)
         near = self._scene(base_mesh).compute_distance(o3d.core.Tensor(tv.astype(np.float32))).numpy() < 0.05
         self.surveyed = tv[near].astype(np.float32)
 
@@ -123,10 +140,12 @@ class Scorer:
         if T_align is not None:
             V = V @ T_align[:3, :3].T + T_align[:3, 3]
             mesh = self.o3d.geometry.TriangleMesh(self.o3d.utility.Vector3dVector(V), mesh.triangles)
-        d = self.truth.compute_distance(self.o3d.core.Tensor(V.astype(np.float32))).numpy()
+        points = self.o3d.core.Tensor(V.astype(np.float32))
+        d = self.truth.compute_distance(points).numpy()
         c = self._scene(mesh).compute_distance(self.o3d.core.Tensor(self.surveyed)).numpy()
         return {"vertices": len(V), "median_mm": 1000 * float(np.median(d)), "p95_mm": 1000 * float(np.percentile(d, 95)),
-                "completeness": float(np.mean(c < 0.02)), "floaters": float(np.mean(d > 0.05))}
+                "completeness": float(np.mean(c < 0.02)), "floaters": float(np.mean(d > 0.05)),
+                "floaters_vs_seabed_ply": float(np.mean(self.truth_ply.compute_distance(points).numpy() > 0.05))}
 
 
 def drifted(traj: Trajectory, scale: float = 1.02, heading_deg: float = 1.5) -> Trajectory:

@@ -103,3 +103,17 @@ def pool_depth(depth: DepthMap, factor: int, window: int, min_valid: float = 0.5
 def pooling_factor(depth_m: float, focal_px: float, voxel_m: float) -> int:
     """Pixels per voxel side at `depth_m` (rounded, at least 1): the pooling that leaves one sample a voxel."""
     return max(1, int(round(voxel_m * focal_px / max(depth_m, 1e-6))))
+
+
+def drop_depth_edges(depth: DepthMap, jump_m: float, radius: int = 1) -> DepthMap:
+    """`depth` without the samples within `radius` samples of a depth step larger than `jump_m`: on both sides
+    of an occluding edge the rays graze the other surface, and fused they smear it into a skirt."""
+    z = depth.depth_m
+    valid = z > 0
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    import cv2
+
+    high = cv2.dilate(np.where(valid, z, 0).astype(np.float32), kernel)
+    low = cv2.erode(np.where(valid, z, np.inf).astype(np.float32), kernel)
+    edge = valid & (high - low > jump_m)
+    return DepthMap(np.where(edge, 0, z).astype(np.float32), depth.colour, depth.K)

@@ -303,7 +303,8 @@ class _Pair:
         one with the largest consensus, or the peak nearest the cell `near` (within 2 cells)."""
         grids = self.grids(T)
         cross = self.spectrum_t * np.conj(sfft.rfftn(grids[0], workers=WORKERS))
-        cross /= np.maximum(np.abs(cross), 1e-30) ** WHITEN_SHIFT
+        magnitude = np.abs(cross)
+        cross /= np.maximum(magnitude, 1e-6 * float(magnitude.max()) + 1e-30) ** WHITEN_SHIFT
         surface = sfft.irfftn(cross, s=(self.size,) * 3, workers=WORKERS)
         n = self.size
         if near is not None:
@@ -311,7 +312,7 @@ class _Pair:
             local = np.unravel_index(int(np.argmax(surface[box])), (5, 5, 5))
             cell = tuple(int((near[a] - 2 + local[a]) % n) for a in range(3))
             return _Match(_subcell(surface, cell) * self.voxel_m, float(surface[cell]), cell, math.nan)
-        cells = _local_maxima(surface, self.candidates if self.candidates > 1 or ratio else 1)
+        cells = _local_maxima(surface, max(self.candidates, 5) if ratio else max(self.candidates, 1))
         occupied_s, value_s, _ = self._cells(grids)
         matches = [_Match(_subcell(surface, c) * self.voxel_m, float(surface[c]), c,
                           self._consensus(occupied_s, value_s, c) if self.candidates > 1 else math.nan)
@@ -344,16 +345,17 @@ def _line_search(f, max_steps: int = 8) -> float:
     return best + (float(np.clip(0.5 * (a - b) / den, -0.5, 0.5)) if den < 0 else 0.0)
 
 
-def _polish(pair: _Pair, T: np.ndarray, m: _Match) -> tuple[np.ndarray, _Match]:
-    """T improved by line searches of the chosen translation peak over roll, pitch and yaw (about the grid
-    centre), at each of POLISH_STEPS_DEG; returns the pose and the peak's match there."""
+def _polish(pair: _Pair, T: np.ndarray, m: _Match) -> np.ndarray:
+    """T moved by the chosen match, then improved by line searches of that peak over roll, pitch and yaw (about
+    the grid centre) at each of POLISH_STEPS_DEG, re-centred on the peak after each."""
+    T, origin = pair.moved(T, m), (0, 0, 0)
     for step_deg in POLISH_STEPS_DEG:
         d = math.radians(step_deg)
         for axis in (_rx, _ry, _rz):
-            x = _line_search(lambda k: pair.match(pair.rotated(axis(k * d), T), near=m.cell).peak)
+            x = _line_search(lambda k: pair.match(pair.rotated(axis(k * d), T), near=origin).peak)
             T = pair.rotated(axis(x * d), T)
-            m = pair.match(T, near=m.cell)
-    return T, m
+        T = pair.moved(T, pair.match(T, near=origin))
+    return T
 
 
 def spectral_register(source_points, target_points, voxel_m: float, size: int = 64, source_values=None,
@@ -384,10 +386,9 @@ def spectral_register(source_points, target_points, voxel_m: float, size: int = 
             roll, pitch, tilt_peak = _tilt(pair.magnitude(T), pair.mag_t, tilt_range_deg)
             T = pair.rotated(_rx(roll) @ _ry(pitch), T)
         m = pair.match(T)
-        hypotheses.append(((m.consensus, m.peak) if candidates > 1 else (m.peak,), tilt_peak, T, m))
+        hypotheses.append((m.peak, tilt_peak, T, m))
     _, tilt_peak, T, m = max(hypotheses, key=lambda h: h[0])
-    if polish:
-        T, m = _polish(pair, T, m)
+    T = _polish(pair, T, m) if polish else pair.moved(T, m)
     m = pair.match(T, ratio=True)
     T = pair.moved(T, m)
     R = T[:3, :3]

@@ -14,12 +14,15 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "map.toml"
 @dataclass(frozen=True)
 class StereoSettings:
     """Dense stereo per pair. window_radius 0 picks, per pair, the smallest correlation window whose predicted
-    disparity noise is at most target_sigma_px (recon.visibility.window_radius_for), up to max_window_radius."""
+    disparity noise is at most target_sigma_px (recon.visibility.window_radius_for; pixels of the full-size
+    image, whatever the pyramid level matched at), up to max_window_radius."""
     window_radius: int = field(0, lambda v: 0 <= v <= 7, "0 (auto) to 7 px")
     target_sigma_px: float = field(0.1, lambda v: v > 0, "positive")
     min_window_radius: int = field(2, lambda v: 1 <= v <= 7, "1 to 7 px")
     max_window_radius: int = field(4, lambda v: 1 <= v <= 7, "1 to 7 px")
     min_density: float = field(0.05, lambda v: 0 <= v < 1, "in [0, 1)")
+    # match at the coarsest pyramid level whose pixel covers at most a voxel, up to this level (0: full size)
+    max_pyramid_level: int = field(0, lambda v: 0 <= v <= 4, "0 to 4")
 
     def validate(self, where: str):
         if self.min_window_radius > self.max_window_radius:
@@ -33,6 +36,9 @@ class PoolingSettings:
     min_window: int = field(3, lambda v: v >= 1 and v % 2 == 1, "odd, >= 1")
     min_valid: float = field(0.5, lambda v: 0 < v <= 1, "in (0, 1]")
     max_spread: float = field(0.005, lambda v: v > 0, "positive (share of the depth)")
+    # samples this close (in pooled samples) to a depth step of more than edge_jump_voxels are dropped
+    edge_radius: int = field(0, lambda v: v >= 0, "non-negative (0: off)")
+    edge_jump_voxels: float = field(8.0, lambda v: v > 0, "positive")
 
 
 @dataclass(frozen=True)
@@ -61,16 +67,23 @@ class RefineSettings:
 
 
 @dataclass(frozen=True)
+class LayersSettings:
+    """The raster product (layers.tif, layers.png): cell size in metres."""
+    cell_m: float = field(0.05, lambda v: 0.005 <= v <= 10, "metres in [0.005, 10]")
+
+
+@dataclass(frozen=True)
 class MapConfig:
     stereo: StereoSettings = dc_field(default_factory=StereoSettings)
     visibility: VisibilityConfig = dc_field(default_factory=VisibilityConfig)
     pooling: PoolingSettings = dc_field(default_factory=PoolingSettings)
     fusion: TsdfConfig = dc_field(default_factory=TsdfConfig)
     refine: RefineSettings = dc_field(default_factory=RefineSettings)
+    layers: LayersSettings = dc_field(default_factory=LayersSettings)
 
 
 SECTIONS = {"stereo": StereoSettings, "visibility": VisibilityConfig, "pooling": PoolingSettings,
-            "fusion": TsdfConfig, "refine": RefineSettings}
+            "fusion": TsdfConfig, "refine": RefineSettings, "layers": LayersSettings}
 
 
 def load_map_config(path: str | Path | None = None) -> MapConfig:

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from recon.dense import StereoConfig, compute_disparity, default_max_disparity
-from recon.depth import DepthMap, depth_from_disparity, pool_depth, pooling_factor
+from recon.depth import DepthMap, depth_from_disparity, drop_depth_edges, pool_depth, pooling_factor
 from recon.visibility import Visibility, measure_visibility, window_radius_for
 from stereo_rig.calibration import StereoCalibration
 from stereo_rig.pairs import PairReader, PairsError
@@ -34,6 +34,7 @@ class FrameResult:
     visibility: Visibility | None = None
     density: float = 0.0
     window_radius: int = 0
+    pyramid_level: int = 0
     pooling: int = 1
 
     @property
@@ -42,7 +43,8 @@ class FrameResult:
 
     def as_dict(self) -> dict:
         return {"index": self.index, "t_s": self.t_s, "used": self.used, "reason": self.reason,
-                "density": round(self.density, 4), "window_radius": self.window_radius, "pooling": self.pooling,
+                "density": round(self.density, 4), "window_radius": self.window_radius,
+                "pyramid_level": self.pyramid_level, "pooling": self.pooling,
                 "samples": 0 if self.depth is None else int((self.depth.depth_m > 0).sum()),
                 "visibility": None if self.visibility is None else self.visibility.as_dict()}
 
@@ -56,6 +58,7 @@ class PairDepth:
         self.rect = calib if calib.P1 is not None else calib.rectify()
         self.maps = self.rect.rectify_maps()
         self.max_disparity = default_max_disparity(calib.image_size[0])
+        self.depth_hint_m: float | None = None       # median depth of the last pair matched (pyramid choice)
 
     @property
     def K(self) -> np.ndarray:
@@ -94,19 +97,42 @@ class PairDepth:
         if not result.visibility.usable:
             result.reason = result.visibility.reason
             return result
-        s = cfg.stereo
-        radius = s.window_radius or window_radius_for(raw_grey, s.target_sigma_px, s.min_window_radius,
-                                                      s.max_window_radius)
+        s, level = cfg.stereo, self._level()
         grey_l, grey_r, rgb = self._rectified(left, right)
-        result.window_radius = radius
-        disparity = compute_disparity(grey_l, grey_r, self.method, self.max_disparity, self._stereo_config(radius))
+        for _ in range(level):
+            raw_grey, grey_l, grey_r, rgb = (cv2.pyrDown(x) for x in (raw_grey, grey_l, grey_r, rgb))
+        radius = s.window_radius or window_radius_for(raw_grey, s.target_sigma_px / 2 ** level,
+                                                      s.min_window_radius, s.max_window_radius)
+        result.window_radius, result.pyramid_level = radius, level
+        disparity = compute_disparity(grey_l, grey_r, self.method, self._max_disparity(level),
+                                      self._stereo_config(radius))
         result.density = float(np.isfinite(disparity).mean())
         if result.density < s.min_density:
             result.reason = f"no match: disparity for {100 * result.density:.1f} % of the image (< {100 * s.min_density:g} %)"
             return result
-        depth = DepthMap(depth_from_disparity(disparity, self.rect.Q, cfg.fusion.max_depth_m), rgb, self.K)
+        K = self.K.copy()
+        K[:2] /= 2 ** level
+        depth = DepthMap(depth_from_disparity(disparity * 2 ** level, self.rect.Q, cfg.fusion.max_depth_m), rgb, K)
+        self.depth_hint_m = float(np.median(depth.depth_m[depth.depth_m > 0]))
         result.depth, result.pooling = self._pool(depth)
         return result
+
+    def _max_disparity(self, level: int) -> int:
+        """The search range at `level`: a third of the image width, or, once a pair has been matched, the
+        disparity of a surface at a third of its median depth if that is less (px at that level)."""
+        d = self.max_disparity
+        if self.depth_hint_m is not None:
+            f_b = self.rect.Q[2, 3] / self.rect.Q[3, 2]          # focal (px) times baseline (m)
+            d = min(d, int(np.ceil(3 * f_b / self.depth_hint_m)))
+        return max(2, -(-d // 2 ** level))
+
+    def _level(self) -> int:
+        """The pyramid level to match at: the coarsest whose pixel still covers at most a voxel at the depth of
+        the last pair matched (full resolution until one has been)."""
+        if self.depth_hint_m is None:
+            return 0
+        footprint_px = self.config.fusion.voxel_m * self.K[0, 0] / self.depth_hint_m
+        return int(np.clip(np.floor(np.log2(max(footprint_px, 1.0))), 0, self.config.stereo.max_pyramid_level))
 
     def _pool(self, depth: DepthMap) -> tuple[DepthMap, int]:
         p = self.config.pooling
@@ -115,7 +141,10 @@ class PairDepth:
         z = depth.depth_m[depth.depth_m > 0]
         factor = pooling_factor(float(np.median(z)), depth.K[0, 0], self.config.fusion.voxel_m)
         window = max(p.min_window, factor + 1 - factor % 2)
-        return pool_depth(depth, factor, window, p.min_valid, p.max_spread), factor
+        pooled = pool_depth(depth, factor, window, p.min_valid, p.max_spread)
+        if p.edge_radius:
+            pooled = drop_depth_edges(pooled, p.edge_jump_voxels * self.config.fusion.voxel_m, p.edge_radius)
+        return pooled, factor
 
 
 def frame_results(process: PairDepth, workers: int = 1,

@@ -117,9 +117,61 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
         raise MapInputError(f"{reader.folder}: none of the {len(fused.frames)} pairs could be fused ({reasons})")
     refined = _refined_trajectory(traj, fused, T_bc)
     doc = map_document(dive, request, config, fused, source)
-    _write(out, fused, refined, doc)
+    _write(out, fused, refined, doc, dive.info.origin_lat_lon)
+    sonar = _sonar(dive, traj, refined)
+    doc["coverage"] = coverage(fused, sonar, refined)
+    doc["layers"] = _write_layers(out, dive, fused, refined, sonar, doc["low_visibility"], config)
+    if sonar is not None:
+        doc["sonar"] = {"scan_lines": sonar.lines, "T_map_sonar": sonar.T_map_sonar.as_dict()}
     doc["seconds"] = round(time.perf_counter() - started, 2)
+    write_map_json(doc, out / "map.json")
     return doc
+
+
+def _sonar(dive: Dive, traj: Trajectory, refined: Trajectory):
+    from visnav.mapping.sonar_layer import sonar_layer
+
+    layer = sonar_layer(dive, traj, refined)
+    if layer is not None:
+        log.info("sonar layer: %d scan lines, registered onto the map's track (RMS %.3f m)", layer.lines,
+                 layer.T_map_sonar.rms_m)
+    return layer
+
+
+def coverage(fused: FusedMap, sonar, refined: Trajectory) -> list[dict]:
+    """The source covering each stretch of the stereo survey: runs of pairs that are fused ('stereo'), and
+    runs that are not, covered by the sonar map where it saw the seabed under the track ('sonar') or not
+    ('none')."""
+    parts, frames = [], fused.frames
+    for k, f in enumerate(frames):
+        source = "stereo" if f.used else _uncovered_source(f.t_s, sonar, refined)
+        if parts and parts[-1]["source"] == source:
+            parts[-1]["t_end_s"] = f.t_s
+        else:
+            parts.append({"t_start_s": f.t_s, "t_end_s": f.t_s, "source": source})
+    return parts
+
+
+def _uncovered_source(t_s: float, sonar, refined: Trajectory) -> str:
+    if sonar is None or not covered(refined, t_s):
+        return "none"
+    ne = refined.at(t_s).position_m[:, :2]
+    seen = np.isfinite(sonar.grid.sample(*sonar.T_map_sonar.inverse(ne).T))
+    return "sonar" if seen.all() else "none"
+
+
+def _write_layers(out: Path, dive: Dive, fused: FusedMap, refined: Trajectory, sonar, spans, config) -> dict:
+    """layers.tif and layers.png: seabed elevation from the mesh, the sonar's intensity, the source per cell."""
+    from visnav.mapping.layers import write_layers
+
+    track = refined.position_m[:, :2]
+    low = np.zeros(len(track), bool)
+    for a, b in spans:
+        low |= (refined.t_s >= a) & (refined.t_s <= b)
+    return write_layers(out, fused.mesh if len(fused.mesh.vertices) else None, track, config.layers.cell_m,
+                        sonar=None if sonar is None else sonar.grid,
+                        T_map_sonar=None if sonar is None else sonar.T_map_sonar, low_visibility=low,
+                        origin_lat_lon=dive.info.origin_lat_lon, title=f"Dive {dive.info.name}")
 
 
 def _progress(done: int, total: int) -> None:
@@ -154,16 +206,22 @@ def map_document(dive: Dive, request: MapRequest, config: MapConfig, fused: Fuse
         "vertices": len(fused.mesh.vertices), "triangles": len(fused.mesh.triangles),
         "points": len(fused.cloud.points),
         "low_visibility": spans,
-        "coverage": [{"t_start_s": a, "t_end_s": b, "source": "none"} for a, b in spans],
         "fusion": fused.stats,
         "frames": [f.as_dict() for f in frames],
     }
 
 
-def _write(out: Path, fused: FusedMap, refined: Trajectory, doc: dict) -> None:
+def _write(out: Path, fused: FusedMap, refined: Trajectory, doc: dict, origin) -> None:
+    """mesh.ply, cloud.ply, cloud.laz (with an origin) and trajectory.tum."""
     if len(fused.mesh.vertices):
         write_mesh(fused.mesh, out / "mesh.ply")
-    if len(fused.cloud.points):
-        write_cloud(fused.cloud, out / "cloud.ply")
+    cloud = fused.cloud
+    if len(cloud.points):
+        write_cloud(cloud, out / "cloud.ply")
+        if origin is not None:
+            from visnav.mapping.georef import write_laz
+
+            doc["laz"] = write_laz(np.asarray(cloud.points), np.asarray(cloud.colors),
+                                   np.asarray(cloud.normals) if cloud.has_normals() else None, origin,
+                                   out / "cloud.laz")
     write_trajectory(refined, out / "trajectory.tum")
-    write_map_json(doc, out / "map.json")
