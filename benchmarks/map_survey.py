@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from visnav.mapping.config import load_map_config                     # noqa: E402
+from visnav.odometry.rigid import arun                                 # noqa: E402
 from visnav.mapping.run import MapRequest, map_dive                   # noqa: E402
 from visnav.sim.scenario import load_scenario, scenario_from_dict     # noqa: E402
 from visnav.sim.simulate import Progress, simulate                    # noqa: E402
@@ -161,14 +162,10 @@ def drifted(traj: Trajectory, scale: float = 1.02, heading_deg: float = 1.5) -> 
 
 
 def rigid_alignment(est: Trajectory, ref: Trajectory, t_s: np.ndarray) -> np.ndarray:
-    """4 x 4 rigid transform (no scale) taking `est`'s positions onto `ref`'s at times t_s (Kabsch)."""
-    A, B = est.at(t_s).position_m, ref.at(t_s).position_m
-    ca, cb = A.mean(0), B.mean(0)
-    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
+    """4 x 4 rigid transform (no scale) taking `est`'s positions onto `ref`'s at times t_s (Arun's SVD)."""
+    R, t = arun(est.at(t_s).position_m, ref.at(t_s).position_m)
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, cb - R @ ca
+    T[:3, :3], T[:3, 3] = R, t
     return T
 
 

@@ -26,9 +26,8 @@ except ImportError as exc:                                    # pragma: no cover
 from recon.accelerated_images import TorchStats, grey_batch, pyramid_batch, rectify_batch, window_stats
 from recon.accelerated_seeds import SeedScores, match_seeds_batch, seed_scores
 from recon.correlation import WindowStats
-from recon.flow_filter import flow_inliers
 from recon.harris import detect_harris
-from recon.propagation import PropagationConfig, _clean, _left_right_consistent, _propagate_one_way
+from recon.propagation import PropagationConfig, disparity_from_seeds
 
 __all__ = ["SeedScores", "TorchStats", "disparity_batch", "grey_batch", "match_propagation_accelerated",
            "match_seeds_batch", "pyramid_batch", "rectify_batch", "resolve_device", "seed_scores", "window_stats"]
@@ -67,7 +66,7 @@ def disparity_batch(lefts, rights, max_disparity: int, cfg: PropagationConfig = 
     seeds = match_seeds_batch(scores, pts_l, pts_r, stats_l.image.shape[1:], r, max_disparity, cfg.seeds)
 
     def one(b: int) -> np.ndarray:
-        disparity = _disparity_from_seeds(cpu_l[b], cpu_r[b], *seeds[b], min_disparity, max_disparity, cfg)
+        disparity = disparity_from_seeds(cpu_l[b], cpu_r[b], *seeds[b], min_disparity, max_disparity, cfg)
         return np.asarray(disparity, np.float32)
 
     if workers <= 1:
@@ -82,20 +81,3 @@ def match_propagation_accelerated(left: np.ndarray, right: np.ndarray, max_dispa
     """match_propagation of one rectified grey uint8 pair with the device stages: float32 disparity (px,
     NaN unmatched, x_right = x_left - d) on the left grid."""
     return disparity_batch(left[None], right[None], max_disparity, cfg, device, min_disparity)[0]
-
-
-def _disparity_from_seeds(stats_l: WindowStats, stats_r: WindowStats, x, y, d, s, d_min: int, d_max: int,
-                          cfg: PropagationConfig) -> np.ndarray:
-    """Steps 3-5 of recon.propagation.match_propagation from seed matches (x, y, d, ncc) on the left grid."""
-    keep = flow_inliers(np.stack([x, y], 1), -d.astype(np.float64), cfg.flow) & (s >= cfg.min_ncc)
-    x, y, d, s = x[keep], y[keep], d[keep], s[keep]
-    grow = lambda sa, sb, gx: _propagate_one_way(sa, sb, gx, y, d=d, s=s, d_min=d_min, d_max=d_max, cfg=cfg)
-    if not cfg.left_right_check:
-        return _clean(grow(stats_l, stats_r, x), cfg)
-    w = stats_l.image.shape[1]
-    with ThreadPoolExecutor(2) as pool:      # the numba kernels release the GIL: one core each
-        right_run = pool.submit(grow, stats_r.mirrored(), stats_l.mirrored(), w - 1 - (x - d))
-        dl = grow(stats_l, stats_r, x)
-        dr = right_run.result()[:, ::-1]
-    dl[~_left_right_consistent(dl, dr, cfg.left_right_tolerance_px)] = np.nan
-    return _clean(dl, cfg)

@@ -17,7 +17,7 @@ import torch
 
 from recon.accelerated_images import TorchStats
 from recon.correlation import CRITERIA
-from recon.seed_matching import SeedMatchConfig, _best_per, _second_cost
+from recon.seed_matching import SeedMatchConfig, select_matches
 
 _CHUNK_ELEMENTS = 1 << 23       # float32 elements of one chunk's strips of right rows (32 MiB)
 
@@ -154,13 +154,7 @@ def _select(pl, pr, li, ri, d, cost, ncc, d_min, d_max, cfg: SeedMatchConfig):
     if len(li) == 0:
         empty = np.array([], np.int64)
         return empty, empty, empty, np.array([], np.float64)
-    best_l = _best_per(li, cost, len(pl))
-    best_r = _best_per(ri, cost, len(pr))
-    has = best_l >= 0
-    rows = best_l[has]
-    mutual = best_r[ri[rows]] == rows
-    second = _second_cost(li, ri, cost, best_l, pr)[has]
-    rows = rows[mutual & (cost[rows] <= cfg.max_cost()) & (cost[rows] < cfg.ratio * second)]
+    rows = select_matches(li, ri, cost, len(pl), pr, cfg)
     # Refinement: the first best NCC among the integers within refine_px of d0 (in range, window on the image).
     d0, reach = d[rows], cfg.refine_px
     cand = d0[:, None] + np.arange(-reach, reach + 1)

@@ -88,10 +88,16 @@ def check_disparity_range(max_disparity: int, width: int):
 
 
 def compute_disparity(left: np.ndarray, right: np.ndarray, method: str, max_disparity: int,
-                      config: StereoConfig = StereoConfig()) -> np.ndarray:
-    """Disparity (float32 px, NaN unmatched, x_right = x_left - d) of a rectified grey uint8 pair by `method`."""
+                      config: StereoConfig = StereoConfig(), device: str = "cpu") -> np.ndarray:
+    """Disparity (float32 px, NaN unmatched, x_right = x_left - d) of a rectified grey uint8 pair by `method`.
+
+    With a `device` other than "cpu", propagation's window statistics and seed correlation run on torch there
+    (recon/accelerated.py, the `gpu` extra); the disparities are the same."""
     check_disparity_range(max_disparity, left.shape[1])
-    if method == "propagation":
+    if method == "propagation" and device != "cpu":
+        from recon.accelerated import match_propagation_accelerated
+        disparity = match_propagation_accelerated(left, right, max_disparity, config.propagation, device)
+    elif method == "propagation":
         disparity = match_propagation(left, right, max_disparity, config.propagation)
     elif method == "sgbm":
         disparity = _sgbm(left, right, max_disparity, config.sgbm)

@@ -230,12 +230,10 @@ def _left_right_consistent(dl, dr, tolerance_px):
 
 
 def seed_matches(stats_l: WindowStats, stats_r: WindowStats, d_min: int, d_max: int, cfg: PropagationConfig):
-    """Steps 1-3: filtered seed matches (x, y, d, ncc) on the left grid."""
+    """Steps 1-2: seed matches (x, y, d, ncc) of the Harris points, on the left grid."""
     pts_l = detect_harris(stats_l.image, cfg.harris)
     pts_r = detect_harris(stats_r.image, cfg.harris)
-    x, y, d, s = match_seeds(stats_l, stats_r, pts_l, pts_r, d_min, d_max, cfg.seeds)
-    keep = flow_inliers(np.stack([x, y], 1), -d.astype(np.float64), cfg.flow) & (s >= cfg.min_ncc)
-    return x[keep], y[keep], d[keep], s[keep]
+    return match_seeds(stats_l, stats_r, pts_l, pts_r, d_min, d_max, cfg.seeds)
 
 
 def trim_edges(disp: np.ndarray, trim_px: int, step_px: float = 2.0) -> np.ndarray:
@@ -253,10 +251,19 @@ def match_propagation(left: np.ndarray, right: np.ndarray, max_disparity: int,
     r = cfg.window_radius
     stats_l, stats_r = WindowStats.of(left, r), WindowStats.of(right, r)
     x, y, d, s = seed_matches(stats_l, stats_r, min_disparity, max_disparity, cfg)
-    grow = partial(_propagate_one_way, d=d, s=s, d_min=min_disparity, d_max=max_disparity, cfg=cfg)
+    return disparity_from_seeds(stats_l, stats_r, x, y, d, s, min_disparity, max_disparity, cfg)
+
+
+def disparity_from_seeds(stats_l: WindowStats, stats_r: WindowStats, x, y, d, s, d_min: int, d_max: int,
+                         cfg: PropagationConfig) -> np.ndarray:
+    """Steps 3-5 from seed matches (x, y, d, ncc) on the left grid: outliers removed by local flow statistics,
+    propagation both ways, the left-right check and cleaning; float32 disparity, NaN unmatched."""
+    keep = flow_inliers(np.stack([x, y], 1), -d.astype(np.float64), cfg.flow) & (s >= cfg.min_ncc)
+    x, y, d, s = x[keep], y[keep], d[keep], s[keep]
+    grow = partial(_propagate_one_way, d=d, s=s, d_min=d_min, d_max=d_max, cfg=cfg)
     if not cfg.left_right_check:
         return _clean(grow(stats_l, stats_r, x, y), cfg)
-    w = left.shape[1]
+    w = stats_l.image.shape[1]
     with ThreadPoolExecutor(2) as pool:      # the numba kernels release the GIL: one core each
         right_run = pool.submit(grow, stats_r.mirrored(), stats_l.mirrored(), w - 1 - (x - d), y)
         dl = grow(stats_l, stats_r, x, y)

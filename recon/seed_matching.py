@@ -93,6 +93,20 @@ def _second_cost(li: np.ndarray, ri: np.ndarray, cost: np.ndarray, best: np.ndar
     return second
 
 
+def select_matches(li: np.ndarray, ri: np.ndarray, cost: np.ndarray, n_left: int, pr: np.ndarray,
+                   cfg: SeedMatchConfig) -> np.ndarray:
+    """Rows of the candidates (left point li, right point ri of pr, cost) kept as matches: each the mutual best
+    of its two points, within the cost limit and distinct (below cfg.ratio times the next candidate more than
+    1 px away)."""
+    best_l = _best_per(li, cost, n_left)
+    best_r = _best_per(ri, cost, len(pr))
+    has = best_l >= 0
+    rows = best_l[has]
+    mutual = best_r[ri[rows]] == rows
+    second = _second_cost(li, ri, cost, best_l, pr)[has]
+    return rows[mutual & (cost[rows] <= cfg.max_cost()) & (cost[rows] < cfg.ratio * second)]
+
+
 def match_seeds(stats_l: WindowStats, stats_r: WindowStats, pts_l: np.ndarray, pts_r: np.ndarray,
                 d_min: int, d_max: int, cfg: SeedMatchConfig = SeedMatchConfig()):
     """Seed matches of interest points: (x, y, disparity, ncc) arrays, on the left grid.
@@ -108,14 +122,7 @@ def match_seeds(stats_l: WindowStats, stats_r: WindowStats, pts_l: np.ndarray, p
     empty = np.array([], np.int64)
     if len(li) == 0:
         return empty, empty, empty, np.array([], np.float64)
-    best_l = _best_per(li, cost, len(pts_l))
-    best_r = _best_per(ri, cost, len(pr))
-    has = best_l >= 0
-    rows = best_l[has]
-    mutual = best_r[ri[rows]] == rows
-    second = _second_cost(li, ri, cost, best_l, pr)[has]
-    good = mutual & (cost[rows] <= cfg.max_cost()) & (cost[rows] < cfg.ratio * second)
-    rows = rows[good]
+    rows = select_matches(li, ri, cost, len(pts_l), pr, cfg)
     xl, yl = pts_l[li[rows], 0].astype(np.int64), pts_l[li[rows], 1].astype(np.int64)
     d0 = xl - pr[ri[rows], 0]
     d, s = _refine_on_row(A.image, A.mean, A.norm, B.image, B.mean, B.norm, r, xl, yl, d0, d_min, d_max, cfg.refine_px)

@@ -32,6 +32,7 @@ SCENE = {   # six pairs at 2 Hz along one line, 1.5 m over a textured seabed, 24
     "stereo": {"position_m": [0.3, 0.0, 0.2], "rotation_rpy_deg": [0.0, 0.0, 90.0], "image_size_px": [240, 180],
                "focal_px": 180.0, "baseline_m": 0.12, "rate_hz": 2.0, "capture_window_s": [8.0, 10.5]},
 }
+SETTINGS = ColmapSettings()
 
 
 def random_pose(rng) -> np.ndarray:
@@ -85,7 +86,7 @@ def refined(pycolmap, dive, tmp_path_factory):
     pairs, calib, truth = dive
     prior = drifting(truth, 1.05, 3.0, np.random.default_rng(1))
     work = tmp_path_factory.mktemp("colmap_work")
-    result = refine_with_colmap(pairs, calib, {p[0]: T for p, T in zip(pairs, prior)}, work, ColmapSettings())
+    result = refine_with_colmap(pairs, calib, {p[0]: T for p, T in zip(pairs, prior)}, work, SETTINGS)
     return result, prior, work
 
 
@@ -159,7 +160,7 @@ def test_pairs_without_features_or_matches_keep_their_input_pose(pycolmap, dive,
     poses = {p[0]: T for p, T in zip(pairs[:4], truth[:4])}
     poses[100], poses[101] = truth[4], truth[5]
     result = refine_with_colmap(tested + [(102, t0 + 1.5, blank, blank)], calib, poses, tmp_path / "work",
-                                ColmapSettings())
+                                SETTINGS)
     assert result.pairs[100].status == "no features" and result.pairs[101].status == "too few matches"
     assert result.pairs[101].keypoints[0] > 100 and result.pairs[101].shared_observations < 30
     for index in (100, 101):
@@ -173,7 +174,7 @@ def test_pairs_without_features_or_matches_keep_their_input_pose(pycolmap, dive,
 
 def test_lone_pair_falls_back_to_its_input_pose(pycolmap, dive, tmp_path):
     pairs, calib, truth = dive
-    result = refine_with_colmap(pairs[:1], calib, {pairs[0][0]: truth[0]}, tmp_path, ColmapSettings())
+    result = refine_with_colmap(pairs[:1], calib, {pairs[0][0]: truth[0]}, tmp_path, SETTINGS)
     assert result.registered == [] and np.array_equal(result.poses[pairs[0][0]], truth[0])
     assert result.report()["fallback_to_input_pose"] == {"too few matches": 1}
 
@@ -196,7 +197,7 @@ def test_matching_reaches_other_passes_not_the_same_line():
 def test_missing_pycolmap_is_one_clear_error(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "pycolmap", None)
     with pytest.raises(ColmapError, match="pip install pycolmap"):
-        refine_with_colmap([], None, {}, tmp_path, ColmapSettings())
+        refine_with_colmap([], None, {}, tmp_path, SETTINGS)
 
 
 def test_settings_are_range_checked_and_named():

@@ -29,6 +29,7 @@ from visnav.commands.stereo import run_stereo
 from visnav.dive import Dive
 from visnav.sim.scenario import load_scenario
 from visnav.sim.simulate import Progress, simulate
+from visnav.odometry.rigid import arun
 from visnav.trajectory import read_tum
 
 DEMO_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "demo.toml"
@@ -114,6 +115,25 @@ def navigation_stages(dive: Path, out: Path) -> dict:
     return errors
 
 
+def map_stage(dive: Path, out: Path) -> dict:
+    """The fused map of the dive (`visnav map`) on the INS trajectory, scored against the true seabed as it
+    lies (the INS's own position error included) and after one rigid fit of its trajectory to the truth."""
+    import open3d as o3d
+
+    nav = out / "nav" / "trajectory.tum"
+    run_stage("map", ["map", str(dive), "--out", str(out / "map")] + (["--trajectory", str(nav)] if nav.is_file() else []))
+    doc = json.loads((out / "map" / "map.json").read_text())
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(o3d.io.read_triangle_mesh(str(dive / "truth" / "seabed.ply"))))
+    vertices = np.asarray(o3d.io.read_triangle_mesh(str(out / "map" / "mesh.ply")).vertices)
+    t = np.array([f["t_s"] for f in doc["frames"] if f["used"]])
+    R, T = arun(read_tum(out / "map" / "trajectory.tum").at(t).position_m, read_tum(dive / dive_paths.TRUTH).at(t).position_m)
+    median = lambda v: float(np.median(scene.compute_distance(o3d.core.Tensor(v.astype(np.float32))).numpy()))
+    keys = ("pairs", "pairs_fused", "vertices", "low_visibility", "coverage")
+    return {**{k: doc[k] for k in keys}, "median_distance_m": median(vertices),
+            "median_distance_aligned_m": median(vertices @ R.T + T)}
+
+
 def demo_command(args) -> int:
     """`visnav demo`: see the sub-command's help."""
     started = time.perf_counter()
@@ -126,13 +146,18 @@ def demo_command(args) -> int:
         error = f", {100 * r['seabed_error_m']:.1f} cm median from the true seabed" if "seabed_error_m" in r else ""
         print(f"stereo pair {r['pair']}: density {r['density']:.2f}, {r['points']} points{error}")
     errors = navigation_stages(out / "dive", out)
-    report = {"dive": summary.counts, "stereo": rows, "errors_vs_truth": errors,
+    fused = map_stage(out / "dive", out)
+    report = {"dive": summary.counts, "stereo": rows, "errors_vs_truth": errors, "map": fused,
               "seconds": time.perf_counter() - started}
     (out / "demo.json").write_text(json.dumps(report, indent=1) + "\n")
     for stage, e in errors.items():
         print(f"{stage} trajectory against the truth: horizontal error mean {e['mean_m']:.2f} m, "
               f"final {e['final_m']:.2f} m over {e['poses']} poses")
-    print(f"demo outputs in {out} (dive/, stereo/, odometry/, nav/, sonar/, demo.json), {report['seconds']:.0f} s")
+    print(f"fused map: {fused['pairs_fused']} of {fused['pairs']} pairs, {fused['vertices']} vertices, "
+          f"{1000 * fused['median_distance_m']:.0f} mm median from the true seabed where the INS puts it, "
+          f"{1000 * fused['median_distance_aligned_m']:.1f} mm once its track is fitted to the truth; "
+          + "; ".join(f"{p['t_end_s'] - p['t_start_s'] + 1:.0f} s by {p['source']}" for p in fused["coverage"]))
+    print(f"demo outputs in {out} (dive/, stereo/, odometry/, nav/, sonar/, map/, demo.json), {report['seconds']:.0f} s")
     return 0
 
 

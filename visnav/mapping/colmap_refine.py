@@ -22,7 +22,8 @@ at the boundary (`colmap_pose`, `world_pose`).
    at BA's unit pixel weight, a Gaussian rotation prior of rotation_sigma_deg about the camera x and y axes
    and ANCHOR_AXIS_RATIO (1.55) times that about the optical axis (the heading of a down-looking camera). At
    3 sigma their residuals are at most 0.35 px, where a soft-L1 loss of 1 px still weighs them at 0.94, and
-   1 m of position moves them as much as 1e-4 rad of rotation.
+   1 m of position moves them as much as 1e-4 rad of rotation. Observations further than OUTLIER_PX from
+   their point after BA are then dropped from the model and its statistics.
 A pair with fewer than min_points_per_pair observations of points that other pairs also see is not
 registered: it keeps its input pose, and the result says why. workdir/sparse holds the adjusted model (the
 virtual camera, images virtual/*, and the anchors included).
@@ -47,6 +48,7 @@ RIG_ID, LEFT, RIGHT, VIRTUAL = 1, 1, 2, 3          # camera ids, also the rig's 
 ANCHOR_DISTANCE_M = 1.0e4
 ANCHOR_XY = 2.0 ** 0.25 * np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])   # normalised, z = 1
 ANCHOR_REPEATS = 32     # observations of each anchor: a track needs two, more keep each residual small
+OUTLIER_PX = 4.0        # observations further off after BA are dropped from the model and its statistics
 STATUS_REGISTERED, STATUS_NO_FEATURES, STATUS_FEW_MATCHES = "registered", "no features", "too few matches"
 
 
@@ -88,13 +90,15 @@ class PairStatus:
 @dataclass
 class ColmapResult:
     """Refined poses (pair index -> 4x4 T_world_cam; the input pose where a pair is not registered), every
-    pair's status, the sparse model's counts (points and observations after BA, anchors excluded), mean
-    reprojection errors (px) at the prior poses and after BA, the solver's summary and each step's time (s)."""
+    pair's status, the sparse model's counts (after BA, anchors excluded: observations beyond OUTLIER_PX
+    dropped, then points and observations kept), mean reprojection errors (px) at the prior poses and after
+    BA, the solver's summary and each step's time (s)."""
     poses: dict[int, np.ndarray]
     pairs: dict[int, PairStatus]
     settings: ColmapSettings
     without_input_pose: int = 0
     verified_image_pairs: int = 0
+    outlier_observations: int = 0
     points: int = 0
     observations: int = 0
     reprojection_px: dict[str, float] = dc_field(default_factory=dict)
@@ -113,7 +117,8 @@ class ColmapResult:
         rounded = lambda v, n: None if np.isnan(v) else round(float(v), n)
         return {"method": "colmap", "pairs": len(self.pairs), "registered": len(self.registered),
                 "fallback_to_input_pose": fallback, "pairs_without_input_pose": self.without_input_pose,
-                "verified_image_pairs": self.verified_image_pairs, "points": self.points,
+                "verified_image_pairs": self.verified_image_pairs,
+                "outlier_observations": self.outlier_observations, "points": self.points,
                 "observations": self.observations,
                 "reprojection_px": {k: rounded(v, 3) for k, v in self.reprojection_px.items()},
                 "bundle_adjustment": self.bundle_adjustment,
@@ -202,6 +207,9 @@ def _refine(pycolmap, pairs, calib, poses_in, workdir: Path, config: ColmapSetti
         rec = _with_rotation_priors(pycolmap, model, keep, prior, config)
         result.reprojection_px["at_prior_poses"] = _mean_error(rec)
         result.bundle_adjustment = _adjust(pycolmap, rec, keep, prior, config)
+        real = {i for i, p in rec.points3D.items() if not _is_anchor(rec, p)}
+        result.outlier_observations = pycolmap.ObservationManager(rec).filter_points3D_with_large_reprojection_error(
+            OUTLIER_PX, real)
         result.reprojection_px["after_ba"] = _mean_error(rec)
         result.points, result.observations = _counts(rec)
         rms = {k: _pair_rms(rec, k) for k in keep}
@@ -238,19 +246,24 @@ def _image_name(k: int, camera_id: int) -> str:
     return f"{('left', 'right', 'virtual')[camera_id - 1]}/{k:06d}.png"
 
 
-def _rig(pycolmap, rect: StereoCalibration, virtual: bool):
-    """The rig: left camera the reference, right camera at the rectified baseline (X_right = X_left + t, t
-    from P2 = K [I | t]), and the virtual camera at the left camera when asked."""
+def _baseline_m(rect: StereoCalibration) -> np.ndarray:
+    """The rectified rig: X_right = X_left + t (m), t from P2 = K [I | t]."""
+    return np.linalg.solve(rect.P2[:, :3], rect.P2[:, 3])
+
+
+def _rig(pycolmap, baseline_m: np.ndarray, virtual: bool):
+    """The rig: left camera the reference, right camera at the baseline, the virtual camera (when asked) at
+    the left camera."""
     rig = pycolmap.Rig(rig_id=RIG_ID)
     rig.add_ref_sensor(_sensor(pycolmap, LEFT))
-    t = np.linalg.solve(rect.P2[:, :3], rect.P2[:, 3])
-    rig.add_sensor(_sensor(pycolmap, RIGHT), pycolmap.Rigid3d(pycolmap.Rotation3d(), t))
+    rig.add_sensor(_sensor(pycolmap, RIGHT), pycolmap.Rigid3d(pycolmap.Rotation3d(), baseline_m))
     if virtual:
         rig.add_sensor(_sensor(pycolmap, VIRTUAL), pycolmap.Rigid3d())
     return rig
 
 
-def _extract(pycolmap, pairs, rect: StereoCalibration, workdir: Path, config: ColmapSettings) -> list[tuple[int, int]]:
+def _extract(pycolmap, pairs, rect: StereoCalibration, workdir: Path,
+             config: ColmapSettings) -> list[tuple[int, int]]:
     """A database with the cameras, the rig, one frame a pair and the SIFT features of the rectified images
     (written to workdir/images); the keypoint counts (left, right) of each pair."""
     width, height = rect.image_size
@@ -264,7 +277,7 @@ def _extract(pycolmap, pairs, rect: StereoCalibration, workdir: Path, config: Co
         for camera_id, P in ((LEFT, rect.P1), (RIGHT, rect.P2)):     # COLMAP's pixel centres are at +0.5
             db.write_camera(pycolmap.Camera(model="PINHOLE", width=width, height=height, camera_id=camera_id,
                                             params=[P[0, 0], P[1, 1], P[0, 2] + 0.5, P[1, 2] + 0.5]), True)
-        db.write_rig(_rig(pycolmap, rect, virtual=False), True)
+        db.write_rig(_rig(pycolmap, _baseline_m(rect), virtual=False), True)
         for k, (_index, _t, *paths) in enumerate(pairs):
             frame = pycolmap.Frame(frame_id=k + 1, rig_id=RIG_ID)
             for camera_id in (LEFT, RIGHT):
@@ -408,11 +421,7 @@ def _with_rotation_priors(pycolmap, model, keep: list[int], prior: np.ndarray, c
     side = int(np.ceil(4 * f)) + 1
     rec.add_camera(pycolmap.Camera(model="PINHOLE", width=side, height=side, camera_id=VIRTUAL,
                                    params=[f, f, 2 * f, 2 * f]))
-    rig = pycolmap.Rig(rig_id=RIG_ID)
-    rig.add_ref_sensor(_sensor(pycolmap, LEFT))
-    rig.add_sensor(_sensor(pycolmap, RIGHT), model.rig(RIG_ID).sensor_from_rig(_sensor(pycolmap, RIGHT)))
-    rig.add_sensor(_sensor(pycolmap, VIRTUAL), pycolmap.Rigid3d())
-    rec.add_rig(rig)
+    rec.add_rig(_rig(pycolmap, model.rig(RIG_ID).sensor_from_rig(_sensor(pycolmap, RIGHT)).translation, True))
     for k in keep:
         frame = pycolmap.Frame(frame_id=k + 1, rig_id=RIG_ID)
         for camera_id in (LEFT, RIGHT, VIRTUAL):
@@ -429,8 +438,8 @@ def _with_rotation_priors(pycolmap, model, keep: list[int], prior: np.ndarray, c
             rec.add_image(image)
         rec.register_frame(k + 1)
         for j, point in enumerate(xyz):
-            rec.add_point3D(point, pycolmap.Track([pycolmap.TrackElement(_image_id(k, VIRTUAL), ANCHOR_REPEATS * j + r)
-                                                   for r in range(ANCHOR_REPEATS)]))
+            track = [pycolmap.TrackElement(_image_id(k, VIRTUAL), ANCHOR_REPEATS * j + r) for r in range(ANCHOR_REPEATS)]
+            rec.add_point3D(point, pycolmap.Track(track))
     kept = {_image_id(k, c) for k in keep for c in (LEFT, RIGHT)}
     for point in model.points3D.values():
         track = [e for e in point.track.elements if e.image_id in kept]
@@ -448,7 +457,7 @@ def _adjust(pycolmap, rec, keep: list[int], prior: np.ndarray, config: ColmapSet
 
     One round only: COLMAP's pose-prior adjuster first fits a similarity of the model to the priors, which
     also scales the rig's baseline. From the prior poses that similarity is the identity; from a refined
-    model it would hand the baseline the priors' scale error (outliers are left to the robust loss)."""
+    model it would hand the baseline the priors' scale error. Outliers are left to the robust loss."""
     options = pycolmap.BundleAdjustmentOptions(refine_focal_length=False, refine_principal_point=False,
                                                refine_extra_params=False, refine_sensor_from_rig=False,
                                                print_summary=False)

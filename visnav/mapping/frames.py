@@ -53,8 +53,8 @@ class PairDepth:
     """Turns the pairs of one stereo folder into FrameResults (thread-safe: OpenCV and numba release the GIL)."""
 
     def __init__(self, reader: PairReader, calib: StereoCalibration, method: str, stereo: StereoConfig,
-                 config: MapConfig):
-        self.reader, self.method, self.stereo, self.config = reader, method, stereo, config
+                 config: MapConfig, device: str = "cpu"):
+        self.reader, self.method, self.stereo, self.config, self.device = reader, method, stereo, config, device
         self.rect = calib if calib.P1 is not None else calib.rectify()
         self.maps = self.rect.rectify_maps()
         self.max_disparity = default_max_disparity(calib.image_size[0])
@@ -105,7 +105,7 @@ class PairDepth:
                                                       s.min_window_radius, s.max_window_radius)
         result.window_radius, result.pyramid_level = radius, level
         disparity = compute_disparity(grey_l, grey_r, self.method, self._max_disparity(level),
-                                      self._stereo_config(radius))
+                                      self._stereo_config(radius), self.device)
         result.density = float(np.isfinite(disparity).mean())
         if result.density < s.min_density:
             result.reason = f"no match: disparity for {100 * result.density:.1f} % of the image (< {100 * s.min_density:g} %)"

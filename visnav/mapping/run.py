@@ -84,6 +84,15 @@ def _check_dive(dive: Dive) -> None:
         raise MapInputError(f"{dive.path(dive_files.CALIBRATION)}: no such file: the stereo pairs need a calibration")
 
 
+def _check_device(device: str) -> None:
+    """MapInputError unless torch and kornia (the gpu extra) are installed and can use `device`."""
+    try:
+        from recon.accelerated import resolve_device
+        resolve_device(device)
+    except (ImportError, ValueError) as exc:
+        raise MapInputError(f"--device {device}: {exc}") from None
+
+
 def make_refiner(kind: str, config: MapConfig):
     if kind == "none":
         return None
@@ -107,7 +116,9 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
     log.info("poses from %s", source)
     reader = PairReader(dive.path(dive_files.STEREO))
     calib = load_calibration(dive.path(dive_files.CALIBRATION)).rectify()
-    process = PairDepth(reader, calib, request.method, load_stereo_config(), config)
+    if request.device != "cpu":
+        _check_device(request.device)
+    process = PairDepth(reader, calib, request.method, load_stereo_config(), config, request.device)
     T_bc = T_body_rectified(dive.info.sensors["stereo"].T_body_sensor, calib.R1)
     pose_of = lambda t: camera_pose(traj, t, T_bc) if covered(traj, t) else None
     fused = fuse_frames(frame_results(process, request.workers, _progress), pose_of, config.fusion,
