@@ -83,8 +83,10 @@ def pose_errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarra
 def scores(est: np.ndarray, ref: np.ndarray, consecutive: np.ndarray) -> dict:
     """Errors with no alignment, after one rigid alignment, of the motions between the consecutive pairs
     (k, k + 1) flagged in `consecutive` (N-1,), and of the path length through them."""
-    stats = lambda pos, rot: {"position_mean_m": round(float(pos.mean()), 4), "position_max_m": round(float(pos.max()), 4),
-                              "rotation_mean_deg": round(float(rot.mean()), 3), "rotation_max_deg": round(float(rot.max()), 3)}
+    stats = lambda pos, rot: {"position_mean_m": round(float(pos.mean()), 4),
+                              "position_max_m": round(float(pos.max()), 4),
+                              "rotation_mean_deg": round(float(rot.mean()), 3),
+                              "rotation_max_deg": round(float(rot.max()), 3)}
     motion = lambda P: np.einsum("nij,njk->nik", np.linalg.inv(P[:-1]), P[1:])[consecutive]
     step = lambda P: np.linalg.norm(motion(P)[:, :3, 3], axis=1).sum()
     return {"none": stats(*pose_errors(est, ref)), "rigid": stats(*pose_errors(rigid_alignment(est, ref) @ est, ref)),
@@ -93,11 +95,10 @@ def scores(est: np.ndarray, ref: np.ndarray, consecutive: np.ndarray) -> dict:
 
 
 def evaluate(name: str, dive: Path, work: Path) -> dict:
-    folder = Dive(dive)
     calib = load_calibration(dive / "calibration.yaml").rectify()
     records = read_frames(dive / "stereo")
     t_s = np.array([r.t_left_s for r in records])
-    T_bc = T_body_rectified(folder.info.sensors["stereo"].T_body_sensor, calib.R1)
+    T_bc = T_body_rectified(Dive(dive).info.sensors["stereo"].T_body_sensor, calib.R1)
     truth = read_tum(dive / "truth" / "trajectory.tum").at(t_s).poses() @ T_bc
     prior = drifting_prior(truth, t_s, np.random.default_rng(SEED))
     pairs = [(r.index, r.t_left_s, dive / "stereo" / "left" / image_name(r.index),
@@ -113,7 +114,8 @@ def evaluate(name: str, dive: Path, work: Path) -> dict:
         for row, e in zip(per_pair, err):
             row[f"{key}_rigid_position_error_m"] = round(float(e), 4)
     return {"scenario": f"{name}.toml", "pairs": len(records), "registered": int(reg.sum()),
-            "prior": scores(prior[reg], truth[reg], consecutive), "refined": scores(refined[reg], truth[reg], consecutive),
+            "prior": scores(prior[reg], truth[reg], consecutive),
+            "refined": scores(refined[reg], truth[reg], consecutive),
             "colmap": report, "per_pair": per_pair}
 
 

@@ -21,7 +21,7 @@ from recon.depth import DepthMap
 
 @dataclass(frozen=True)
 class Registration:
-    """The correction (4 x 4, world), the share of source points matched (`fitness`), the RMS point-to-plane
+    """The correction (4 x 4, world), the share of all source points matched (`fitness`), the RMS point-to-plane
     residual (m), the matched count and the information matrix (6 x 6; zero when it failed)."""
     correction: np.ndarray
     fitness: float
@@ -158,4 +158,5 @@ def register_to_cloud(depth: DepthMap, T_world_cam: np.ndarray, target, max_dist
     grad = gradient[pairs[:, 0]] @ D[:3, :3].T
     col_res = _intensity(np.asarray(target.colors)[pairs[:, 1]]) - _intensity(np.asarray(source.colors)[pairs[:, 0]])
     info = _information(src, tgt_n, grad, geo_res, col_res, sigma_floor_m, max_samples)
-    return Registration(D, float(result.fitness), float(np.sqrt(np.mean(geo_res ** 2))), len(pairs), info)
+    fitness = len(pairs) / int(keep.sum())          # of the whole source, not of the part kept
+    return Registration(D, fitness, float(np.sqrt(np.mean(geo_res ** 2))), len(pairs), info)

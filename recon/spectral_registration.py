@@ -44,7 +44,7 @@ MIN_POINTS = 50
 LAYERS = (0.2, 0.8)                     # spherical layers, radii as shares of Nyquist (size / 2 bins)
 MAX_ELEVATION_DEG = 60.0                # rings of the yaw descriptor
 TAPER = (0.35, 0.5)                     # radial taper of the point weights, shares of the grid side
-WHITEN_ANGLE, WHITEN_SHIFT = 0.5, 1.0   # cross-power / |cross-power|^p (1: phase correlation, 0: plain)
+WHITEN_ANGLE, WHITEN_SHIFT = 0.5, 0.5   # cross-power / |cross-power|^p (1: phase correlation, 0: plain)
 POLISH_STEPS_DEG = (0.5, 0.2)
 WORKERS = 2                             # FFT threads
 
@@ -64,7 +64,6 @@ class SpectralResult:
     rpy_deg: tuple[float, float, float]
     peak: float
     peak_ratio: float
-    consensus: float
     yaw_peak: float
     tilt_peak: float
     source_in_grid: float
@@ -107,44 +106,40 @@ def _check_points(points, name: str) -> np.ndarray:
 
 
 def _grid_weights(values, weights, n: int, name: str, occupancy: float) -> np.ndarray:
-    """(3, n): per point the correlation weight (occupancy + standardised value) x area, the area, area x value."""
-    v = np.zeros(n)
+    """Per point: (occupancy + standardised value, or 1 without values) x area weight (mean 1)."""
+    w = np.ones(n)
     if values is not None:
         v = np.asarray(values, np.float64).reshape(-1)
         if len(v) != n or not np.isfinite(v).all():
             raise SpectralRegistrationError(f"{name}_values: expected {n} finite values, one per point, got {len(v)}")
-        v = (v - v.mean()) / max(float(v.std()), 1e-12)
-    area = np.ones(n)
+        w = occupancy + (v - v.mean()) / max(float(v.std()), 1e-12)
     if weights is not None:
         area = np.asarray(weights, np.float64).reshape(-1)
         if len(area) != n or not np.isfinite(area).all() or (area < 0).any() or not area.any():
             raise SpectralRegistrationError(f"{name}_weights: expected {n} finite non-negative weights, not all 0")
-        area = area / float(area.mean())
-    return np.stack([((occupancy if values is not None else 1.0) + v) * area, area, area * v])
+        w = w * area / float(area.mean())
+    return w
 
 
 def voxelise(points: np.ndarray, weights: np.ndarray, centre: np.ndarray, voxel_m: float, size: int
              ) -> tuple[np.ndarray, float]:
-    """(grids (k, size, size, size) float32, share of points within the taper): each row of weights (k, n)
-    times the radial taper, splatted trilinearly; cell (i, j, k) is centred at centre + (index - size / 2)
-    voxel_m."""
-    weights = np.atleast_2d(weights)
+    """(grid (size^3) float32, share of points within the taper): each point's weight x the radial taper,
+    splatted trilinearly; cell (i, j, k) is centred at centre + (index - size / 2) voxel_m."""
     u = (points - centre) / voxel_m + size / 2
     rho = np.linalg.norm(points - centre, axis=1) / (size * voxel_m)
     lo, hi = TAPER
-    taper = 0.5 + 0.5 * np.cos(np.pi * np.clip((rho - lo) / (hi - lo), 0.0, 1.0))
+    w = weights * (0.5 + 0.5 * np.cos(np.pi * np.clip((rho - lo) / (hi - lo), 0.0, 1.0)))
     base = np.floor(u).astype(np.int64)
     inside = np.all((base >= 0) & (base < size - 1), axis=1) & (rho < hi)
-    base, f, taper = base[inside], (u - base)[inside], taper[inside]
+    base, f, w = base[inside], (u - base)[inside], w[inside]
     taps = np.stack([1 - f, f], -1)                                           # (n, 3 axes, 2 taps)
     m = np.arange(2)
     offsets = ((m[:, None, None] * size + m[None, :, None]) * size + m[None, None, :]).ravel()
-    index = (((base[:, 0] * size + base[:, 1]) * size + base[:, 2])[:, None] + offsets).ravel()
-    spread = (taper[:, None, None, None] * taps[:, 0, :, None, None] * taps[:, 1, None, :, None]
-              * taps[:, 2, None, None, :]).reshape(len(taper), 8)
-    grids = np.stack([np.bincount(index, (spread * w[inside][:, None]).ravel(), minlength=size ** 3)
-                      for w in weights])
-    return grids.reshape(len(weights), size, size, size).astype(np.float32), float(inside.mean())
+    index = ((base[:, 0] * size + base[:, 1]) * size + base[:, 2])[:, None] + offsets
+    weight = (w[:, None, None, None] * taps[:, 0, :, None, None] * taps[:, 1, None, :, None]
+              * taps[:, 2, None, None, :]).reshape(len(w), 8)
+    grid = np.bincount(index.ravel(), weight.ravel(), minlength=size ** 3)
+    return grid.reshape(size, size, size).astype(np.float32), float(inside.mean())
 
 
 def _splat_log_gain(size: int) -> np.ndarray:
@@ -235,98 +230,51 @@ def _tilt(mag_s: np.ndarray, mag_t: np.ndarray, range_deg: float) -> tuple[float
     return float(pos[0]) * step, float(pos[1]) * step, peak
 
 
-def _local_maxima(surface: np.ndarray, count: int, radius: int = 2) -> list[tuple[int, ...]]:
-    """Indices of the `count` highest maxima of a periodic surface, each the highest within `radius` cells."""
-    work, out, n = surface.copy(), [], surface.shape
-    for _ in range(count):
-        idx = np.unravel_index(int(np.argmax(work)), n)
-        if not np.isfinite(work[idx]):
-            break
-        out.append(idx)
-        box = np.ix_(*[np.arange(i - radius, i + radius + 1) % n[a] for a, i in enumerate(idx)])
-        work[box] = -np.inf
-    return out
-
-
-@dataclass
-class _Match:
-    """A translation hypothesis: shift (m), the correlation peak, its integer cell, its consensus and the peak
-    over the strongest other hypothesis."""
-    shift_m: np.ndarray
-    peak: float
-    cell: tuple[int, ...]
-    consensus: float
-    ratio: float = math.nan
-
-
 class _Pair:
-    """The target's grids and spectrum and the source's points on one grid; matches of the source moved by T.
+    """The target's grid spectrum and the source's points on one grid; translations of the source moved by T."""
 
-    Grids per cloud: the correlation weights (occupancy + standardised value) x area, the area alone and
-    area x value (for the consensus: the mean value of each cell)."""
-
-    def __init__(self, src, src_w, tgt, tgt_w, voxel_m: float, size: int, candidates: int):
-        self.src, self.src_w, self.voxel_m, self.size, self.candidates = src, src_w, voxel_m, size, candidates
+    def __init__(self, src, src_w, tgt, tgt_w, voxel_m: float, size: int):
+        self.src, self.src_w, self.voxel_m, self.size = src, src_w, voxel_m, size
         self.centre = np.median(src, axis=0)
-        grids, self.target_share = voxelise(tgt, tgt_w, self.centre, voxel_m, size)
-        if not np.any(grids[1]):
+        grid, self.target_share = voxelise(tgt, tgt_w, self.centre, voxel_m, size)
+        if not np.any(grid):
             raise SpectralRegistrationError("target_points: none lies on the source's grid (no overlap)")
-        self.spectrum_t = sfft.rfftn(grids[0], workers=WORKERS)
+        self.spectrum_t = sfft.rfftn(grid, workers=WORKERS)
         self.mag_t = _log_magnitude(self.spectrum_t)
-        self.occupied_t, self.value_t, self.tolerance = self._cells(grids)
 
-    @staticmethod
-    def _cells(grids: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """(occupied cells, mean value per cell, half the spread of the values) of (weights, area, area x value)."""
-        area = grids[1]
-        occupied = area > 0.25 * float(area[area > 0].mean())
-        value = np.where(occupied, grids[2] / np.maximum(area, 1e-30), 0.0)
-        return occupied, value, 0.5 * max(float(value[occupied].std()), 1e-6)
-
-    def grids(self, T: np.ndarray) -> np.ndarray:
-        return voxelise(self.src @ T[:3, :3].T + T[:3, 3], self.src_w, self.centre, self.voxel_m, self.size)[0]
+    def spectrum(self, T: np.ndarray) -> np.ndarray:
+        points = self.src @ T[:3, :3].T + T[:3, 3]
+        return sfft.rfftn(voxelise(points, self.src_w, self.centre, self.voxel_m, self.size)[0], workers=WORKERS)
 
     def magnitude(self, T: np.ndarray) -> np.ndarray:
-        return _log_magnitude(sfft.rfftn(self.grids(T)[0], workers=WORKERS))
+        return _log_magnitude(self.spectrum(T))
 
-    def _consensus(self, occupied_s: np.ndarray, value_s: np.ndarray, cell: tuple[int, ...]) -> float:
-        """Share of the source's occupied cells, shifted by `cell`, that meet an occupied target cell of about the
-        same value: the static part of a scene agrees there, a moving part does not."""
-        occ = np.roll(occupied_s, cell, axis=(0, 1, 2))
-        val = np.roll(value_s, cell, axis=(0, 1, 2))
-        both = occ & self.occupied_t
-        agree = both & (np.abs(val - self.value_t) < self.tolerance)
-        return float(agree.sum()) / max(int(occupied_s.sum()), 1)
-
-    def match(self, T: np.ndarray, near: tuple[int, ...] | None = None, ratio: bool = False) -> _Match:
-        """The translation taking the source moved by T to the target: among the highest correlation peaks the
-        one with the largest consensus, or the peak nearest the cell `near` (within 2 cells)."""
-        grids = self.grids(T)
-        cross = self.spectrum_t * np.conj(sfft.rfftn(grids[0], workers=WORKERS))
+    def shift(self, T: np.ndarray, near: bool = False, ratio: bool = False) -> tuple[np.ndarray, float, float]:
+        """(shift m taking the source moved by T to the target, peak, peak ratio or nan) by 3D phase correlation;
+        `near`: the peak within 2 cells of zero shift rather than the highest."""
+        cross = self.spectrum_t * np.conj(self.spectrum(T))
         magnitude = np.abs(cross)
         cross /= np.maximum(magnitude, 1e-6 * float(magnitude.max()) + 1e-30) ** WHITEN_SHIFT
-        surface = sfft.irfftn(cross, s=(self.size,) * 3, workers=WORKERS)
-        n = self.size
-        if near is not None:
-            box = np.ix_(*[np.arange(i - 2, i + 3) % n for i in near])
+        # scaled so that identical grids give 1 at zero shift
+        surface = sfft.irfftn(cross, s=(self.size,) * 3, workers=WORKERS) / max(float(np.abs(cross).mean()), 1e-30)
+        if near:
+            box = np.ix_(*[np.arange(-2, 3) % self.size] * 3)
             local = np.unravel_index(int(np.argmax(surface[box])), (5, 5, 5))
-            cell = tuple(int((near[a] - 2 + local[a]) % n) for a in range(3))
-            return _Match(_subcell(surface, cell) * self.voxel_m, float(surface[cell]), cell, math.nan)
-        cells = _local_maxima(surface, max(self.candidates, 5) if ratio else max(self.candidates, 1))
-        occupied_s, value_s, _ = self._cells(grids)
-        matches = [_Match(_subcell(surface, c) * self.voxel_m, float(surface[c]), c,
-                          self._consensus(occupied_s, value_s, c) if self.candidates > 1 else math.nan)
-                   for c in cells[:max(self.candidates, 1)]]
-        best = max(matches, key=lambda m: m.consensus) if self.candidates > 1 else matches[0]
-        others = [float(surface[c]) for c in cells if c != best.cell]
-        best.ratio = best.peak / max(max(others, default=1e-12), 1e-12)
-        return best
+            idx = tuple(int(i - 2) % self.size for i in local)
+        else:
+            idx = np.unravel_index(int(np.argmax(surface)), surface.shape)
+        peak, other = float(surface[idx]), math.nan
+        if ratio:
+            rest = np.roll(surface, tuple(2 - i for i in idx), axis=(0, 1, 2))
+            rest[:5, :5, :5] = -np.inf
+            other = peak / max(float(rest.max()), 1e-30 * abs(peak) + 1e-300)
+        return _subcell(surface, idx) * self.voxel_m, peak, other
 
     def rotated(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         return _about(R, self.centre) @ T
 
-    def moved(self, T: np.ndarray, m: _Match) -> np.ndarray:
-        return _about(np.eye(3), self.centre, m.shift_m) @ T
+    def shifted(self, T: np.ndarray, near: bool = False) -> np.ndarray:
+        return _about(np.eye(3), self.centre, self.shift(T, near)[0]) @ T
 
 
 def _line_search(f, max_steps: int = 8) -> float:
@@ -345,29 +293,40 @@ def _line_search(f, max_steps: int = 8) -> float:
     return best + (float(np.clip(0.5 * (a - b) / den, -0.5, 0.5)) if den < 0 else 0.0)
 
 
-def _polish(pair: _Pair, T: np.ndarray, m: _Match) -> np.ndarray:
-    """T moved by the chosen match, then improved by line searches of that peak over roll, pitch and yaw (about
-    the grid centre) at each of POLISH_STEPS_DEG, re-centred on the peak after each."""
-    T, origin = pair.moved(T, m), (0, 0, 0)
+def _polish(pair: _Pair, T: np.ndarray) -> np.ndarray:
+    """T (already shifted onto its peak) improved by line searches of that peak over roll, pitch and yaw about
+    the grid centre, at each of POLISH_STEPS_DEG, re-centred on the peak after each step size."""
     for step_deg in POLISH_STEPS_DEG:
         d = math.radians(step_deg)
         for axis in (_rx, _ry, _rz):
-            x = _line_search(lambda k: pair.match(pair.rotated(axis(k * d), T), near=origin).peak)
+            x = _line_search(lambda k: pair.shift(pair.rotated(axis(k * d), T), near=True)[1])
             T = pair.rotated(axis(x * d), T)
-        T = pair.moved(T, pair.match(T, near=origin))
+        T = pair.shifted(T, near=True)
     return T
 
 
+def view_weights(points, camera_centre) -> np.ndarray:
+    """Per-point weights for `spectral_register` when the points sample a depth map evenly in its pixels: the
+    squared range from the camera (m^2), proportional to the surface each pixel covers, so that an object near
+    the camera, sampled more densely, weighs by its area rather than by its point count."""
+    return np.sum((np.asarray(points, np.float64) - np.asarray(camera_centre, np.float64)) ** 2, axis=1)
+
+
 def spectral_register(source_points, target_points, voxel_m: float, size: int = 64, source_values=None,
-                      target_values=None, occupancy: float = 0.5, tilt: bool = True, tilt_range_deg: float = 30.0,
-                      yaw_ambiguity: bool = True, polish: bool = True, source_weights=None,
-                      target_weights=None, candidates: int = 5) -> SpectralResult:
+                      target_values=None, source_weights=None, target_weights=None, occupancy: float = 0.5,
+                      tilt: bool = True, tilt_range_deg: float = 30.0, yaw_ambiguity: bool = True,
+                      polish: bool = True, coarse_to_fine: bool = True) -> SpectralResult:
     """Register `source_points` (N, 3) to `target_points` (M, 3), metres in one frame, on a `size`^3 grid of
     `voxel_m` cells centred on the source (its extent should fit in about 0.7 size voxel_m: the taper fades
-    points beyond 0.35 of the side and drops them beyond 0.5). Optional per-point values (an intensity, any
-    scale) are standardised and added to `occupancy` as each point's weight; without them a point weighs 1.
-    `tilt`: estimate roll and pitch (reliable within about a third of `tilt_range_deg`), else yaw only.
-    `yaw_ambiguity`: also try yaw + 180 deg. `polish`: refine the rotation on the translation peak."""
+    points beyond 0.35 of the side and drops them beyond 0.5).
+
+    values: per-point intensities (any scale), standardised and added to `occupancy` as the voxel weight
+    (without them a point weighs 1). weights: per-point area weights multiplying that (`view_weights` for
+    depth-map samples). `tilt`: estimate roll and pitch (reliable within about a third of `tilt_range_deg`),
+    else yaw only. `yaw_ambiguity`: also try yaw + 180 deg. `polish`: refine the rotation on the translation
+    peak (module docstring). `coarse_to_fine` (size >= 128): the rotation is found on a grid of half the size
+    and twice the voxel, then refined on this one around that solution (the coarse grid holds up better to
+    moving content, the fine one is more precise)."""
     src, tgt = _check_points(source_points, "source_points"), _check_points(target_points, "target_points")
     if isinstance(voxel_m, bool) or not isinstance(voxel_m, (int, float)) or not math.isfinite(voxel_m) or voxel_m <= 0:
         raise SpectralRegistrationError(f"voxel_m: {voxel_m!r} must be a positive number of metres")
@@ -377,7 +336,12 @@ def spectral_register(source_points, target_points, voxel_m: float, size: int = 
         raise SpectralRegistrationError(f"tilt_range_deg: {tilt_range_deg!r} must be within [5, 60] degrees")
     ws, wt = (_grid_weights(v, w, len(p), name, occupancy) for v, w, p, name in
               ((source_values, source_weights, src, "source"), (target_values, target_weights, tgt, "target")))
-    pair = _Pair(src, ws, tgt, wt, float(voxel_m), int(size), candidates)
+    pair = _Pair(src, ws, tgt, wt, float(voxel_m), int(size))
+    if coarse_to_fine and size >= 128:
+        coarse = spectral_register(src, tgt, 2 * voxel_m, size // 2, source_values, target_values, source_weights,
+                                   target_weights, occupancy, tilt, tilt_range_deg, yaw_ambiguity, polish, False)
+        T = pair.shifted(coarse.transform, near=True)
+        return _finish(pair, _polish(pair, T) if polish else T, coarse.yaw_peak, coarse.tilt_peak, ws)
     yaw, yaw_peak = _yaw(pair.magnitude(np.eye(4)), pair.mag_t)
     hypotheses = []
     for y in [yaw, yaw + np.pi] if yaw_ambiguity else [yaw]:
@@ -385,15 +349,19 @@ def spectral_register(source_points, target_points, voxel_m: float, size: int = 
         if tilt:
             roll, pitch, tilt_peak = _tilt(pair.magnitude(T), pair.mag_t, tilt_range_deg)
             T = pair.rotated(_rx(roll) @ _ry(pitch), T)
-        m = pair.match(T)
-        hypotheses.append((m.peak, tilt_peak, T, m))
-    _, tilt_peak, T, m = max(hypotheses, key=lambda h: h[0])
-    T = _polish(pair, T, m) if polish else pair.moved(T, m)
-    m = pair.match(T, ratio=True)
-    T = pair.moved(T, m)
+        hypotheses.append((pair.shift(T)[1], tilt_peak, T))
+    _, tilt_peak, T = max(hypotheses, key=lambda h: h[0])
+    T = pair.shifted(T)
+    return _finish(pair, _polish(pair, T) if polish else T, yaw_peak, tilt_peak, ws)
+
+
+def _finish(pair: _Pair, T: np.ndarray, yaw_peak: float, tilt_peak: float, ws: np.ndarray) -> SpectralResult:
+    """The result at T after a last shift onto the peak near it."""
+    t, peak, ratio = pair.shift(T, near=True, ratio=True)
+    T = _about(np.eye(3), pair.centre, t) @ T
     R = T[:3, :3]
     rpy = (math.degrees(math.atan2(R[2, 1], R[2, 2])), math.degrees(-math.asin(max(-1.0, min(1.0, R[2, 0])))),
            math.degrees(math.atan2(R[1, 0], R[0, 0])))
-    share = voxelise(src, ws[1], pair.centre, pair.voxel_m, pair.size)[1]
-    return SpectralResult(T, rpy, m.peak, m.ratio, m.consensus, yaw_peak, tilt_peak, share, pair.target_share,
-                          float(voxel_m), int(size))
+    share = voxelise(pair.src, ws, pair.centre, pair.voxel_m, pair.size)[1]
+    return SpectralResult(T, rpy, peak, ratio, yaw_peak, tilt_peak, share, pair.target_share, pair.voxel_m,
+                          pair.size)

@@ -50,7 +50,8 @@ def drifting(truth: np.ndarray, scale: float, drift_deg: float, rng) -> np.ndarr
         R = Rotation.from_euler("z", drift_deg * k / (len(truth) - 1), degrees=True).as_matrix()
         noise = Rotation.from_rotvec(np.radians(0.2) * rng.normal(size=3)).as_matrix()
         out[k, :3, :3] = R @ truth[k, :3, :3] @ noise
-        out[k, :3, 3] = out[k - 1, :3, 3] + scale * R @ (truth[k, :3, 3] - truth[k - 1, :3, 3]) + 0.003 * rng.normal(size=3)
+        step = scale * R @ (truth[k, :3, 3] - truth[k - 1, :3, 3])
+        out[k, :3, 3] = out[k - 1, :3, 3] + step + 0.003 * rng.normal(size=3)
     return out
 
 

@@ -81,13 +81,20 @@ def _load_rows(path: Path, columns: int) -> np.ndarray:
 
 
 def read_tum(path: str | os.PathLike) -> Trajectory:
-    """A TUM trajectory file (`#` comments allowed); times must increase."""
+    """A TUM trajectory file (`#` comments allowed): finite values, unit quaternions (to 1 %), increasing times."""
     path = Path(path)
     rows = _load_rows(path, 8)
+    bad = np.flatnonzero(~np.isfinite(rows).all(axis=1))
+    if len(bad):
+        raise TrajectoryError(f"{path}: pose {bad[0] + 1} has a value that is not a finite number")
+    norm = np.linalg.norm(rows[:, 4:8], axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1) > 0.01)
+    if len(bad):
+        raise TrajectoryError(f"{path}: pose {bad[0] + 1}: quaternion of norm {norm[bad[0]]:.4g} is not a rotation")
     bad = np.flatnonzero(np.diff(rows[:, 0]) <= 0)
     if len(bad):
         raise TrajectoryError(f"{path}: time does not increase after pose {bad[0] + 1}")
-    return Trajectory(rows[:, 0], rows[:, 1:4], rows[:, 4:8] / np.linalg.norm(rows[:, 4:8], axis=1, keepdims=True))
+    return Trajectory(rows[:, 0], rows[:, 1:4], rows[:, 4:8] / norm[:, None])
 
 
 def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:

@@ -438,7 +438,8 @@ def _with_rotation_priors(pycolmap, model, keep: list[int], prior: np.ndarray, c
             rec.add_image(image)
         rec.register_frame(k + 1)
         for j, point in enumerate(xyz):
-            track = [pycolmap.TrackElement(_image_id(k, VIRTUAL), ANCHOR_REPEATS * j + r) for r in range(ANCHOR_REPEATS)]
+            image_id = _image_id(k, VIRTUAL)
+            track = [pycolmap.TrackElement(image_id, ANCHOR_REPEATS * j + r) for r in range(ANCHOR_REPEATS)]
             rec.add_point3D(point, pycolmap.Track(track))
     kept = {_image_id(k, c) for k in keep for c in (LEFT, RIGHT)}
     for point in model.points3D.values():

@@ -1,0 +1,151 @@
+"""The parts of the fused map on synthetic data: visibility, depth and pooling, TSDF fusion, registration."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from recon.depth import DepthMap, depth_from_disparity, drop_depth_edges, pool_depth, pooling_factor
+from recon.register import register_to_cloud
+from recon.tsdf import TsdfConfig, TsdfError, TsdfVolume, check_pose
+from recon.visibility import VisibilityConfig, measure_visibility, noise_sigma, window_radius_for
+
+K = np.array([[200.0, 0, 79.5], [0, 200.0, 59.5], [0, 0, 1]])
+
+
+def texture(shape=(120, 160), seed=0, contrast=40.0) -> np.ndarray:
+    """A blurred random texture around grey 128 (float)."""
+    import cv2
+    rng = np.random.default_rng(seed)
+    return 128 + contrast * cv2.GaussianBlur(rng.normal(0, 1, shape).astype(np.float32), (0, 0), 2.0) / 0.14
+
+
+def noisy(image: np.ndarray, sigma: float, seed=1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.clip(image + rng.normal(0, sigma, image.shape), 0, 255).astype(np.uint8)
+
+
+def test_noise_estimate_follows_white_noise():
+    for sigma in (1.0, 3.0, 6.0):
+        assert noise_sigma(noisy(np.full((200, 200), 128.0), sigma)) == pytest.approx(sigma, rel=0.1)
+
+
+def test_visibility_verdicts():
+    clear = measure_visibility(noisy(texture(), 2.0))
+    assert clear.usable and clear.snr > 5
+    turbid = measure_visibility(noisy(np.full((120, 160), 128.0) + 0.01 * (texture() - 128), 2.0))
+    assert not turbid.usable and "low contrast" in turbid.reason
+    dark = measure_visibility(noisy(np.full((120, 160), 3.0), 1.0))
+    assert not dark.usable and "dark" in dark.reason
+    import cv2
+    sharp = measure_visibility(noisy(texture(contrast=400), 0.3), VisibilityConfig(min_sharpness=0.15))
+    blurred = measure_visibility(noisy(cv2.GaussianBlur(texture(contrast=400), (0, 0), 5.0), 0.3),
+                                 VisibilityConfig(min_sharpness=0.15))
+    assert sharp.usable and blurred.snr > 1 and not blurred.usable and "blurred" in blurred.reason
+
+
+def test_window_grows_with_noise():
+    clean, grainy = noisy(texture(), 0.5), noisy(texture(contrast=8), 4.0)
+    assert window_radius_for(clean, 0.1, 2, 5) == 2
+    assert window_radius_for(grainy, 0.1, 2, 5) > 2
+
+
+def plane_depth(z=2.0, shape=(120, 160)) -> DepthMap:
+    colour = np.repeat(noisy(texture(shape), 1.0)[..., None], 3, axis=2)
+    return DepthMap(np.full(shape, z, np.float32), colour, K)
+
+
+def test_depth_from_disparity_uses_q():
+    Q = np.array([[1, 0, 0, -79.5], [0, 1, 0, -59.5], [0, 0, 0, 200.0], [0, 0, 1 / 0.1, 0]])
+    d = np.array([[10.0, np.nan, 0.0, 1.0]])
+    z = depth_from_disparity(d, Q, max_depth_m=5.0)
+    assert z[0, 0] == pytest.approx(2.0) and z[0, 1] == 0 and z[0, 2] == 0 and z[0, 3] == 0   # 20 m > max
+
+
+def test_pooling_keeps_geometry_and_drops_inconsistent_windows():
+    depth = plane_depth()
+    depth.depth_m[40:42, 60:62] = 1.0                     # an outlier blob inside one window
+    pooled = pool_depth(depth, 2, 3, max_spread=0.005)
+    assert pooled.depth_m.shape == (60, 80)
+    xyz, _ = pooled.points()
+    assert np.allclose(xyz[:, 2], 2.0)
+    full, _ = plane_depth().points()                     # the pooled grid's points lie where the full grid's do
+    assert xyz[:, 0].min() >= full[:, 0].min() - 1e-9 and xyz[:, 0].max() <= full[:, 0].max() + 1e-9
+    assert pooled.depth_m[20, 30] == 2.0                  # the blob is outvoted by its window's median
+    rough = plane_depth()
+    rough.depth_m[:, 80:] += np.random.default_rng(0).uniform(-0.3, 0.3, (120, 80)).astype(np.float32)
+    pooled = pool_depth(rough, 2, 3, max_spread=0.005)
+    assert (pooled.depth_m[:, 41:] == 0).all() and (pooled.depth_m[:, :39] == 2.0).all()   # scattered: no sample
+    assert pooling_factor(2.0, 500.0, 0.01) == 2 and pooling_factor(2.0, 100.0, 0.01) == 1
+
+
+def test_depth_edges_are_dropped_on_both_sides():
+    depth = plane_depth()
+    depth.depth_m[:, 80:] = 2.5
+    cleaned = drop_depth_edges(depth, 0.2, 1)
+    assert (cleaned.depth_m[:, 79:81] == 0).all() and (cleaned.depth_m[:, :78] > 0).all()
+
+
+def pose(t=(0, 0, 0), yaw_deg=0.0) -> np.ndarray:
+    a = np.radians(yaw_deg)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    T[:3, 3] = t
+    return T
+
+
+def test_tsdf_fuses_a_plane_caps_weights_and_filters():
+    volume = TsdfVolume(TsdfConfig(voxel_m=0.01, max_weight=5.0, min_weight=2.0))
+    volume.integrate(plane_depth(), pose())
+    assert len(volume.extract_mesh().vertices) == 0          # seen once: below the weight filter
+    for k in range(8):
+        volume.integrate(plane_depth(), pose((0.01 * k, 0, 0)))
+    mesh = volume.extract_mesh()
+    z = np.asarray(mesh.vertices)[:, 2]
+    assert len(z) > 1000 and np.abs(z - 2.0).max() < 0.005
+    assert mesh.has_vertex_colors() and mesh.has_vertex_normals()
+    assert volume._grid.attribute("weight").numpy().max() <= 5.0
+    assert volume.memory_bytes() == volume.block_count * 8 ** 3 * 20
+
+
+def test_bad_poses_are_refused():
+    bad = pose()
+    bad[:3, :3] *= 1.1
+    with pytest.raises(TsdfError, match="not a rotation"):
+        check_pose(bad)
+    with pytest.raises(TsdfError, match="finite"):
+        check_pose(np.full((4, 4), np.nan))
+
+
+def relief_depth(T_world_cam: np.ndarray, shape=(120, 160)) -> DepthMap:
+    """A textured height field z = 2 + 0.05 sin(3x) cos(2y) (world, camera looking down +z) seen from T."""
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w]
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((h, w))], -1)
+    R, c = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    d = rays @ R.T
+    z = np.full((h, w), 2.0)
+    for _ in range(30):                                   # fixed point along each ray onto the surface
+        p = c + d * (z[..., None])
+        surface = 2.0 + 0.05 * np.sin(3 * p[..., 0]) * np.cos(2 * p[..., 1])
+        z = (surface - c[2]) / d[..., 2]
+    p = c + d * z[..., None]
+    grey = 128 + 60 * np.sin(17 * p[..., 0]) * np.sin(13 * p[..., 1])
+    return DepthMap(z.astype(np.float32), np.repeat(grey[..., None], 3, 2).astype(np.uint8), K)
+
+
+def test_registration_recovers_an_offset_and_reports_its_information():
+    import open3d as o3d
+
+    target_depth = relief_depth(pose())
+    xyz, rgb = target_depth.points()
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    target.colors = o3d.utility.Vector3dVector(rgb)
+    target.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
+    target.orient_normals_towards_camera_location(np.zeros(3))
+    true_pose = pose((0.1, 0.05, 0.0), 2.0)
+    guess = pose((0.1 + 0.01, 0.05 - 0.008, 0.004), 2.3)
+    reg = register_to_cloud(relief_depth(true_pose), guess, target, 0.04, 40, 0.001)
+    assert reg.ok and reg.fitness > 0.5
+    error = reg.correction @ guess @ np.linalg.inv(true_pose)
+    assert np.linalg.norm(error[:3, 3]) < 0.003
+    assert np.all(np.linalg.eigvalsh(reg.information) > 0)
