@@ -9,7 +9,8 @@ by the true trajectory and the stereo mount (T_world_body T_body_left [R1^T 0; 0
 perturbed by a known offset (rotation 1-3 deg about a random axis, translation 3-10 cm, seeded), and
 registered to pair k - 1's cloud at its true pose by point-to-plane ICP (Open3D), the project's coloured ICP
 (recon.register.register_to_cloud) and spectral registration (recon.spectral_registration, sizes 64 and 128,
-with the lamp-flattened grey level as the voxel weight). Reported: the residual pose error of the rectified
+the lamp-flattened grey level and the squared range (each sample's area) as the voxel weight), all from the
+same perturbed pose. Reported: the residual pose error of the rectified
 left camera against the truth (deg, mm), failures (beyond 1 deg or 20 mm) and the time of each method.
 Writes benchmarks/results/map_moving.json.
 
@@ -35,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from recon.dense import compute_disparity, default_max_disparity, load_stereo_config  # noqa: E402
 from recon.depth import DepthMap, depth_from_disparity, pool_depth, pooling_factor  # noqa: E402
 from recon.register import organized_normals, register_to_cloud  # noqa: E402
-from recon.spectral_registration import spectral_register  # noqa: E402
+from recon.spectral_registration import spectral_register, view_weights  # noqa: E402
 from stereo_rig.calibration import load_calibration  # noqa: E402
 from stereo_rig.pairs import PairReader  # noqa: E402
 from visnav.dive import CALIBRATION, TRUTH, Dive  # noqa: E402
@@ -51,7 +52,7 @@ CAPTURE_S = 24.0                     # first pair, s since the dive start (stead
 RATE_HZ = 2.0
 BODY_DEPTH_ABOVE_FLOOR_M = 0.8
 # semi-axes [along, across, vertical] of the body for each target share of the view (tuned at 640x480)
-BODIES = {0: None, 10: (0.32, 0.15, 0.12), 20: (0.45, 0.21, 0.15), 30: (0.55, 0.26, 0.18)}
+BODIES = {0: None, 10: (0.31, 0.145, 0.12), 20: (0.44, 0.205, 0.15), 30: (0.55, 0.26, 0.18)}
 VOXEL_M = 0.01                       # depth pooling, as configs/map.toml
 ICP_MAX_DISTANCE_M = 0.2             # covers the largest perturbation (10 cm and 3 deg at 2 m)
 ICP_ITERATIONS = 50
@@ -198,9 +199,11 @@ def register_all(source: DepthMap, T_pert: np.ndarray, target: DepthMap, T_targe
     coloured = register_to_cloud(source, T_pert, model, ICP_MAX_DISTANCE_M, ICP_ITERATIONS, 0.003)
     out["coloured_icp"] = (coloured.correction, time.perf_counter() - t0)
     grey_s, grey_t = sc.mean(axis=1), tc.mean(axis=1)
+    area_s, area_t = view_weights(sp, T_pert[:3, 3]), view_weights(tp, T_target[:3, 3])
     for size, voxel in SPECTRAL:
         t0 = time.perf_counter()
-        r = spectral_register(sp, tp, voxel, size, source_values=grey_s, target_values=grey_t)
+        r = spectral_register(sp, tp, voxel, size, source_values=grey_s, target_values=grey_t,
+                              source_weights=area_s, target_weights=area_t)
         out[f"spectral_{size}"] = (r.transform, time.perf_counter() - t0, round(r.peak, 3))
     return out
 

@@ -198,6 +198,49 @@ def mapped_area_m2(mesh) -> float:
     return float(0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])).sum())
 
 
+def tsdf_backends(dive: Path, config, score) -> dict:
+    """The same pooled depth maps at the true poses into Open3D's VoxelBlockGrid (ours, with the weight cap and
+    filter) and into its legacy ScalableTSDFVolume (same voxel and band, no cap or filter): time and mesh."""
+    import open3d as o3d
+
+    from recon.dense import load_stereo_config
+    from recon.tsdf import TsdfVolume
+    from stereo_rig.calibration import load_calibration
+    from stereo_rig.pairs import PairReader
+    from visnav.dive import Dive
+    from visnav.mapping.frames import PairDepth, frame_results
+    from visnav.mapping.poses import T_body_rectified, camera_pose
+
+    calib = load_calibration(dive / "calibration.yaml").rectify()
+    process = PairDepth(PairReader(dive / "stereo"), calib, "propagation", load_stereo_config(), config)
+    truth = read_tum(dive / "truth" / "trajectory.tum")
+    T_bc = T_body_rectified(Dive(dive).info.sensors["stereo"].T_body_sensor, calib.R1)
+    frames = [(f.depth, camera_pose(truth, f.t_s, T_bc)) for f in frame_results(process, 2) if f.used]
+    t0 = time.perf_counter()
+    volume = TsdfVolume(config.fusion)
+    for depth, T in frames:
+        volume.integrate(depth, T)
+    ours = volume.extract_mesh()
+    ours_s = time.perf_counter() - t0
+    fusion = config.fusion
+    t0 = time.perf_counter()
+    legacy = o3d.pipelines.integration.ScalableTSDFVolume(fusion.voxel_m, fusion.trunc_voxels * fusion.voxel_m,
+                                                          o3d.pipelines.integration.TSDFVolumeColorType.RGB8)
+    for depth, T in frames:
+        h, w = depth.depth_m.shape
+        K = depth.K
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(depth.colour)), o3d.geometry.Image(depth.depth_m),
+            depth_scale=1.0, depth_trunc=fusion.max_depth_m, convert_rgb_to_intensity=False)
+        legacy.integrate(rgbd, o3d.camera.PinholeCameraIntrinsic(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2]),
+                         np.linalg.inv(T))
+    legacy_mesh = legacy.extract_triangle_mesh()
+    legacy_s = time.perf_counter() - t0
+    row = lambda mesh, s: {**(score(mesh) if len(mesh.vertices) else {"vertices": 0}), "seconds": s,
+                           "per_pair_ms": 1000 * s / len(frames)}
+    return {"pairs": len(frames), "voxel_block_grid": row(ours, ours_s), "scalable_tsdf": row(legacy_mesh, legacy_s)}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", default=str(ROOT / "out" / "bench" / "map_survey"), help="dives and maps go here")
@@ -230,6 +273,8 @@ def main() -> int:
             row["rate_ratio_to_baseline"] = row["pairs_per_s"] / base_rate
         result[name] = row
         print(f"{name}: {row}")
+    result["tsdf_backends"] = tsdf_backends(dive, config, score)
+    print(f"TSDF backends: {result['tsdf_backends']}")
     coarse = dataclasses.replace(config, fusion=dataclasses.replace(config.fusion, voxel_m=0.02))
     result["memory_2cm"] = {}
     for name, doc in (("survey", None), ("survey-large", large_survey())):

@@ -517,3 +517,29 @@ def _pair_rms(rec, k: int) -> float:
             xy, xyz = map(np.array, zip(*seen))
             err.append(np.linalg.norm(image.camera.img_from_cam(image.cam_from_world() * xyz, False) - xy, axis=1))
     return float(np.sqrt(np.mean(np.concatenate(err) ** 2))) if err else float("nan")
+
+
+class ColmapRefiner:
+    """`--refine colmap` as a refiner of visnav.mapping.build.fuse_frames: the pairs are collected as they are
+    fused, and `poses()` refines them all in one COLMAP run in `workdir`."""
+
+    def __init__(self, reader, calib: StereoCalibration, workdir: Path, config: ColmapSettings):
+        self.reader, self.calib, self.workdir, self.config = reader, calib, Path(workdir), config
+        self.times = {r.index: r.t_left_s for r in reader.records}
+        self.inputs: dict[int, np.ndarray] = {}
+        self.result: ColmapResult | None = None
+
+    def add(self, key: int, T_input: np.ndarray, depth) -> None:
+        self.inputs[key] = T_input
+
+    def poses(self) -> dict[int, np.ndarray]:
+        from stereo_rig.pairs import image_name
+
+        folder = self.reader.folder
+        pairs = [(k, self.times[k], folder / "left" / image_name(k), folder / "right" / image_name(k))
+                 for k in self.inputs]
+        self.result = refine_with_colmap(pairs, self.calib, self.inputs, self.workdir, self.config)
+        return {k: self.result.poses.get(k, T) for k, T in self.inputs.items()}
+
+    def report(self) -> dict:
+        return {} if self.result is None else self.result.report()

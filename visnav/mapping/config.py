@@ -6,6 +6,7 @@ from pathlib import Path
 
 from recon.tsdf import TsdfConfig
 from recon.visibility import VisibilityConfig
+from visnav.mapping.colmap_refine import ColmapSettings
 from stereo_rig.config import ConfigError, field, load_section, read_toml
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "map.toml"
@@ -80,10 +81,11 @@ class MapConfig:
     fusion: TsdfConfig = dc_field(default_factory=TsdfConfig)
     refine: RefineSettings = dc_field(default_factory=RefineSettings)
     layers: LayersSettings = dc_field(default_factory=LayersSettings)
+    colmap: ColmapSettings = dc_field(default_factory=ColmapSettings)
 
 
 SECTIONS = {"stereo": StereoSettings, "visibility": VisibilityConfig, "pooling": PoolingSettings,
-            "fusion": TsdfConfig, "refine": RefineSettings, "layers": LayersSettings}
+            "fusion": TsdfConfig, "refine": RefineSettings, "layers": LayersSettings, "colmap": ColmapSettings}
 
 
 def load_map_config(path: str | Path | None = None) -> MapConfig:

@@ -93,13 +93,16 @@ def _check_device(device: str) -> None:
         raise MapInputError(f"--device {device}: {exc}") from None
 
 
-def make_refiner(kind: str, config: MapConfig):
-    if kind == "none":
-        return None
+def make_refiner(kind: str, config: MapConfig, reader: PairReader, calib, out: Path):
+    """The pose refiner of `--refine`: registration in a pose graph (icp), COLMAP bundle adjustment (colmap,
+    its project in out/colmap) or none."""
     if kind == "icp":
         from visnav.mapping.refine import IcpRefiner
         return IcpRefiner(config.refine, config.fusion)
-    raise MapInputError(f"--refine {kind}: not available yet (choose icp or none)")
+    if kind == "colmap":
+        from visnav.mapping.colmap_refine import ColmapRefiner
+        return ColmapRefiner(reader, calib, out / "colmap", config.colmap)
+    return None
 
 
 def map_dive(request: MapRequest, config: MapConfig) -> dict:
@@ -122,7 +125,7 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
     T_bc = T_body_rectified(dive.info.sensors["stereo"].T_body_sensor, calib.R1)
     pose_of = lambda t: camera_pose(traj, t, T_bc) if covered(traj, t) else None
     fused = fuse_frames(frame_results(process, request.workers, _progress), pose_of, config.fusion,
-                        make_refiner(request.refine, config))
+                        make_refiner(request.refine, config, reader, calib, out))
     if not fused.fused:
         reasons = "; ".join(sorted({f.reason for f in fused.frames}))[:300]
         raise MapInputError(f"{reader.folder}: none of the {len(fused.frames)} pairs could be fused ({reasons})")
