@@ -155,6 +155,19 @@ def test_unusable_inputs_are_skipped_or_refused(dive, tmp_path, capsys):
     assert "frames.csv" in capsys.readouterr().err
 
 
+def test_without_navigation_the_odometry_gives_the_poses(dive, tmp_path):
+    bare = tmp_path / "dive"
+    shutil.copytree(dive, bare)
+    (bare / "nav" / "imu.csv").unlink()
+    assert visnav(["map", str(bare), "--refine", "none", "--out", str(tmp_path / "m")]) == 0
+    doc = json.loads((tmp_path / "m" / "map.json").read_text())
+    assert doc["trajectory_source"].startswith("stereo visual odometry alone")
+    truth, vo = read_tum(dive / "truth" / "trajectory.tum"), read_tum(tmp_path / "m" / "nav.tum")
+    t = vo.t_s[[0, -1]]
+    travelled = lambda tr: np.linalg.norm(np.diff(tr.at(t).position_m, axis=0))
+    assert travelled(vo) == pytest.approx(travelled(truth), rel=0.05)
+
+
 def test_a_trajectory_that_is_not_rotations_is_an_error(dive, tmp_path, capsys):
     rows = np.loadtxt(dive / "truth" / "trajectory.tum")
     rows[:, 4:8] = np.nan

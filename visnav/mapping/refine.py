@@ -1,25 +1,26 @@
-"""Pose refinement: each pair registered against the model built so far, the corrections fed to a pose graph.
+"""Pose refinement: each pair registered against the model built before it, the registrations fed to a pose graph.
 
 Nodes are the camera poses T_world_cam of the fused pairs (GTSAM Pose3). The model a new pair meets is the
-surface of the earlier pairs that overlap it, placed at their current estimates and pooled to one point a
-voxel (normals and colours averaged). Factors:
+surface of the earlier pairs that overlap it, placed at their trajectory poses and pooled to one point per
+model voxel (normals and colours averaged). Factors:
 - between consecutive pairs, the trajectory's relative motion;
 - the registration against the recent pairs that overlap (recon.register: coloured point-to-plane ICP, with
   its information matrix), as a relative pose from the one that overlaps most;
 - where the pair also overlaps pairs of an earlier pass (a survey line flown again), a second registration
   against those alone: a loop closure, under a Huber kernel so that a wrong match cannot pull the graph far.
 
-How far to trust the trajectory is not assumed but measured. Each pair is registered against the earlier
-pairs placed at their trajectory poses, so each registration measures how far the images disagree with the
-trajectory locally. The trajectory's relative-motion error between two pairs is modelled as s times a shape
-that grows with the distance travelled (RefineSettings: a share of it, and degrees per metre), and the scale s
-is the maximum-likelihood fit to those disagreements given the registrations' own uncertainty (each term
-refitted without those beyond the gate, so a few bad registrations do not inflate it). A trajectory the images agree with (a good navigation
-solution, or the truth) gets a small s and is left nearly as it is; a drifting one gets a large s and follows
-the registrations. Registrations that disagree with the trajectory beyond chi-square `gate_chi2` at that s
+How far to trust the trajectory is not assumed but measured: each registration says how far the images
+disagree with the trajectory locally. The trajectory's relative-motion error between two pairs is modelled in
+the world frame as a shape that grows with the distance travelled (RefineSettings: a share of it, and degrees
+per metre) in two parts with their own scales: s_h for heading, north and east (the drift of dead reckoning),
+s_v for roll, pitch and depth (held by gravity and a pressure sensor). The scales are the maximum-likelihood
+fit to the disagreements given the registrations' own uncertainty, refitted without those beyond the gate so
+that a few bad registrations do not inflate them. A trajectory the images agree with (a good navigation
+solution, or the truth) gets small scales and is left nearly as it is; a drifting one gets a large s_h and
+follows the registrations where it drifts. Registrations beyond chi-square `gate_chi2` at the fitted scales
 are dropped and counted. The refined poses come from one batch solve of the graph (Levenberg-Marquardt); the
 first pose is held at the trajectory's pose, so the map stays in the trajectory's frame; `report()` says how
-far each pose moved.
+far the poses moved.
 """
 from __future__ import annotations
 
@@ -35,8 +36,8 @@ from visnav.mapping.config import RefineSettings
 
 PRIOR_SIGMAS = np.array([1e-5] * 3 + [1e-5] * 3)      # rad, m: the first pose is the trajectory's
 BOX_PAD_M = 0.05
-SCALE_RANGE = (1e-3, 1e2)                              # s searched within these bounds
-MIN_INNOVATIONS = 5                                    # registrations needed to fit s (else s = 1)
+SCALE_RANGE = (1e-3, 1e2)                              # scales searched within these bounds
+MIN_INNOVATIONS = 5                                    # registrations needed to fit the scales (else 1)
 
 
 @dataclass
@@ -114,14 +115,13 @@ class IcpRefiner:
         s_r = math.radians(max(c.trajectory_sigma_floor_deg, c.trajectory_sigma_deg_per_m * distance)) ** 2
         return np.diag([0, 0, s_r, s_t, s_t, 0]), np.diag([s_r, s_r, 0, 0, 0, s_t])
 
-    def _trajectory_covariance(self, keys: list[int], scales) -> np.ndarray:
-        """Covariance (6 x 6) of the trajectory's relative motion along `keys`, at scales (s_h, s_v), in the
-        tangent space of the last pose (its camera frame)."""
-        s_h, s_v = scales
-        world = sum(s_h ** 2 * H + s_v ** 2 * V for H, V in
-                    (self._step_covariances(a, b) for a, b in zip(keys[:-1], keys[1:])))
+    def _trajectory_parts(self, keys: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """The unit-scale horizontal and vertical covariances (6 x 6) of the trajectory's relative motion along
+        `keys`, in the tangent space of the last pose (its camera frame)."""
+        H = sum(self._step_covariances(a, b)[0] for a, b in zip(keys[:-1], keys[1:]))
+        V = sum(self._step_covariances(a, b)[1] for a, b in zip(keys[:-1], keys[1:]))
         A = np.kron(np.eye(2), self.inputs[keys[-1]][:3, :3].T)
-        return A @ world @ A.T
+        return A @ H @ A.T, A @ V @ A.T
 
     def _relative(self, a: int, b: int) -> np.ndarray:
         return np.linalg.inv(self.inputs[a]) @ self.inputs[b]
@@ -194,16 +194,20 @@ class IcpRefiner:
         return _Measurement(ref, key, np.linalg.inv(self.inputs[ref]) @ measured,
                             0.5 * (information + information.T) + np.eye(6) * 1e-9, name == "loop")
 
-    def _innovation(self, m: _Measurement) -> tuple[np.ndarray, np.ndarray, list[int]]:
-        """(innovation, registration covariance, the pairs it spans) of a measurement: its relative pose against
-        the trajectory's, in the measured pose's tangent space."""
+    def _innovation(self, m: _Measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(innovation, registration covariance, unit horizontal and vertical trajectory covariances) of a
+        measurement: its relative pose against the trajectory's, in the measured pose's tangent space."""
         keys = self.keys[self.keys.index(m.ref):self.keys.index(m.key) + 1]
         e = self.gtsam.Pose3.Logmap(self._pose(np.linalg.inv(m.relative) @ self._relative(m.ref, m.key)))
-        return e, np.linalg.inv(m.information), keys
+        return (e, np.linalg.inv(m.information), *self._trajectory_parts(keys))
+
+    @staticmethod
+    def _covariance(term, scales) -> np.ndarray:
+        _, S, H, V = term
+        return S + scales[0] ** 2 * H + scales[1] ** 2 * V
 
     def _chi2(self, term, scales) -> float:
-        e, S, keys = term
-        return float(e @ np.linalg.solve(S + self._trajectory_covariance(keys, scales), e))
+        return float(term[0] @ np.linalg.solve(self._covariance(term, scales), term[0]))
 
     def _fit_scales(self, terms) -> tuple[float, float]:
         """(s_h, s_v) by maximum likelihood over the innovation terms, refitted without the terms beyond
@@ -215,11 +219,7 @@ class IcpRefiner:
         for _ in range(10):
             def nll(log_s, rows=kept) -> float:
                 sc = np.exp(np.clip(log_s, lo, hi))
-                total = 0.0
-                for e, S, keys in rows:
-                    C = S + self._trajectory_covariance(keys, sc)
-                    total += np.linalg.slogdet(C)[1] + float(e @ np.linalg.solve(C, e))
-                return total
+                return sum(np.linalg.slogdet(self._covariance(t, sc))[1] + self._chi2(t, sc) for t in rows)
             fit = minimize(nll, np.log(scales), method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3})
             scales = tuple(float(v) for v in np.exp(np.clip(fit.x, lo, hi)))
             inside = [t for t in terms if self._chi2(t, scales) <= self.config.gate_chi2]
@@ -247,7 +247,8 @@ class IcpRefiner:
         graph.add(g.PriorFactorPose3(self.keys[0], self._pose(self.inputs[self.keys[0]]),
                                      g.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
         for a, b in zip(self.keys[:-1], self.keys[1:]):
-            cov = self._trajectory_covariance([a, b], self.scales) + np.eye(6) * 1e-12
+            H, V = self._trajectory_parts([a, b])
+            cov = self.scales[0] ** 2 * H + self.scales[1] ** 2 * V + np.eye(6) * 1e-12
             graph.add(g.BetweenFactorPose3(a, b, self._pose(self._relative(a, b)), g.noiseModel.Gaussian.Covariance(cov)))
         for m in self._gated(self.scales):
             noise = g.noiseModel.Gaussian.Information(m.information)

@@ -110,6 +110,8 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
     started = time.perf_counter()
     dive = Dive(request.dive)
     _check_dive(dive)
+    if request.device != "cpu":
+        _check_device(request.device)
     out = request.out
     out.mkdir(parents=True, exist_ok=True)
     if request.trajectory is not None:
@@ -119,8 +121,6 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
     log.info("poses from %s", source)
     reader = PairReader(dive.path(dive_files.STEREO))
     calib = load_calibration(dive.path(dive_files.CALIBRATION)).rectify()
-    if request.device != "cpu":
-        _check_device(request.device)
     process = PairDepth(reader, calib, request.method, load_stereo_config(), config, request.device)
     T_bc = T_body_rectified(dive.info.sensors["stereo"].T_body_sensor, calib.R1)
     pose_of = lambda t: camera_pose(traj, t, T_bc) if covered(traj, t) else None
@@ -205,8 +205,8 @@ def map_document(dive: Dive, request: MapRequest, config: MapConfig, fused: Fuse
     """map.json: frame, origin, voxel, pairs fused and skipped with reasons, counts, low-visibility spans."""
     frames = fused.frames
     t_s = np.array([f.t_s for f in frames])
-    unusable = np.array([not f.used and f.visibility is not None and not f.visibility.usable
-                         or f.reason.startswith("no match") for f in frames])
+    unusable = np.array([(f.visibility is not None and not f.visibility.usable) or f.reason.startswith("no match")
+                         for f in frames])
     origin = dive.info.origin_lat_lon
     spans = low_visibility_spans(t_s, unusable)
     return {
