@@ -10,8 +10,13 @@ perturbed by a known offset (rotation 1-3 deg about a random axis, translation 3
 registered to pair k - 1's cloud at its true pose by point-to-plane ICP (Open3D), the project's coloured ICP
 (recon.register.register_to_cloud) and spectral registration (recon.spectral_registration, sizes 64 and 128,
 the lamp-flattened grey level and the squared range (each sample's area) as the voxel weight), all from the
-same perturbed pose. Reported: the residual pose error of the rectified
-left camera against the truth (deg, mm), failures (beyond 1 deg or 20 mm) and the time of each method.
+same perturbed pose. Reported: the residual pose error of the rectified left camera against the truth (deg,
+mm), failures (beyond 1 deg or 20 mm), the time of each method, and per pair how far the body moved (a
+registration that followed the body is off by about that much).
+Both ICPs run coarse to fine, correspondences within 20, 10 then 5 cm (the first covers the largest
+perturbation at the seabed), each on the source within the target's cover (10 cm): a single 20 cm stage
+left point-to-plane ICP 15 cm off even from a 6 mm start. A body moving less than 20 cm between pairs is
+within reach of the first stage's correspondences.
 Writes benchmarks/results/map_moving.json.
 
     python benchmarks/map_moving.py [--out DIR] [--json PATH] [--size 640x480] [--pairs 9]
@@ -22,6 +27,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -54,8 +60,8 @@ BODY_DEPTH_ABOVE_FLOOR_M = 0.8
 # semi-axes [along, across, vertical] of the body for each target share of the view (tuned at 640x480)
 BODIES = {0: None, 10: (0.31, 0.145, 0.12), 20: (0.44, 0.205, 0.15), 30: (0.55, 0.26, 0.18)}
 VOXEL_M = 0.01                       # depth pooling, as configs/map.toml
-ICP_MAX_DISTANCE_M = 0.2             # covers the largest perturbation (10 cm and 3 deg at 2 m)
-ICP_ITERATIONS = 50
+ICP_SCHEDULE_M = (0.2, 0.1, 0.05)    # correspondence distances, coarse to fine: the first covers the largest
+ICP_ITERATIONS = 30                  # perturbation (10 cm and 3 deg at 2 m); iterations per stage
 FAIL_DEG, FAIL_MM = 1.0, 20.0
 SPECTRAL = ((64, 0.04), (128, 0.02))  # (grid size, voxel m): both span 2.56 m, the view at 2 m
 
@@ -135,14 +141,16 @@ def depth_maps(dive: Path) -> tuple[list, list, list]:
     return maps, poses, seconds
 
 
-def shares(dive: Path, n: int) -> list[float]:
-    """The body's share of each pair's left view (0 without a body)."""
-    out = [0.0] * n
+def body_truth(dive: Path, n: int) -> tuple[list[float], np.ndarray]:
+    """(the body's share of each pair's left view, its centre at each pair (n, 3), NaN without a body)."""
+    share, centre = [0.0] * n, np.full((n, 3), np.nan)
     path = dive / MOVING_TRUTH
     if path.is_file():
         for row in csv.DictReader(path.open()):
-            out[int(row["pair"])] += float(row["left_view_share"])
-    return out
+            k = int(row["pair"])
+            share[k] += float(row["left_view_share"])
+            centre[k] = [float(row[c]) for c in ("north_m", "east_m", "down_m")]
+    return share, centre
 
 
 def perturbation(rng: np.random.Generator) -> np.ndarray:
@@ -180,50 +188,59 @@ def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
 
 
 def register_all(source: DepthMap, T_pert: np.ndarray, target: DepthMap, T_target: np.ndarray) -> dict:
-    """{method: (world correction D, seconds)} taking the source placed at T_pert towards the target."""
+    """{method: (world correction D, seconds, ...)} taking the source placed at T_pert towards the target."""
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
     reg = o3d.pipelines.registration
     tp, tn, tc = surface(target, T_target)
     sp, sn, sc = surface(source, T_pert)
     target_cloud = o3d_cloud(tp, tn, tc)
+    criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=ICP_ITERATIONS)
     out = {}
     t0 = time.perf_counter()
-    criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=ICP_ITERATIONS)
-    result = reg.registration_icp(o3d_cloud(sp, sn, sc), target_cloud, ICP_MAX_DISTANCE_M, np.eye(4),
-                                  reg.TransformationEstimationPointToPlane(), criteria)
-    out["icp_point_to_plane"] = (np.asarray(result.transformation), time.perf_counter() - t0)
+    # the source within the target's cover (as register_to_cloud does), then coarse to fine
+    cover = cKDTree(tp).query(sp, distance_upper_bound=ICP_SCHEDULE_M[0] / 2)[0] < ICP_SCHEDULE_M[0] / 2
+    source_cloud, D = o3d_cloud(sp[cover], sn[cover], sc[cover]), np.eye(4)
+    for distance in ICP_SCHEDULE_M:
+        D = np.asarray(reg.registration_icp(source_cloud, target_cloud, distance, D,
+                                            reg.TransformationEstimationPointToPlane(), criteria).transformation)
+    out["icp_point_to_plane"] = (D, time.perf_counter() - t0)
     t0 = time.perf_counter()
     model = target_cloud.voxel_down_sample(2 * VOXEL_M)
     model.normalize_normals()
-    coloured = register_to_cloud(source, T_pert, model, ICP_MAX_DISTANCE_M, ICP_ITERATIONS, 0.003)
-    out["coloured_icp"] = (coloured.correction, time.perf_counter() - t0)
+    D = np.eye(4)
+    for distance in ICP_SCHEDULE_M:
+        D = register_to_cloud(source, D @ T_pert, model, distance, ICP_ITERATIONS, 0.003).correction @ D
+    out["coloured_icp"] = (D, time.perf_counter() - t0)
     grey_s, grey_t = sc.mean(axis=1), tc.mean(axis=1)
     area_s, area_t = view_weights(sp, T_pert[:3, 3]), view_weights(tp, T_target[:3, 3])
     for size, voxel in SPECTRAL:
         t0 = time.perf_counter()
         r = spectral_register(sp, tp, voxel, size, source_values=grey_s, target_values=grey_t,
                               source_weights=area_s, target_weights=area_t)
-        out[f"spectral_{size}"] = (r.transform, time.perf_counter() - t0, round(r.peak, 3))
+        out[f"spectral_{size}"] = (r.transform, time.perf_counter() - t0, round(r.peak, 3), round(r.peak_ratio, 2))
     return out
 
 
 def evaluate(dive: Path, coverage: int, seed: int) -> dict:
     maps, poses, stereo_s = depth_maps(dive)
-    share = shares(dive, len(maps))
+    share, centre = body_truth(dive, len(maps))
     rng = np.random.default_rng(seed)
     rows = []
     for k in range(1, len(maps)):
         P = perturbation(rng)
         T_pert = poses[k] @ P
+        moved = float(np.linalg.norm(centre[k] - centre[k - 1]))
         row = {"pair": k, "body_share": round(share[k], 4), "previous_body_share": round(share[k - 1], 4),
+               "body_moved_mm": None if math.isnan(moved) else round(1000 * moved, 1),
                "samples": int((maps[k].depth_m > 0).sum()),
                "perturbation": [round(v, 2) for v in pose_error(T_pert, poses[k])]}
         for name, (D, seconds, *extra) in register_all(maps[k], T_pert, maps[k - 1], poses[k - 1]).items():
             deg, mm = pose_error(D @ T_pert, poses[k])
             row[name] = {"deg": round(deg, 3), "mm": round(mm, 2), "s": round(seconds, 3)}
             if extra:
-                row[name]["peak"] = extra[0]
+                row[name]["peak"], row[name]["peak_ratio"] = extra
         rows.append(row)
         print(json.dumps(row), flush=True)
     methods = [m for m in rows[0] if isinstance(rows[0][m], dict)]
@@ -260,8 +277,8 @@ def main() -> int:
     args.json.write_text(json.dumps({
         "benchmark": "map_moving", "image_size": list(size_wh), "pairs_per_dive": args.pairs,
         "perturbation": "camera frame: 1-3 deg about a random axis, 3-10 cm in a random direction",
-        "icp_max_distance_m": ICP_MAX_DISTANCE_M, "icp_iterations": ICP_ITERATIONS,
-        "failure": f"> {FAIL_DEG} deg or > {FAIL_MM} mm", "machine": f"{platform.machine()}, {platform.processor()}",
+        "icp_schedule_m": list(ICP_SCHEDULE_M), "icp_iterations_per_stage": ICP_ITERATIONS,
+        "failure": f"> {FAIL_DEG} deg or > {FAIL_MM} mm", "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
         "seconds": round(time.perf_counter() - started, 1), "results": results}, indent=2) + "\n")
     return 0
 

@@ -6,10 +6,11 @@ clouds are voxelised on one grid; the magnitude of the 3D Fourier transform, whi
 change, gives the rotation; 3D phase correlation of the re-rotated source gives the translation. Here:
 
 - Grid: `size`^3 cells of `voxel_m` centred on the source's median point, the same for both clouds. Each
-  point is splatted trilinearly with a weight (1, or its standardised intensity plus
-  `occupancy`) times a radial taper about the centre (flat to 0.35 of the side, cosine to 0 at 0.5). The
-  taper is symmetric about the rotation centre, so it does not bias the rotation, and it removes the grid's
-  and the footprints' outer edges.
+  point is splatted trilinearly with a weight: 1, or `occupancy` plus its standardised intensity, times an
+  optional area weight (`view_weights`: a depth map's samples near the camera stand for less surface),
+  times a radial taper about the centre (flat to 0.35 of the side, cosine to 0 at 0.5). The taper is
+  symmetric about the rotation centre, so it does not bias the rotation, and it removes the grid's and
+  the footprints' outer edges.
 - Spectrum: log |F| less the log of the splat's transfer function (fixed to the grid's axes, it would pull
   every angle to zero); only the half with k_z >= 0 (|F| is even).
 - Yaw (about the grid's z axis): |F| on spherical layers of radius 0.2 to 0.8 of Nyquist, one per frequency
@@ -20,13 +21,21 @@ change, gives the rotation; 3D phase correlation of the re-rotated source gives 
   directions Rx(a) Ry(b) z for a, b within +-`tilt_range_deg`. A roll shifts this pattern along a exactly, a
   pitch shifts it along b only approximately (the paper's section 5.7 describes the error, which grows with
   both). 2D correlation of the windowed patches. The paper's look-up-table correction is not done.
-- Correlations divide the cross-power spectrum by |cross-power|^0.5 for angles (full phase correlation
-  made these snap to zero on smooth spectra) and by |cross-power| for the translation.
 - Translation: the source rotated about the grid centre and re-voxelised (rather than the spectrum rotated,
-  as the paper advises), 3D phase correlation with the target, parabolic sub-voxel peak.
-- Not in the paper: `polish` then maximises that translation peak over roll, pitch and yaw by parabolic
-  line searches (steps 0.5 then 0.2 deg). The peak is a smooth, symmetric function of the rotation error,
-  so this takes the resampling's error of 0.2 to 1 deg down to a few hundredths on clean data.
+  as the paper advises), 3D correlation with the target, parabolic sub-voxel peak.
+- Every correlation divides the cross-power spectrum by |cross-power|^0.5, not by |cross-power| (phase
+  correlation): on smooth spectra full whitening snapped the angles to zero, and for the translation it
+  let the content with the cleaner phase win every frequency (a body 1 m from the camera has a third of
+  the seabed's depth noise), which erased the seabed's peak instead of leaving a second one.
+- Not in the paper: `polish` then maximises the translation peak over roll, pitch and yaw by parabolic line
+  searches (steps 0.5 then 0.2 deg). The peak is a smooth, symmetric function of the rotation error, so
+  this takes the resampling's error of 0.2 to 1 deg down to about 0.1 deg. `coarse_to_fine` (size >= 128)
+  finds the rotation at half the size first: the coarser grid keeps to the static scene more often.
+
+Measured (tests/test_spectral_registration.py, benchmarks/map_moving.py): a textured height field moved by
+a few degrees (or 150 deg of yaw) and centimetres comes back within 0.4 deg and 6 mm at size 64 (1 s); on
+simulated stereo clouds 2 m over the seabed, 0.1-0.2 deg and 3-5 mm (median) with a diver covering up to
+30 % of the view, which captures it in 3 of 8 pairs at 30 %, 1 of 8 at 20 %.
 
 Frames: both clouds in one metric frame (for `visnav map`, world NED: the seabed's normal is near z). The
 transform returned takes source points to the target: x_target = R x_source + t.
@@ -46,7 +55,7 @@ MAX_ELEVATION_DEG = 60.0                # rings of the yaw descriptor
 TAPER = (0.35, 0.5)                     # radial taper of the point weights, shares of the grid side
 WHITEN_ANGLE, WHITEN_SHIFT = 0.5, 0.5   # cross-power / |cross-power|^p (1: phase correlation, 0: plain)
 POLISH_STEPS_DEG = (0.5, 0.2)
-WORKERS = 2                             # FFT threads
+WORKERS = -1                            # FFT threads: all cores
 
 
 class SpectralRegistrationError(ValueError):

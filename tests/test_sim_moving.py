@@ -134,3 +134,11 @@ def test_moving_rows_load_with_defaults_and_a_scenario_without_them_has_none():
                                                                           "name": "diver"}]})
     assert len(s.moving) == 2 and s.moving[0].radii_m == MovingBodyConfig().radii_m
     assert s.moving[1].name == "diver" and scenario_from_dict({}).moving == ()
+
+
+def test_a_toml_array_of_tables_is_read():
+    import tomllib
+    doc = tomllib.loads('[[moving]]\nname = "fish"\nstart_ned_m = [1.0, 0.0, 4.0]\n'
+                        '[[moving]]\nname = "diver"\nstart_ned_m = [0.0, 0.0, 3.0]\nradii_m = [0.9, 0.3, 0.2]\n')
+    s = scenario_from_dict(doc, "two.toml")
+    assert [b.name for b in s.moving] == ["fish", "diver"] and s.moving[1].radii_m == (0.9, 0.3, 0.2)

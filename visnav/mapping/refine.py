@@ -24,13 +24,14 @@ far the poses moved.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from recon.depth import DepthMap
-from recon.register import flatten_illumination, organized_normals, register_to_cloud
+from recon.register import FAILED, Registration, flatten_illumination, organized_normals, register_to_cloud
 from recon.tsdf import TsdfConfig
 from visnav.mapping.config import RefineSettings
 
@@ -153,8 +154,8 @@ class IcpRefiner:
             (recent if in_run else earlier).append((share, k))
         return sorted(recent, reverse=True), sorted(earlier, reverse=True)
 
-    def _target(self, keys: list[int]):
-        """The model of `keys`: their surfaces at their trajectory poses, one point a model voxel."""
+    def _target(self, keys: list[int], voxel_m: float):
+        """The model of `keys`: their surfaces at their trajectory poses, one point per voxel_m."""
         import open3d as o3d
 
         pts, nrm, col = [], [], []
@@ -166,7 +167,7 @@ class IcpRefiner:
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(pts)))
         cloud.normals = o3d.utility.Vector3dVector(np.vstack(nrm))
         cloud.colors = o3d.utility.Vector3dVector(np.vstack(col))
-        cloud = cloud.voxel_down_sample(self.model_voxel_m)
+        cloud = cloud.voxel_down_sample(voxel_m)
         cloud.normalize_normals()
         return cloud
 
@@ -177,10 +178,9 @@ class IcpRefiner:
         if not group:
             return None
         group = group[:c.max_model_pairs]
-        reg = register_to_cloud(source, T_input, self._target([k for _, k in group]),
-                                c.icp_max_distance_voxels * self.model_voxel_m, c.icp_iterations, c.sigma_floor_m,
-                                c.max_independent_samples)
-        ok = reg.ok and reg.fitness >= c.min_fitness and reg.matches >= c.min_overlap_points
+        reg = self._coarse_to_fine([k for _, k in group], source, T_input, c.loop_levels if name == "loop" else 1)
+        ok = reg.ok and reg.fitness >= (c.loop_min_fitness if name == "loop" else c.min_fitness) \
+            and reg.matches >= c.min_overlap_points
         entry[name] = {"pairs": [k for _, k in group], "fitness": round(reg.fitness, 3), "matches": reg.matches,
                        "rmse_mm": round(1000 * reg.rmse_m, 2) if reg.ok else None, "registered": ok,
                        "correction_mm": round(1000 * float(np.linalg.norm(reg.correction[:3, 3])), 2)}
@@ -193,6 +193,20 @@ class IcpRefiner:
         ref = group[0][1]
         return _Measurement(ref, key, np.linalg.inv(self.inputs[ref]) @ measured,
                             0.5 * (information + information.T) + np.eye(6) * 1e-9, name == "loop")
+
+    def _coarse_to_fine(self, keys: list[int], source: DepthMap, T_input: np.ndarray, levels: int) -> Registration:
+        """The registration against the model of `keys`, from a model 2^(levels-1) times coarser (and as many
+        times the reach) down to the model voxel; the correction is the product of the levels'."""
+        c, total, reg = self.config, np.eye(4), FAILED
+        for level in reversed(range(levels)):
+            voxel_m = self.model_voxel_m * 2 ** level
+            reg = register_to_cloud(source, total @ T_input, self._target(keys, voxel_m),
+                                    c.icp_max_distance_voxels * voxel_m, c.icp_iterations, c.sigma_floor_m,
+                                    c.max_independent_samples)
+            if not reg.ok:
+                return FAILED
+            total = reg.correction @ total
+        return dataclasses.replace(reg, correction=total)
 
     def _innovation(self, m: _Measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(innovation, registration covariance, unit horizontal and vertical trajectory covariances) of a
