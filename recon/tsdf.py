@@ -25,7 +25,7 @@ class TsdfConfig:
     """Voxel size (m), truncation band (voxels each side), weight cap and filter, block side (voxels)."""
     voxel_m: float = field(0.01, lambda v: 0.001 <= v <= 1.0, "metres in [0.001, 1]")
     trunc_voxels: float = field(4.0, lambda v: 1.0 <= v <= 32.0, "voxels in [1, 32]")
-    max_weight: float = field(20.0, lambda v: v >= 1, ">= 1")
+    max_weight: float = field(20.0, lambda v: 1 <= v <= 65535, "1 to 65535 (stored as uint16)")
     min_weight: float = field(2.0, lambda v: v >= 0, "non-negative")
     block_resolution: int = field(8, lambda v: v in (4, 8, 16), "4, 8 or 16")
     max_depth_m: float = field(6.0, lambda v: v > 0, "positive")
@@ -34,6 +34,9 @@ class TsdfConfig:
         from stereo_rig.config import ConfigError
         if self.min_weight > self.max_weight:
             raise ConfigError(f"{where}.min_weight: {self.min_weight} exceeds max_weight ({self.max_weight})")
+
+
+BYTES_PER_VOXEL = 4 + 2 + 3 * 2
 
 
 class TsdfError(ValueError):
@@ -63,8 +66,8 @@ class TsdfVolume:
         self.config, self._o3d = config, o3d
         c = o3d.core
         self._device = c.Device("CPU:0")
-        self._grid = o3d.t.geometry.VoxelBlockGrid(
-            ("tsdf", "weight", "color"), (c.float32, c.float32, c.float32), ((1), (1), (3)),
+        self._grid = o3d.t.geometry.VoxelBlockGrid(     # weights and colours as uint16: 12 bytes a voxel
+            ("tsdf", "weight", "color"), (c.float32, c.uint16, c.uint16), ((1), (1), (3)),
             config.voxel_m, config.block_resolution, 1000, self._device)
         self.frames = 0
 
@@ -93,15 +96,15 @@ class TsdfVolume:
         index, _ = self._grid.hashmap().find(blocks)
         weight = self._grid.attribute("weight").numpy()     # shares the grid's memory
         touched = index.numpy().astype(np.int64)
-        weight[touched] = np.minimum(weight[touched], self.config.max_weight)
+        weight[touched] = np.minimum(weight[touched], np.uint16(self.config.max_weight))
 
     @property
     def block_count(self) -> int:
         return int(self._grid.hashmap().size())
 
     def memory_bytes(self) -> int:
-        """Bytes held by the allocated voxel blocks (tsdf, weight and colour: 5 float32 per voxel)."""
-        return self.block_count * self.config.block_resolution ** 3 * 5 * 4
+        """Bytes held by the allocated voxel blocks (a float32 distance, a uint16 weight, 3 uint16 colours)."""
+        return self.block_count * self.config.block_resolution ** 3 * BYTES_PER_VOXEL
 
     def extract_mesh(self):
         """The zero-level surface of voxels with weight >= min_weight, as an Open3D legacy TriangleMesh (world

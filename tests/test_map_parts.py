@@ -104,7 +104,7 @@ def test_tsdf_fuses_a_plane_caps_weights_and_filters():
     assert len(z) > 1000 and np.abs(z - 2.0).max() < 0.005
     assert mesh.has_vertex_colors() and mesh.has_vertex_normals()
     assert volume._grid.attribute("weight").numpy().max() <= 5.0
-    assert volume.memory_bytes() == volume.block_count * 8 ** 3 * 20
+    assert volume.memory_bytes() == volume.block_count * 8 ** 3 * 12
 
 
 def test_bad_poses_are_refused():

@@ -65,6 +65,7 @@ class RefineSettings:
     max_independent_samples: int = field(200, lambda v: v >= 1, ">= 1")
     loop_huber_k: float = field(1.345, lambda v: v > 0, "positive")
     loop_levels: int = field(3, lambda v: 1 <= v <= 6, "1 to 6")          # coarse-to-fine levels of a closure
+    loop_every: int = field(3, lambda v: v >= 1, ">= 1")                  # closures tried every n-th pair
     loop_min_fitness: float = field(0.1, lambda v: 0 < v <= 1, "in (0, 1]")
     gate_chi2: float = field(22.46, lambda v: v > 0, "positive")   # chi-square, 6 dof: 22.46 is p = 0.001
 

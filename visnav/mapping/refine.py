@@ -134,6 +134,8 @@ class IcpRefiner:
         surface = _Surface.of(source)
         box = surface.box(T_input)
         recent, earlier = self._overlapping(box)
+        if len(self.keys) % self.config.loop_every:
+            earlier = []                  # closures with an earlier pass: every loop_every-th pair suffices
         for name, group in (("recent", recent), ("loop", earlier)):
             m = self._register(name, group, key, source, T_input, entry)
             if m is not None:

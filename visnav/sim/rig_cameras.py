@@ -5,7 +5,6 @@ t_s maps to dive time t_s - t0_s, where t0_s is the host time of the first acqui
 """
 from __future__ import annotations
 
-
 import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
