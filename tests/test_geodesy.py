@@ -40,15 +40,6 @@ def test_one_metre_north_and_east_match_the_radii_of_curvature():
     assert float(lon) == pytest.approx(math.degrees(1 / WGS84_A_M), rel=1e-12)
 
 
-def test_geodetic_to_ned_equals_the_navigation_filter_copy_on_scalars():
-    from visnav.nav.updates import geodetic_to_ned as nav_geodetic_to_ned
-
-    rng = np.random.default_rng(2)
-    for lat, lon in zip(rng.uniform(43.6, 43.8, 50), rng.uniform(7.2, 7.4, 50)):
-        n, e = geodetic_to_ned(lat, lon, ORIGIN)
-        assert np.array_equal([n, e], nav_geodetic_to_ned(lat, lon, ORIGIN))
-
-
 def test_longitude_wraps_across_the_antimeridian():
     n, e = geodetic_to_ned(-17.0, -179.9999, (-17.0, 179.9999))
     assert float(n) == 0.0 and float(e) == pytest.approx(0.0002 * math.radians(1) * 6378137 * math.cos(

@@ -12,7 +12,7 @@ from visnav.nav.filter_config import load_filter_config
 from visnav.nav.navigate import navigate
 from visnav.nav.streams import GpsStream
 from visnav.nav.synthetic import Motion, SensorGrade, matched_config, simulate, write_dive
-from visnav.nav.updates import geodetic_to_ned, ned_to_geodetic
+from stereo_rig.core.geodesy import geodetic_to_ned, ned_to_geodetic
 from visnav.sim import nav_files
 from visnav.sim.nav_sensors import GpsConfig
 from visnav.trajectory import read_tum
@@ -43,7 +43,7 @@ def test_parser_reads_any_number_of_decimals():
 
 def test_simulated_receiver_writes_its_quality_and_precision(tmp_path):
     north, east = np.array([0.0, 1.234, -5.678]), np.array([0.0, 2.345, 6.789])
-    lat, lon = nav_files.ned_to_lat_lon(north, east, ORIGIN)
+    lat, lon = ned_to_geodetic(north, east, ORIGIN)
     t = 1.7e9 + np.arange(3.0)
     nav_files.write_nmea(tmp_path / "gps.nmea", t, np.stack([north, east, np.zeros(3)], 1), np.zeros((3, 3)),
                          np.ones(3, bool), ORIGIN, 12, 0.7, quality=4, minute_decimals=7)

@@ -104,8 +104,9 @@ def test_gate_rejects_outlier_and_counts_it():
 
 
 def test_geodetic_to_ned_scale():
-    north = updates.geodetic_to_ned(43.70, 7.29, (43.69, 7.29))
-    east = updates.geodetic_to_ned(43.69, 7.30, (43.69, 7.29))
+    from stereo_rig.core.geodesy import geodetic_to_ned
+    north = geodetic_to_ned(43.70, 7.29, (43.69, 7.29))
+    east = geodetic_to_ned(43.69, 7.30, (43.69, 7.29))
     assert north[0] == pytest.approx(1111.0, rel=2e-3) and abs(north[1]) < 1e-9
     assert east[1] == pytest.approx(1111.95 * math.cos(math.radians(43.69)) * 1.0, rel=3e-3)
 

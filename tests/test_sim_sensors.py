@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from visnav.devices.nmea import parse_sentence
+from stereo_rig.core.geodesy import ned_to_geodetic
 from visnav.sim import nav_files
 from visnav.sim.nav_sensors import (DepthConfig, DvlConfig, GpsConfig, ImuConfig, MagConfig, dvl_beams, simulate_depth,
                                     simulate_dvl, simulate_gps, simulate_imu, simulate_mag, without_errors)
@@ -243,7 +244,7 @@ def test_gps_fixes_only_at_the_surface_and_its_sentences_parse(path):
     assert fix[0] and fix[-1] and not fix.all()
     assert np.array_equal(fix, p[:, 2] <= cfg.max_antenna_depth_m)
     origin = (43.69, 7.29)
-    lat, lon = nav_files.ned_to_lat_lon(p[:, 0], p[:, 1], origin)
+    lat, lon = ned_to_geodetic(p[:, 0], p[:, 1], origin)
     for k in (0, int(np.flatnonzero(~fix)[0])):
         gga, rmc = nav_files.gps_sentences(1.7e9 + t[k], lat[k], lon[k], bool(fix[k]), 0.3, 45.0, 10, 0.9)
         a, b = parse_sentence(gga), parse_sentence(rmc)
@@ -251,7 +252,7 @@ def test_gps_fixes_only_at_the_surface_and_its_sentences_parse(path):
         if fix[k]:
             assert b["lat_deg"] == pytest.approx(lat[k], abs=1e-8) and b["lon_deg"] == pytest.approx(lon[k], abs=1e-8)
     # one metre north and east at the origin, by the WGS84 radii
-    lat1, lon1 = nav_files.ned_to_lat_lon(1.0, 1.0, origin)
+    lat1, lon1 = ned_to_geodetic(1.0, 1.0, origin)
     assert (lat1 - origin[0]) * 111_132.0 == pytest.approx(1.0, rel=0.01)
     assert (lon1 - origin[1]) * 111_320.0 * np.cos(np.radians(origin[0])) == pytest.approx(1.0, rel=0.01)
 

@@ -26,7 +26,8 @@ import numpy as np
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import NavInputError, NavResult, navigate
 from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
-from visnav.nav.updates import Lever, geodetic_to_ned
+from stereo_rig.core.geodesy import geodetic_to_ned
+from visnav.nav.updates import Lever
 
 STATE_NAMES = ("pn", "pe", "pd", "vn", "ve", "vd", "roll", "pitch", "yaw",
                "bax", "bay", "baz", "bgx", "bgy", "bgz", "dvl_scale", "dvl_mis_roll", "dvl_mis_pitch", "dvl_mis_yaw",

@@ -232,7 +232,7 @@ def write_dive(run: SyntheticRun, folder, name: str = "synthetic", vision_csv: s
                                                           Rotation.from_matrix(run.truth_R_nb).as_quat()))
     if s.gps is not None and origin_lat_lon is not None:
         from visnav.devices.nmea import gga_sentence
-        from visnav.nav.updates import ned_to_geodetic
+        from stereo_rig.core.geodesy import ned_to_geodetic
         with (folder / "nav/gps.nmea").open("w") as f:
             for t, ne, fix in zip(s.gps.t_s, s.gps.ne_m, s.gps.fix):
                 lat, lon = ned_to_geodetic(ne[0], ne[1], origin_lat_lon)

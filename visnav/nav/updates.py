@@ -22,9 +22,6 @@ import numpy as np
 from visnav.nav.eskf import BD, BG, GE, MA, N_STATES, SF, TH, V, ErrorStateKF
 from visnav.rotations import skew
 
-WGS84_A_M = 6378137.0
-WGS84_E2 = 0.00669437999014
-
 
 @dataclass(frozen=True)
 class Measurement:
@@ -147,26 +144,3 @@ def magnetic_heading(R_nb: np.ndarray, m_b: np.ndarray, declination_rad: float =
     R_level = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ R   # Ry(pitch) Rx(roll)
     m_h = R_level @ (np.asarray(m_b, float) - np.asarray(offset_b, float))
     return wrap_angle(math.atan2(-m_h[1], m_h[0]) + declination_rad)
-
-
-def _radii(lat0_deg: float) -> tuple[float, float]:
-    """WGS-84 meridian and prime-vertical radii of curvature (m) at a latitude."""
-    s2 = math.sin(math.radians(lat0_deg)) ** 2
-    r_n = WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2)
-    return r_n * (1 - WGS84_E2) / (1 - WGS84_E2 * s2), r_n
-
-
-def geodetic_to_ned(lat_deg: float, lon_deg: float, origin_lat_lon: tuple[float, float]) -> np.ndarray:
-    """North, east (m) of a latitude/longitude about the origin (WGS-84 radii at the origin; fine within a
-    few km)."""
-    lat0 = math.radians(origin_lat_lon[0])
-    r_m, r_n = _radii(origin_lat_lon[0])
-    dlon = wrap_angle(math.radians(lon_deg - origin_lat_lon[1]))
-    return np.array([math.radians(lat_deg - origin_lat_lon[0]) * r_m, dlon * r_n * math.cos(lat0)])
-
-
-def ned_to_geodetic(north_m: float, east_m: float, origin_lat_lon: tuple[float, float]) -> tuple[float, float]:
-    """Latitude, longitude (deg) of a local north/east position: the inverse of `geodetic_to_ned`."""
-    r_m, r_n = _radii(origin_lat_lon[0])
-    return (origin_lat_lon[0] + math.degrees(north_m / r_m),
-            origin_lat_lon[1] + math.degrees(east_m / (r_n * math.cos(math.radians(origin_lat_lon[0])))))

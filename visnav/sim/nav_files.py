@@ -14,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.geodesy import ned_to_geodetic
 from visnav.devices.dvl_a50 import Beam, velocity_message
 from visnav.devices.nmea import format_angle, gga_sentence, nmea_checksum
 from visnav.sim.nav_sensors import DvlReports
 
-WGS84_A_M = 6378137.0
-WGS84_E2 = 6.69437999014e-3
 KNOTS_PER_M_S = 1.0 / 0.514444
 SERIAL_S_PER_CHAR = 10 / 9600  # a GPS receiver's serial line: 9600 baud, 10 bits per character
 
@@ -66,16 +65,6 @@ def write_jsonl(path: Path, messages: list[dict]) -> None:
 
 # --------------------------------------------------------------------------------------------------- NMEA
 
-def ned_to_lat_lon(north_m, east_m, origin_lat_lon: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """Latitude and longitude (deg) of local NED offsets about the origin (WGS84 radii at the origin)."""
-    lat0 = math.radians(origin_lat_lon[0])
-    s2 = math.sin(lat0) ** 2
-    r_n = WGS84_A_M * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5
-    r_e = WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2)
-    return (origin_lat_lon[0] + np.degrees(np.asarray(north_m) / r_n),
-            origin_lat_lon[1] + np.degrees(np.asarray(east_m) / (r_e * math.cos(lat0))))
-
-
 def _sentence(body: str) -> str:
     return f"${body}*{nmea_checksum(body):02X}"
 
@@ -103,7 +92,7 @@ def write_nmea(path: Path, t_s: np.ndarray, position_m: np.ndarray, velocity_m_s
                minute_decimals: int = 4) -> None:
     """A GGA then an RMC line per epoch (fix time t_s), each stamped when its last byte arrived at 9600 baud;
     GGA with the receiver's fix `quality` and `minute_decimals` (see `gps_sentences`)."""
-    lat, lon = ned_to_lat_lon(position_m[:, 0], position_m[:, 1], origin_lat_lon)
+    lat, lon = ned_to_geodetic(position_m[:, 0], position_m[:, 1], origin_lat_lon)
     with _open(path) as f:
         for k, t in enumerate(t_s):
             speed = float(np.hypot(velocity_m_s[k, 0], velocity_m_s[k, 1]))
