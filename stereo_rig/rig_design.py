@@ -2,9 +2,8 @@
 
 A nadir-looking rig at height H over a flat target: one pixel covers G = H * L / (R * F) mm
 (R px across a sensor L mm wide behind a lens of focal F mm), so a pixel covers G at
-H = R * F * G / L (`height_for_gsd_mm`). The command contract's `max_height_mm` is the paper's eq. 3 as
-printed, R * F / (L * G); it is not a length and equals the former only when G = 1 mm, so both are
-reported (docs/rig.md). The footprint is R * G mm wide,
+H = R * F * G / L (`max_height_mm`). The paper prints its eq. 3 as R * F / (L * G), which is not a length:
+that reading is a misprint (docs/rig.md). The footprint is R * G mm wide,
 and a baseline B keeps (1 - B / footprint) of it in both images. Depth from disparity d px is
 Z = f_px * B / d, so one pixel of disparity at Z is worth Z**2 / (f_px * B) = Z * G / B mm.
 Behind a flat port in water the effective focal length is about n_water * F (paraxial), which
@@ -48,13 +47,8 @@ class Camera:
 
 
 def max_height_mm(gsd_mm: float, camera: Camera) -> float:
-    """The paper's eq. 3 as printed and as the command contract defines it: R F / (L G)."""
-    _positive(gsd_mm=gsd_mm)
-    return camera.focal_px / gsd_mm
-
-
-def height_for_gsd_mm(gsd_mm: float, camera: Camera) -> float:
-    """Distance to the target at which one pixel covers `gsd_mm` (pinhole model: R F G / L)."""
+    """Distance to the target at which one pixel covers `gsd_mm` (pinhole model: R F G / L); further away a
+    pixel covers more."""
     _positive(gsd_mm=gsd_mm)
     return camera.focal_px * gsd_mm
 
@@ -101,11 +95,9 @@ class RigDesign:
     gsd_mm: float
     focal_px: float
     max_height_mm: float
-    height_for_gsd_mm: float
     footprint_mm: float
     max_baseline_mm: float
     depth_resolution_mm: float
-    depth_resolution_at_gsd_height_mm: float
     overlap: float
     refractive_index: float
     max_speed_for_blur_m_s: float | None = None
@@ -125,13 +117,11 @@ def design_rig(gsd_mm: float, camera: Camera, overlap: float = 0.6, speed_m_s: f
 
     `refractive_index` > 1 designs for a flat port in that medium (1.34 for sea water)."""
     cam = camera.in_medium(refractive_index)
-    height, gsd_height = max_height_mm(gsd_mm, cam), height_for_gsd_mm(gsd_mm, cam)
+    height = max_height_mm(gsd_mm, cam)
     baseline = max_baseline_mm(gsd_mm, cam.resolution_px, overlap)
     footprint = cam.resolution_px * gsd_mm
-    figures = dict(gsd_mm=gsd_mm, focal_px=cam.focal_px, max_height_mm=height, height_for_gsd_mm=gsd_height,
-                   footprint_mm=footprint, max_baseline_mm=baseline,
-                   depth_resolution_mm=depth_resolution_mm(height, baseline, cam.focal_px),
-                   depth_resolution_at_gsd_height_mm=depth_resolution_mm(gsd_height, baseline, cam.focal_px),
+    figures = dict(gsd_mm=gsd_mm, focal_px=cam.focal_px, max_height_mm=height, footprint_mm=footprint,
+                   max_baseline_mm=baseline, depth_resolution_mm=depth_resolution_mm(height, baseline, cam.focal_px),
                    overlap=overlap, refractive_index=refractive_index)
     if exposure_s is not None:
         figures["max_speed_for_blur_m_s"] = max_speed_for_blur_m_s(gsd_mm, exposure_s)

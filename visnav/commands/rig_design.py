@@ -14,9 +14,6 @@ def rig_design_command(args: argparse.Namespace) -> int:
     design = design_rig(args.gsd_mm, camera, args.overlap, args.speed_m_s, args.exposure_s, args.fps, n).to_dict()
     for key, value in design.items():
         print(f"{key:34s} {value:.6g}")
-    if abs(design["max_height_mm"] / design["height_for_gsd_mm"] - 1) > 1e-6:
-        print("note: max_height_mm is the paper's equation 3 as printed, R*F/(L*G), kept for the command contract; "
-              "a pixel covers the GSD asked for at height_for_gsd_mm (R*F*G/L): plan with that (docs/rig.md)")
     if args.json:
         write_json(design, args.json)
     return 0
