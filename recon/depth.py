@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numba as nb
+import cv2
 import numpy as np
 
 
@@ -22,14 +23,6 @@ class DepthMap:
     depth_m: np.ndarray
     colour: np.ndarray
     K: np.ndarray
-
-    @property
-    def size(self) -> tuple[int, int]:
-        """(width, height) in pixels."""
-        return self.depth_m.shape[1], self.depth_m.shape[0]
-
-    def valid_share(self) -> float:
-        return float((self.depth_m > 0).mean())
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) points in the camera frame (m) and their (N, 3) colours in [0, 1]."""
@@ -111,8 +104,6 @@ def drop_depth_edges(depth: DepthMap, jump_m: float, radius: int = 1) -> DepthMa
     z = depth.depth_m
     valid = z > 0
     kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
-    import cv2
-
     high = cv2.dilate(np.where(valid, z, 0).astype(np.float32), kernel)
     low = cv2.erode(np.where(valid, z, np.inf).astype(np.float32), kernel)
     edge = valid & (high - low > jump_m)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from recon.depth import DepthMap
@@ -41,8 +42,6 @@ def flatten_illumination(rgb: np.ndarray, scale: float = 1 / 16) -> np.ndarray:
     """RGB uint8 divided by its own low-pass (Gaussian of `scale` times the width), so that the fall-off of lamps
     carried by the vehicle, which moves with the camera, does not look like texture that moved (uint8, mid-grey
     128 = the local mean)."""
-    import cv2
-
     c = np.asarray(rgb, np.float32)
     low = cv2.GaussianBlur(c, (0, 0), max(1.0, scale * c.shape[1]))
     return np.clip(c / np.maximum(low, 1.0) * 128.0, 0, 255).astype(np.uint8)
