@@ -8,6 +8,7 @@ textureless, or whose matching covers almost nothing, is skipped with its reason
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Iterator
@@ -114,7 +115,7 @@ class PairDepth:
         K[:2] /= 2 ** level
         depth = DepthMap(depth_from_disparity(disparity * 2 ** level, self.rect.Q, cfg.fusion.max_depth_m), rgb, K)
         self.depth_hint_m = float(np.median(depth.depth_m[depth.depth_m > 0]))
-        result.depth, result.pooling = self._pool(depth)
+        result.depth, result.pooling = self._pool(depth, self.depth_hint_m)
         return result
 
     def _max_disparity(self, level: int) -> int:
@@ -134,12 +135,11 @@ class PairDepth:
         footprint_px = self.config.fusion.voxel_m * self.K[0, 0] / self.depth_hint_m
         return int(np.clip(np.floor(np.log2(max(footprint_px, 1.0))), 0, self.config.stereo.max_pyramid_level))
 
-    def _pool(self, depth: DepthMap) -> tuple[DepthMap, int]:
+    def _pool(self, depth: DepthMap, median_depth_m: float) -> tuple[DepthMap, int]:
         p = self.config.pooling
         if not p.enabled:
             return depth, 1
-        z = depth.depth_m[depth.depth_m > 0]
-        factor = pooling_factor(float(np.median(z)), depth.K[0, 0], self.config.fusion.voxel_m)
+        factor = pooling_factor(median_depth_m, depth.K[0, 0], self.config.fusion.voxel_m)
         window = max(p.min_window, factor + 1 - factor % 2)
         pooled = pool_depth(depth, factor, window, p.min_valid, p.max_spread)
         if p.edge_radius:
@@ -149,14 +149,14 @@ class PairDepth:
 
 def frame_results(process: PairDepth, workers: int = 1,
                   progress: Callable[[int, int], None] = lambda done, total: None) -> Iterator[FrameResult]:
-    """The FrameResult of every listed pair, in order, computed `workers` pairs at a time."""
-    n = len(process.reader)
-    if workers <= 1:
-        for i in range(n):
-            yield process(i)
-            progress(i + 1, n)
-        return
-    with ThreadPoolExecutor(workers) as pool:
-        for k, result in enumerate(pool.map(process, range(n))):
+    """The FrameResult of every listed pair, in order, computed `workers` pairs at a time and at most 2 x
+    workers ahead of the consumer (so a long dive's depth maps do not pile up in memory)."""
+    n, ahead = len(process.reader), 2 * max(workers, 1)
+    with ThreadPoolExecutor(max(workers, 1)) as pool:
+        pending = deque(pool.submit(process, i) for i in range(min(ahead, n)))
+        for k in range(n):
+            result = pending.popleft().result()
+            if k + ahead < n:
+                pending.append(pool.submit(process, k + ahead))
             yield result
             progress(k + 1, n)

@@ -129,7 +129,7 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
     if not fused.fused:
         reasons = "; ".join(sorted({f.reason for f in fused.frames}))[:300]
         raise MapInputError(f"{reader.folder}: none of the {len(fused.frames)} pairs could be fused ({reasons})")
-    refined = _refined_trajectory(traj, fused, T_bc)
+    refined = _refined_trajectory(traj, fused)
     doc = map_document(dive, request, config, fused, source)
     _write(out, fused, refined, doc, dive.info.origin_lat_lon)
     sonar = _sonar(dive, traj, refined)
@@ -157,7 +157,7 @@ def coverage(fused: FusedMap, sonar, refined: Trajectory) -> list[dict]:
     runs that are not, covered by the sonar map where it saw the seabed under the track ('sonar') or not
     ('none')."""
     parts, frames = [], fused.frames
-    for k, f in enumerate(frames):
+    for f in frames:
         source = "stereo" if f.used else _uncovered_source(f.t_s, sonar, refined)
         if parts and parts[-1]["source"] == source:
             parts[-1]["t_end_s"] = f.t_s
@@ -193,9 +193,11 @@ def _progress(done: int, total: int) -> None:
         log.info("pairs %d/%d", done, total)
 
 
-def _refined_trajectory(traj: Trajectory, fused: FusedMap, T_bc: np.ndarray) -> Trajectory:
+def _refined_trajectory(traj: Trajectory, fused: FusedMap) -> Trajectory:
+    """`traj` moved by the corrections the refinement found at the fused pairs' times."""
     keys = sorted(fused.poses_out)
-    t_s = np.array([next(f.t_s for f in fused.frames if f.index == k) for k in keys])
+    time_of = {f.index: f.t_s for f in fused.frames}
+    t_s = np.array([time_of[k] for k in keys])
     before = np.array([fused.poses_in[k] for k in keys])
     after = np.array([fused.poses_out[k] for k in keys])
     return corrected_trajectory(traj, t_s, before, after)
