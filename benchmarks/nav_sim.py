@@ -136,9 +136,9 @@ def consumer_gps_dive(dive: Path, scenario_path: Path, out: Path) -> Path:
 
 def transect_dives(dive: Path, scenario: Path, config: FilterConfig, velocities, tmp: Path) -> dict:
     """The transect dive as simulated (RTK GPS) and with the consumer GPS, the same vision velocities."""
-    from visnav.nav.run import load_input
+    from visnav.nav.run import load_input, read_velocities_csv
 
-    rtk = load_input(dive, config, velocities)
+    rtk = load_input(dive, config, None if velocities is None else read_velocities_csv(velocities))
     consumer_folder = consumer_gps_dive(dive, scenario, tmp / "consumer_gps")
     consumer = load_input(consumer_folder, config)
     consumer.streams.vision = rtk.streams.vision

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from recon.dense import METHODS, load_stereo_config
-from visnav.commands.stereo import bench
+from recon.evaluate import bench
 from visnav.json_out import write_json
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import platform
 import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 
 from recon.cloud import disparity_cloud
@@ -186,3 +189,25 @@ def scene_cloud_mm(scene: Scene, disparity: np.ndarray) -> np.ndarray:
     camera = MiddleburyCamera.from_scene(scene)
     cloud = disparity_cloud(disparity, calib.Q, np.zeros(disparity.shape, np.uint8), calib.R1.T)
     return cloud.points * (camera.baseline_mm / calib.baseline)
+
+
+def machine_info() -> dict:
+    """The machine and library versions a benchmark ran with."""
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
+            "opencv": cv2.__version__, "numba": numba.__version__}
+
+
+def bench(scene_dirs, methods, config, repeats: int = 3, show=print) -> dict:
+    """The benchmark document: every method on every scene, scored against ground truth; `show` gets table lines."""
+    show(f"{'scene':12s} {'method':12s} {'density':>8s} {'bad-1':>7s} {'bad-2':>7s} {'err px':>7s} {'ms':>8s}")
+    scenes = []
+    for folder in scene_dirs:
+        scene = read_scene(folder)
+        rows = evaluate_scene(scene, methods, config, repeats)
+        for r in rows:
+            show(f"{scene.name:12s} {r['method']:12s} {r['density']:8.3f} {r['bad1']:7.3f} {r['bad2']:7.3f} "
+                 f"{r['mean_error_px']:7.2f} {r['seconds'] * 1000:8.1f}"
+                 + (f"  depth error {r['depth_error_mm']:.1f} mm" if "depth_error_mm" in r else ""))
+        scenes.append({"scene": scene.name, "results": rows})
+    return {"scenes": scenes, "machine": machine_info()}

@@ -126,10 +126,13 @@ def test_onboard_filter_imports_no_heavy_library(dive, tmp_path):
 
 
 def test_stereo_pairs_without_velocities_run_the_odometry(dive, tmp_path, monkeypatch):
-    """A dive with stereo pairs and no VEL.csv: the odometry runs on them (stubbed here: its own tests cover it)
-    and its valid rows become the vision stream; invalid rows (NaN) are kept as invalid reports."""
+    """`visnav nav` on a dive with stereo pairs and no VEL.csv runs the odometry stage first (stubbed here: its
+    own tests cover it), and its rows become the vision stream; invalid rows (NaN) are kept as invalid
+    reports. The navigation itself (load_input) never runs the odometry."""
+    import visnav.odometry.dive_odometry as dive_odometry
     import visnav.odometry.pipeline as pipeline
     import visnav.odometry.stereo as stereo
+    from visnav.commands.nav import vision_velocities
     from visnav.nav.filter_config import FilterConfig
     from visnav.nav.run import load_input
     from visnav.odometry.velocity import VelocityRow
@@ -139,12 +142,13 @@ def test_stereo_pairs_without_velocities_run_the_odometry(dive, tmp_path, monkey
     (folder / "stereo").mkdir()
     (folder / "stereo/frames.csv").write_text("index,t_left_s,t_right_s,exposure_s\n")
     calls = []
-    monkeypatch.setattr(stereo, "open_stereo", lambda path, fmt: calls.append((path, fmt)) or (3, None, None, None))
+    monkeypatch.setattr(stereo, "open_stereo", lambda path, fmt: calls.append((path, fmt)) or (3, np.zeros(3), None, None))
     nan6 = np.full(6, np.nan)
     rows = [VelocityRow(1.7e9 + 1, np.array([0.1, -0.4, 0.0, 0, 0, 0]), np.full(6, 1e-4), 80, True, 0.9, "measured"),
             VelocityRow(1.7e9 + 2, nan6, nan6, 0, False, 0.0, "constant_velocity", "lost")]
-    monkeypatch.setattr(pipeline, "run_odometry", lambda *a, **k: pipeline.OdometryResult(np.eye(4)[None], rows))
-    vision = load_input(folder, FilterConfig()).streams.vision
+    monkeypatch.setattr(dive_odometry, "run_odometry", lambda *a, **k: pipeline.OdometryResult(np.eye(4)[None], rows))
+    assert load_input(folder, FilterConfig()).streams.vision is None and calls == []
+    vision = vision_velocities(folder, None)
     assert calls == [(folder, "dive")]
     assert vision.valid.tolist() == [True, False] and vision.inliers.tolist() == [80, 0]
     assert np.allclose(vision.v_s[0], [0.1, -0.4, 0.0]) and np.allclose(vision.cov[0], np.eye(3) * 1e-4)

@@ -2,10 +2,27 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
 MODES = ("auto", "dvl", "vision", "none")
+log = logging.getLogger(__name__)
+
+
+def vision_velocities(dive: Path, velocities: str | None):
+    """The vision stream for `visnav nav`: the given VEL.csv, else the odometry of the dive's stereo pairs when
+    it has them (the odometry stage, run here before the navigation), else None."""
+    from visnav.nav.run import read_velocities_csv, vision_stream
+
+    if velocities is not None:
+        return read_velocities_csv(velocities)
+    if not (dive / "stereo" / "frames.csv").is_file():
+        return None
+    from visnav.odometry.dive_odometry import dive_odometry
+
+    log.info("vision velocities: stereo visual odometry of %s", dive / "stereo")
+    return vision_stream(dive_odometry(dive, report=log.debug).result.rows)
 
 
 def nav_command(args) -> int:
@@ -19,7 +36,8 @@ def nav_command(args) -> int:
         args.parser.error("DIVE_DIR is needed (or --live)")
     from visnav.nav.run import run_nav, side_paths
 
-    result, _ = run_nav(args.dive, args.out, args.aiding, config, args.velocities, args.report)
+    vision = vision_velocities(Path(args.dive), args.velocities)
+    result, _ = run_nav(args.dive, args.out, args.aiding, config, vision, args.report)
     cov, js = side_paths(Path(args.out))
     switches = " -> ".join(s for _, s in result.timeline)
     rejected = sum(result.rejected.values())

@@ -2,8 +2,8 @@
 
 Inputs, guessed from the folder's contents:
 - a dive folder (docs/dive-format.md): nav/imu.csv, nav/dvl.jsonl, nav/depth.csv, nav/gps.nmea, nav/mag.csv,
-  mounts from dive.toml; vision velocities from `velocities` (VEL.csv of `visnav odometry`) or, when the
-  dive has stereo pairs, from running the odometry on them here (imported only then);
+  mounts from dive.toml; vision velocities only when given (the odometry stage's, `vision_stream` of its rows
+  or `read_velocities_csv` of its VEL.csv): navigation never runs the odometry itself;
 - a SONIA pool-run folder (DATA_IMU.mat ...), read by visnav.devices.pool_run.
 The IMU's mount rotates its samples into the body frame (the body origin is taken at the IMU).
 Local NED origin: dive.toml's [origin], else the first GPS fix, else the start position (north = east = 0).
@@ -115,10 +115,10 @@ def _rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     return x @ R.T
 
 
-def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path | None = None) -> NavInput:
-    """The streams of a dive folder (see the module text)."""
+def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream | None = None) -> NavInput:
+    """The streams of a dive folder (see the module text), with `vision` as its vision velocities."""
     from visnav.devices import depth as depth_mod, dvl_a50, imu as imu_mod, mag as mag_mod, nmea
-    from visnav.dive import DEPTH, DVL, GPS, IMU, MAG, STEREO, TRUTH, Dive
+    from visnav.dive import DEPTH, DVL, GPS, IMU, MAG, TRUTH, Dive
 
     dive = Dive(folder)
     info = dive.info
@@ -129,7 +129,7 @@ def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path |
     imu = imu_mod.read_imu_csv(dive.path(IMU))
     R_bi = mounts.get("imu", identity).R_bs
     streams = Streams(ImuStream(imu.t_s, _rotate(R_bi, imu.accel_m_s2), _rotate(R_bi, imu.gyro_rad_s)),
-                      skips={"imu": imu.stats.summary()})
+                      vision=vision, skips={"imu": imu.stats.summary()})
     if dive.has(DVL):
         log = dvl_a50.read_dvl_jsonl(dive.path(DVL), info.start_time_s)
         streams.dvl = dvl_stream(log, config.dvl_sigma_m_s, config.dvl_sigma_floor_m_s)
@@ -157,21 +157,12 @@ def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path |
             hdop = np.array([f.hdop if math.isfinite(f.hdop) and f.hdop > 0 else 1.0 for f in fixes])
             streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
                                     config.gps_sigma_m * hdop, np.array([f.quality for f in fixes]))
-    if velocities is not None:
-        streams.vision = read_velocities_csv(velocities)
-    elif dive.has(STEREO) and (Path(folder) / STEREO / "frames.csv").exists():
-        streams.vision = odometry_velocities(Path(folder))
     return NavInput(streams, mounts, origin, dive.path(TRUTH) if dive.has(TRUTH) else None, notes)
 
 
-def odometry_velocities(folder: Path) -> VelocityStream | None:
-    """Vision velocities from the dive's stereo pairs by the stereo visual odometry (visnav.odometry, with
-    OpenCV: imported here, only when pairs are processed), in the left camera frame of the rectified pair."""
-    from visnav.odometry.pipeline import run_odometry
-    from visnav.odometry.stereo import open_stereo
-
-    n, t_s, prepare, measure = open_stereo(folder, "dive")
-    rows = run_odometry(n, t_s, prepare, measure).rows
+def vision_stream(rows) -> VelocityStream | None:
+    """The vision velocities of the odometry's VelocityRows (visnav.odometry.velocity), in the left camera frame
+    of the rectified pair; None without rows."""
     if not rows:
         return None
     return _velocity_stream([r.t_s for r in rows], np.nan_to_num(np.array([r.velocity[:3] for r in rows])),
@@ -195,13 +186,13 @@ def load_pool_run(folder: str | Path, config: FilterConfig) -> NavInput:
     return NavInput(streams, mounts, None, None, [])
 
 
-def load_input(folder: str | Path, config: FilterConfig, velocities=None) -> NavInput:
-    """A dive folder or a pool-run folder, told apart by their files."""
+def load_input(folder: str | Path, config: FilterConfig, vision: VelocityStream | None = None) -> NavInput:
+    """A dive folder (with `vision` as its vision velocities) or a pool-run folder, told apart by their files."""
     folder = Path(folder)
     if not folder.is_dir():
         raise NavInputError(f"{folder}: not a folder")
     if (folder / "dive.toml").exists():
-        return load_dive(folder, config, velocities)
+        return load_dive(folder, config, vision)
     if (folder / "DATA_IMU.mat").exists():
         return load_pool_run(folder, config)
     raise NavInputError(f"{folder}: neither a dive folder (dive.toml) nor a pool run (DATA_IMU.mat)")
@@ -246,11 +237,11 @@ def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> li
     return [out, cov_path, json_path]
 
 
-def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None, velocities=None,
-            report_dir=None) -> tuple[NavResult, NavInput]:
+def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None,
+            vision: VelocityStream | None = None, report_dir=None) -> tuple[NavResult, NavInput]:
     """Read, navigate, write; with `report_dir`, the report too."""
     config = config or FilterConfig()
-    nav_input = load_input(folder, config, velocities)
+    nav_input = load_input(folder, config, vision)
     result = navigate(nav_input.streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
     write_outputs(out, result, nav_input)
     if report_dir is not None:
