@@ -16,7 +16,8 @@ PACKAGES = ("stereo_rig", "recon", "visnav")
 COMMANDS = {
     "stereo": ("visnav.commands.stereo", "dense stereo of a pair: disparity map and metric, coloured point cloud"),
     "stereo-bench": ("visnav.commands.stereo", "stereo methods against Middlebury ground truth, as JSON"),
-    "demo": ("visnav.commands.demo", "simulate a short dive and run every pipeline stage on it"),
+    "process": ("visnav.commands.process", "every stage a dive allows, in one chain: outputs, manifest, report"),
+    "demo": ("visnav.commands.demo", "simulate a short dive and process it (visnav process)"),
     "sim": ("visnav.commands.sim", "simulate a dive with ground truth into a dive folder"),
     "odometry": ("visnav.commands.odometry", "stereo or planar visual odometry: poses and velocities"),
     "traj": ("visnav.commands.traj", "compare a trajectory with a reference: ATE, RPE, end-point drift"),

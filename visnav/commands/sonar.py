@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import importlib
+import logging
 import sys
 from pathlib import Path
 
@@ -13,6 +13,7 @@ from visnav.sonar.protocol import SOUND_SPEED_M_S, ParseIssue, count_kinds
 from visnav.sonar.scan_csv import CSV_COLUMNS, csv_header, csv_row
 
 ISSUES_SHOWN = 20
+log = logging.getLogger(__name__)
 
 
 def skip_report(issues: list[ParseIssue], shown: int = ISSUES_SHOWN) -> list[str]:
@@ -151,32 +152,54 @@ def add_live(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(run=run_live)
 
 
-MAP_MODULE = "visnav.sonar.map_dive"
+def map_command(args: argparse.Namespace) -> int:
+    """`visnav sonar map`: the navigation given with --trajectory, else the dive's aided INS (run here first,
+    written to OUT/nav.tum) when it has an IMU, else none; then the sonar stage."""
+    from dataclasses import replace
 
+    from visnav.dive import IMU, Dive
+    from visnav.sonar.map_dive import load_mapping_config, map_sonar, write_sonar
+    from visnav.trajectory import read_tum
 
-def _map_module():
-    try:
-        return importlib.import_module(MAP_MODULE)
-    except ModuleNotFoundError as exc:
-        if exc.name != MAP_MODULE:
-            raise
-        return None
+    dive, out = Dive(args.dive), Path(args.out)
+    cfg = load_mapping_config(args.config)
+    if args.method:
+        cfg = replace(cfg, method=args.method)
+    if args.size:
+        cfg = replace(cfg, scan=replace(cfg.scan, size_px=args.size))
+    traj = None
+    if args.trajectory:
+        traj = read_tum(args.trajectory)
+    elif dive.has(IMU):
+        from visnav.nav.filter_config import load_filter_config
+        from visnav.nav.run import run_nav
 
-
-def run_map_unavailable(args: argparse.Namespace) -> int:
-    print("visnav sonar map: not available yet (visnav.sonar.map_dive is not installed)", file=sys.stderr)
-    return 1
+        result, _ = run_nav(dive.folder, out / "nav.tum", "auto", load_filter_config(None))
+        log.info("navigation: INS filter over %.1f s, written to %s", result.t_s[-1] - result.t_s[0], out / "nav.tum")
+        traj = read_tum(out / "nav.tum")
+    run = map_sonar(dive, traj, cfg, progress=lambda n: log.debug("%d scan lines mapped", n))
+    info = write_sonar(out, run, cfg)
+    for note in run.notes:
+        log.warning(note)
+    skipped = sum(v for k, v in run.counts.items() if k != "issues")
+    log.info(f"{run.result.lines} scan lines ({skipped} skipped), {info['registrations']} registrations, "
+             f"{info['closures_accepted']} closures accepted; {info['seconds_per_scan_line'] * 1e3:.2f} ms per line, "
+             f"{info['realtime_factor']:.0f}x real time; wrote {out}/trajectory.tum, map.png, map.npy, map.json")
+    return 0
 
 
 def add_map(parser: argparse.ArgumentParser) -> None:
-    module = _map_module()
-    if module is None:
-        parser.description = "Not available yet: visnav.sonar.map_dive is not installed."
-        parser.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
-        parser.set_defaults(run=run_map_unavailable)
-        return
-    module.add_map_arguments(parser)
-    parser.set_defaults(run=module.run_map)
+    """Arguments of `visnav sonar map`."""
+    parser.epilog = ("example:\n  visnav sonar map out/tank/dive --out out/tank/sonar\n"
+                     "  visnav sonar map DIVE --trajectory nav.tum --method conventional --out out/scan_slam")
+    parser.add_argument("dive", metavar="DIVE_DIR", help="a dive folder with sonar/ping360.bin and dive.toml")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--trajectory", metavar="TUM", help="navigation to map with (default: run the INS filter)")
+    parser.add_argument("--config", metavar="FILE", help="settings TOML, section [map] (default: configs/sonar.toml)")
+    parser.add_argument("--method", choices=("ssf", "conventional"),
+                        help="ssf: scans re-rendered from the graph; conventional: scans formed once (default: config)")
+    parser.add_argument("--size", type=int, choices=(128, 256), help="scan grid N (default: config)")
+    parser.set_defaults(run=map_command)
 
 
 SUBCOMMANDS = {

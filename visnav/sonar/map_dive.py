@@ -1,23 +1,20 @@
-"""`visnav sonar map DIVE_DIR --out DIR`: the sonar map and optimised trajectory of a dive.
+"""The sonar stage of a dive: its Ping360 log mapped along its navigation, and the stage's files.
 
-Reads the dive's Ping Viewer log (sonar/ping360.bin; record times from dive.toml's sonar log start), the
-sonar's mounting (dive.toml [sensors.sonar]) and the dive's navigation: a trajectory given with
---trajectory, else the INS filter's (visnav.nav, written to DIR/nav.tum). Each scan line's beam is the
-sensor's x axis turned by the head angle about the sensor's z axis, projected on the horizontal plane of
-the body. A dive without navigation is mapped with the vehicle held still, the scan registrations alone
-then giving its motion (reported). Writes DIR/trajectory.tum (the optimised poses of the graph's nodes:
-horizontal position and yaw from the graph; depth, roll and pitch from the navigation), DIR/map.png,
-DIR/map.npy, DIR/map.json and DIR/registrations.csv (one row per registration attempted).
+Reads the dive's Ping Viewer log (sonar/ping360.bin; record times from dive.toml's sonar log start) and the
+sonar's mounting (dive.toml [sensors.sonar]); the navigation is an input (the nav stage's trajectory), never
+computed here. Each scan line's beam is the sensor's x axis turned by the head angle about the sensor's z
+axis, projected on the horizontal plane of the body. A dive without navigation is mapped with the vehicle
+held still, the scan registrations alone then giving its motion (reported). `write_sonar` writes
+DIR/trajectory.tum (the optimised poses of the graph's nodes: horizontal position and yaw from the graph;
+depth, roll and pitch from the navigation), DIR/map.png, DIR/map.npy, DIR/map.json and DIR/registrations.csv
+(one row per registration attempted).
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import itertools
-import json
 import math
-import sys
-from dataclasses import replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -25,10 +22,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.config import load_section, read_toml
+from stereo_rig.core.files import atomic_path
 from visnav.dive import SONAR, Dive, Mount
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
+from visnav.json_out import write_json
 from visnav.sonar.scan_formation import SonarMap
-from visnav.trajectory import Trajectory, read_tum, write_tum
+from visnav.trajectory import Trajectory, write_tum
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sonar.toml"
 GRAD_TO_RAD = 2 * math.pi / 400
@@ -59,22 +58,6 @@ def beam_yaw_body(R_body_sensor: np.ndarray, angle_rad: np.ndarray) -> np.ndarra
 def planar(traj: Trajectory) -> np.ndarray:
     """(N, 3) x north, y east, yaw of a body trajectory in NED."""
     return np.column_stack([traj.position_m[:, :2], traj.rotations.as_euler("ZYX")[:, 0]])
-
-
-def navigation(dive: Dive, args, out: Path, notes: list[str]) -> Trajectory | None:
-    """The trajectory to map with: --trajectory, else the INS filter's, else None (no navigation)."""
-    if args.trajectory:
-        return read_tum(args.trajectory)
-    from visnav.dive import IMU
-    if not dive.has(IMU):
-        notes.append(f"no navigation: {dive.path(IMU)} is absent and no --trajectory given; the vehicle is "
-                     "held still and its motion comes from the scan registrations alone")
-        return None
-    from visnav.nav.filter_config import load_filter_config
-    from visnav.nav.run import run_nav
-    result, _ = run_nav(dive.folder, out / "nav.tum", "auto", load_filter_config(None))
-    notes.append(f"navigation: INS filter over {result.t_s[-1] - result.t_s[0]:.1f} s, written to {out / 'nav.tum'}")
-    return read_tum(out / "nav.tum")
 
 
 def read_lines(dive: Dive, traj: Trajectory | None, counts: dict) -> Iterator[tuple]:
@@ -137,21 +120,21 @@ def optimised_trajectory(result: MappingResult, traj: Trajectory | None) -> Traj
 def write_map(out: Path, m: SonarMap) -> None:
     """map.npy (float32, NaN unseen) and map.png (8-bit, stretched to the 99.5th percentile, 0 unseen)."""
     import cv2
-    np.save(out / "map.npy", m.mean)
+    with atomic_path(out / "map.npy") as temp:
+        np.save(temp, m.mean)
     seen = np.isfinite(m.mean)
     top = float(np.percentile(m.mean[seen], 99.5)) if seen.any() else 1.0
     img = np.where(seen, np.clip(m.mean / max(top, 1e-6), 0, 1) * 255, 0).astype(np.uint8)
-    if not cv2.imwrite(str(out / "map.png"), img):
-        raise OSError(f"{out / 'map.png'}: could not write")
+    with atomic_path(out / "map.png") as temp:
+        if not cv2.imwrite(str(temp), img):
+            raise OSError(f"{out / 'map.png'}: could not write")
 
 
 def write_diagnostics(path: Path, diagnostics: list[dict]) -> None:
     """One CSV row per registration attempted."""
-    if not diagnostics:
-        path.write_text("kind,t_s,node_ref,node_mov,accepted,reason\n")
-        return
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(diagnostics[0]))
+    fields = list(diagnostics[0]) if diagnostics else ["kind", "t_s", "node_ref", "node_mov", "accepted", "reason"]
+    with atomic_path(path) as temp, temp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         w.writerows(diagnostics)
 
@@ -171,44 +154,34 @@ def summary(result: MappingResult, m: SonarMap, counts: dict, notes: list[str], 
             "realtime_factor": duration / max(result.seconds_total, 1e-9)}
 
 
-def run_map(args: argparse.Namespace) -> int:
-    """The `visnav sonar map` command."""
-    dive, out = Dive(args.dive), Path(args.out)
-    cfg = load_mapping_config(args.config)
-    if args.method:
-        cfg = replace(cfg, method=args.method)
-    if args.size:
-        cfg = replace(cfg, scan=replace(cfg.scan, size_px=args.size))
-    out.mkdir(parents=True, exist_ok=True)
-    notes: list[str] = []
+@dataclass
+class SonarRun:
+    """A dive's sonar mapping: the graph's result, its map, the optimised trajectory, the reader's skips by
+    kind and notes for the user."""
+    result: MappingResult
+    map: SonarMap
+    trajectory: Trajectory
+    counts: dict
+    notes: list[str] = field(default_factory=list)
+
+
+def map_sonar(dive: Dive, traj: Trajectory | None, cfg: MappingConfig,
+              progress: Callable[[int], None] | None = None) -> SonarRun:
+    """Map the dive's Ping360 log along `traj` (body poses, local NED; None: the vehicle held still)."""
+    notes = [] if traj is not None else [
+        "no navigation given: the vehicle is held still and its motion comes from the scan registrations alone"]
     counts: dict = {}
-    traj = navigation(dive, args, out, notes)
     result = run_mapping(read_lines(dive, traj, counts), traj, dive.info.sensors.get("sonar", Mount()), cfg,
-                         progress=lambda n: print(f"visnav sonar map: {n} scan lines mapped", file=sys.stderr))
-    write_tum(out / "trajectory.tum", optimised_trajectory(result, traj))
-    m = result.sonar_map(cfg.map_cell_m)
-    write_map(out, m)
-    write_diagnostics(out / "registrations.csv", result.diagnostics)
-    info = summary(result, m, counts, notes, cfg)
-    (out / "map.json").write_text(json.dumps(info, indent=2) + "\n")
-    skipped = sum(v for k, v in counts.items() if k != "issues")
-    for note in notes:
-        print(f"visnav sonar map: {note}", file=sys.stderr)
-    print(f"visnav sonar map: {result.lines} scan lines ({skipped} skipped), {info['registrations']} registrations, "
-          f"{info['closures_accepted']} closures accepted; {info['seconds_per_scan_line'] * 1e3:.2f} ms per line, "
-          f"{info['realtime_factor']:.0f}x real time; wrote {out}/trajectory.tum, map.png, map.npy, map.json",
-          file=sys.stderr)
-    return 0
+                         progress=progress)
+    return SonarRun(result, result.sonar_map(cfg.map_cell_m), optimised_trajectory(result, traj), counts, notes)
 
 
-def add_map_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of `visnav sonar map`."""
-    parser.epilog = ("example:\n  visnav sonar map out/tank/dive --out out/tank/sonar\n"
-                     "  visnav sonar map DIVE --trajectory nav.tum --method conventional --out out/scan_slam")
-    parser.add_argument("dive", metavar="DIVE_DIR", help="a dive folder with sonar/ping360.bin and dive.toml")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--trajectory", metavar="TUM", help="navigation to map with (default: run the INS filter)")
-    parser.add_argument("--config", metavar="FILE", help="settings TOML, section [map] (default: configs/sonar.toml)")
-    parser.add_argument("--method", choices=("ssf", "conventional"),
-                        help="ssf: scans re-rendered from the graph; conventional: scans formed once (default: config)")
-    parser.add_argument("--size", type=int, choices=(128, 256), help="scan grid N (default: config)")
+def write_sonar(out: Path, run: SonarRun, cfg: MappingConfig) -> dict:
+    """trajectory.tum, map.npy, map.png, registrations.csv and map.json (last) in `out`; returns map.json."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_tum(out / "trajectory.tum", run.trajectory)
+    write_map(out, run.map)
+    write_diagnostics(out / "registrations.csv", run.result.diagnostics)
+    info = summary(run.result, run.map, run.counts, run.notes, cfg)
+    write_json(info, out / "map.json")
+    return info

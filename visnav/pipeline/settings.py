@@ -1,0 +1,50 @@
+"""Settings of `visnav process` (configs/process.toml): what the pipeline chooses for its stages."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field as dc_field
+from pathlib import Path
+from typing import Literal
+
+from stereo_rig.config import field, load_section, positive, read_toml
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "process.toml"
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    """The one-pixel rule of the synchronisation check (stereo_rig.sync.sync_acceptance)."""
+    speed_m_s: float = field(1.0, lambda v: v >= 0, "non-negative m/s")
+    distance_m: float = field(2.0, positive, "positive m")
+    rotation_deg_s: float = field(5.0, lambda v: v >= 0, "non-negative deg/s")
+    max_shift_px: float = field(1.0, positive, "positive px")
+
+
+@dataclass(frozen=True)
+class StereoSettings:
+    """The stereo stage: how many example pairs, by which method."""
+    example_pairs: int = field(3, lambda v: v >= 1, "at least 1")
+    method: Literal["propagation", "sgbm", "quasidense"] = "propagation"
+
+
+@dataclass(frozen=True)
+class MapSettings:
+    """The map stage's choices (the `visnav map` contract's options)."""
+    method: Literal["propagation", "sgbm"] = "propagation"
+    refine: Literal["icp", "colmap", "none"] = "icp"
+    device: Literal["cpu", "cuda"] = "cpu"
+
+
+@dataclass(frozen=True)
+class ProcessSettings:
+    """Every section of configs/process.toml."""
+    sync: SyncSettings = dc_field(default_factory=SyncSettings)
+    stereo: StereoSettings = dc_field(default_factory=StereoSettings)
+    map: MapSettings = dc_field(default_factory=MapSettings)
+
+
+def load_process_settings(path: str | Path | None = None) -> ProcessSettings:
+    """Settings from `path` (default configs/process.toml; built-in defaults when that file is absent)."""
+    if path is None and not DEFAULT_CONFIG.is_file():
+        return ProcessSettings()
+    path = Path(path or DEFAULT_CONFIG)
+    return load_section(ProcessSettings, read_toml(path), str(path))

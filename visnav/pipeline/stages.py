@@ -1,0 +1,281 @@
+"""The stages of a dive, in the order they run (STAGES, at the end of this file):
+
+  sync      the rig's synchronisation from the pairs' timestamps: offsets against the one-pixel rule
+  stereo    dense stereo of a few example pairs: disparity maps and metric clouds
+  odometry  stereo visual odometry: camera poses and vision velocities
+  nav       the aided INS (IMU, DVL, depth, GPS, magnetometer, vision): the dive's trajectory
+  sonar     the Ping360 log mapped along that trajectory: sonar map and optimised track
+  map       the fused, refined 3D model, the sonar filling turbid stretches, and its georeferenced layers
+
+Each stage is a function (DiveRun, its output folder) -> summary that calls its package's library
+functions on the dive files it declares (`reads`) and on the products of the earlier stages it declares
+(`uses`), and writes its products into its own folder; `skip` says why a dive cannot have it (None when it
+can). visnav.pipeline.run chains them and owns caching, progress, parallelism and the manifest.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from visnav import dive as files
+from visnav.dive import Dive
+from visnav.json_out import write_json
+from visnav.pipeline.settings import ProcessSettings
+
+log = logging.getLogger(__name__)
+Progress = Callable[[str, "int | None"], Callable[[int], None]]   # (label, total) -> update(count done)
+
+
+class StageError(ValueError):
+    """A stage that cannot run on what the dive and the earlier stages gave it."""
+
+
+@dataclass(frozen=True)
+class StageConfigs:
+    """The settings files of the stages (configs/stereo.toml, nav.toml, sonar.toml, map.toml)."""
+    stereo: object
+    nav: object
+    sonar: object
+    map: object
+
+    @classmethod
+    def defaults(cls) -> "StageConfigs":
+        from recon.dense import load_stereo_config
+        from visnav.mapping.config import load_map_config
+        from visnav.nav.filter_config import load_filter_config
+        from visnav.sonar.map_dive import load_mapping_config
+
+        return cls(load_stereo_config(), load_filter_config(), load_mapping_config(None), load_map_config())
+
+
+@dataclass
+class DiveRun:
+    """One dive going through the pipeline: where its products go, what was chosen, what is done."""
+    dive: Dive
+    out: Path
+    settings: ProcessSettings
+    configs: StageConfigs
+    progress: Progress
+    workers: int = 2
+    scheduler: str | None = None
+    done: dict[str, Path] = dataclasses.field(default_factory=dict)
+    failures: dict[str, str] = dataclasses.field(default_factory=dict)
+
+    def product(self, stage: str, name: str) -> Path | None:
+        """The file `name` of a completed earlier stage, None when that stage did not run or wrote no such file."""
+        path = self.done[stage] / name if stage in self.done else None
+        return path if path is not None and path.is_file() else None
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A stage: its name, its function, why a dive may not have it, what it reads and the settings it uses."""
+    name: str
+    run: Callable[[DiveRun, Path], dict]
+    skip: Callable[[DiveRun], str | None]
+    reads: tuple[str, ...]
+    uses: tuple[str, ...]
+    settings: Callable[[DiveRun], dict]
+
+
+def _no_pairs(run: DiveRun) -> str | None:
+    if not (run.dive.path(files.STEREO) / "frames.csv").is_file():
+        return f"no stereo pairs ({run.dive.path(files.STEREO) / 'frames.csv'} is absent)"
+    if not run.dive.has(files.CALIBRATION):
+        return f"no calibration ({run.dive.path(files.CALIBRATION)} is absent)"
+    if "stereo" not in run.dive.info.sensors:
+        return f"no [sensors.stereo] in {run.dive.path('dive.toml')}"
+    return None
+
+
+# --- sync ------------------------------------------------------------------------------------------------
+
+def sync(run: DiveRun, out: Path) -> dict:
+    """sync.json: the offsets between the two cameras' capture times over the dive's pairs, and the largest
+    against the one-pixel rule at the speed, distance and turn rate of configs/process.toml [sync]."""
+    from stereo_rig.calibration import load_calibration
+    from stereo_rig.pairs import read_frames
+    from stereo_rig.sync import sync_acceptance
+
+    records = read_frames(run.dive.path(files.STEREO))
+    if not records:
+        raise StageError(f"{run.dive.path(files.STEREO) / 'frames.csv'}: no pair listed")
+    offsets = np.array([r.t_right_s - r.t_left_s for r in records])
+    s = run.settings.sync
+    focal_px = float(load_calibration(run.dive.path(files.CALIBRATION)).K1[0, 0])
+    acceptance = sync_acceptance(float(np.abs(offsets).max()), s.speed_m_s, s.distance_m, focal_px,
+                                 s.rotation_deg_s, s.max_shift_px)
+    doc = {"source": "pair timestamps (stereo/frames.csv: t_right_s - t_left_s)", "pairs": len(offsets),
+           "offset_s": float(np.median(offsets)), "max_offset_s": float(np.abs(offsets).max()),
+           "uncertainty_s": float(offsets.std()), "focal_px": focal_px, "settings": dataclasses.asdict(s),
+           "acceptance": {**acceptance.to_dict(), "ok": acceptance.meets}}
+    write_json(doc, out / "sync.json")
+    if not acceptance.meets:
+        log.warning(f"synchronisation: the cameras fire up to {1e3 * doc['max_offset_s']:.2f} ms apart, "
+                    f"{acceptance.shift_px:.2f} px of image shift at {s.speed_m_s} m/s, {s.distance_m} m: over "
+                    f"the {s.max_shift_px} px rule (the rig meets it up to {acceptance.max_speed_m_s:.2f} m/s)")
+    return {"pairs": len(offsets), "max_offset_ms": 1e3 * doc["max_offset_s"], "ok": acceptance.meets}
+
+
+# --- stereo ----------------------------------------------------------------------------------------------
+
+def example_pairs(n_pairs: int, count: int) -> list[int]:
+    """`count` pair positions spread evenly over `n_pairs` pairs."""
+    return sorted(set(np.linspace(0, n_pairs - 1, min(count, n_pairs)).round().astype(int).tolist()))
+
+
+def stereo(run: DiveRun, out: Path) -> dict:
+    """NNNNNN/disparity.npy and cloud.ply (left camera frame) for a few pairs spread over the dive."""
+    from recon.dense import default_max_disparity
+    from recon.images import read_pair
+    from recon.stereo_pair import run_stereo
+    from stereo_rig.calibration import load_calibration
+    from stereo_rig.pairs import PairReader, image_name
+
+    reader = PairReader(run.dive.path(files.STEREO))
+    calib = load_calibration(run.dive.path(files.CALIBRATION))
+    picked = example_pairs(len(reader), run.settings.stereo.example_pairs)
+    update, rows = run.progress("stereo pairs", len(picked)), []
+    for n, k in enumerate(picked):
+        record = reader.records[k]
+        name = image_name(record.index)
+        pair = read_pair(reader.folder / "left" / name, reader.folder / "right" / name)
+        result = run_stereo(pair, calib, run.settings.stereo.method, default_max_disparity(pair.size[0]),
+                            run.configs.stereo, out / f"{record.index:06d}")
+        rows.append({"pair": record.index, "t_s": record.t_left_s, "density": float(np.isfinite(result.disparity).mean()),
+                     "points": 0 if result.cloud is None else len(result.cloud), "seconds": result.seconds})
+        update(n + 1)
+    write_json({"method": run.settings.stereo.method, "pairs": rows}, out / "stereo.json")
+    return {"pairs": len(rows), "mean_density": float(np.mean([r["density"] for r in rows]))}
+
+
+# --- odometry --------------------------------------------------------------------------------------------
+
+def odometry(run: DiveRun, out: Path) -> dict:
+    """poses.txt (KITTI: rectified left camera to world), velocities.csv (VEL.csv) and trajectory.tum (the body
+    trajectory they imply, for a dive without inertial navigation)."""
+    from stereo_rig.calibration import load_calibration
+    from visnav.mapping.poses import T_body_rectified
+    from visnav.odometry.dive_odometry import body_trajectory, dive_odometry
+    from visnav.odometry.velocity import write_velocities
+    from visnav.trajectory import write_kitti_poses, write_tum
+
+    from stereo_rig.pairs import read_frames
+
+    n = len(read_frames(run.dive.path(files.STEREO)))
+    update = run.progress("odometry frames", n)
+    vo = dive_odometry(run.dive.folder, report=log.debug, progress=lambda k: update(k + 1))
+    write_kitti_poses(out / "poses.txt", vo.result.poses)
+    write_velocities(out / "velocities.csv", vo.result.rows)
+    calib = load_calibration(run.dive.path(files.CALIBRATION)).rectify()
+    T_bc = T_body_rectified(run.dive.info.sensors["stereo"].T_body_sensor, calib.R1)
+    write_tum(out / "trajectory.tum", body_trajectory(vo, T_bc))
+    valid = sum(r.valid for r in vo.result.rows)
+    if valid < len(vo.result.rows):
+        log.warning(f"odometry: {len(vo.result.rows) - valid} of {len(vo.result.rows)} motions not measured "
+                    f"({len(vo.result.predicted)} poses predicted at constant velocity)")
+    return {"frames": n, "motions_measured": valid, "motions": len(vo.result.rows)}
+
+
+# --- nav -------------------------------------------------------------------------------------------------
+
+def _no_imu(run: DiveRun) -> str | None:
+    return None if run.dive.has(files.IMU) else f"no IMU ({run.dive.path(files.IMU)} is absent): no inertial navigation"
+
+
+def nav(run: DiveRun, out: Path) -> dict:
+    """trajectory.tum, trajectory.cov.csv, trajectory.nav.json and the navigation report, aided by the
+    odometry's velocities when that stage ran."""
+    from visnav.nav.run import read_velocities_csv, run_nav
+
+    velocities = run.product("odometry", "velocities.csv")
+    vision = read_velocities_csv(velocities) if velocities is not None else None
+    result, nav_input = run_nav(run.dive.folder, out / "trajectory.tum", "auto", run.configs.nav, vision, out)
+    for note in nav_input.notes + result.notes:
+        log.info(f"nav: {note}")
+    return {"poses": len(result.t_s), "duration_s": float(result.t_s[-1] - result.t_s[0]),
+            "aiding": " -> ".join(s for _, s in result.timeline), "rejected_updates": sum(result.rejected.values())}
+
+
+# --- sonar -----------------------------------------------------------------------------------------------
+
+def _no_sonar(run: DiveRun) -> str | None:
+    return None if run.dive.has(files.SONAR) else f"no sonar log ({run.dive.path(files.SONAR)} is absent)"
+
+
+def sonar(run: DiveRun, out: Path) -> dict:
+    """The sonar map along the nav stage's trajectory (held still without one): map.npy, map.png, map.json,
+    trajectory.tum, registrations.csv."""
+    from visnav.sonar.map_dive import map_sonar, write_sonar
+    from visnav.trajectory import read_tum
+
+    traj_path = run.product("nav", "trajectory.tum")
+    update = run.progress("sonar scan lines", None)
+    result = map_sonar(run.dive, read_tum(traj_path) if traj_path else None, run.configs.sonar, progress=update)
+    for note in result.notes:
+        log.warning(f"sonar: {note}")
+    info = write_sonar(out, result, run.configs.sonar)
+    return {"scan_lines": info["scan_lines"], "closures_accepted": info["closures_accepted"]}
+
+
+# --- map -------------------------------------------------------------------------------------------------
+
+def body_poses(run: DiveRun) -> tuple[Path, str]:
+    """The trajectory the map is built on: the nav stage's, else the odometry's body trajectory."""
+    nav_path = run.product("nav", "trajectory.tum")
+    if nav_path is not None:
+        return nav_path, "aided INS (nav stage)"
+    return run.product("odometry", "trajectory.tum"), \
+        "stereo visual odometry alone (the body starts at the origin, level, heading north)"
+
+
+def fused_map(run: DiveRun, out: Path) -> dict:
+    """mesh.ply, cloud.ply, cloud.laz, trajectory.tum, layers.tif, layers.png and map.json (visnav.mapping)."""
+    from visnav.mapping.run import MapRequest, map_dive
+
+    traj, source = body_poses(run)
+    if traj is None:
+        raise StageError("map: no trajectory: neither the nav nor the odometry stage produced one")
+    log.info(f"map: poses from {source}")
+    m = run.settings.map
+    doc = map_dive(MapRequest(run.dive.folder, out, traj, m.method, m.refine, m.device, run.workers), run.configs.map)
+    if doc["pairs_skipped"]:
+        log.warning(f"map: {doc['pairs_skipped']} of {doc['pairs']} pairs not fused (reasons in map/map.json)")
+    return {"pairs_fused": doc["pairs_fused"], "pairs": doc["pairs"], "vertices": doc["vertices"],
+            "low_visibility_spans": len(doc["low_visibility"])}
+
+
+def _no_map(run: DiveRun) -> str | None:
+    reason = _no_pairs(run)
+    if reason is None and "nav" not in run.done and "odometry" not in run.done:
+        reason = "no trajectory: neither the nav nor the odometry stage ran"
+    return reason
+
+
+def _section(*parts) -> Callable[[DiveRun], dict]:
+    """The settings a stage's result depends on: sections of ProcessSettings / StageConfigs by dotted name."""
+    def settings(run: DiveRun) -> dict:
+        out = {}
+        for part in parts:
+            owner, name = part.split(".")
+            value = getattr(run.settings if owner == "process" else run.configs, name)
+            out[part] = dataclasses.asdict(value)
+        return out
+    return settings
+
+
+PAIRS = (files.STEREO, files.CALIBRATION, "dive.toml")
+STAGES = (
+    Stage("sync", sync, _no_pairs, PAIRS, (), _section("process.sync")),
+    Stage("stereo", stereo, _no_pairs, PAIRS, (), _section("process.stereo", "configs.stereo")),
+    Stage("odometry", odometry, _no_pairs, PAIRS, (), _section()),
+    Stage("nav", nav, _no_imu, ("nav", "dive.toml"), ("odometry",), _section("configs.nav")),
+    Stage("sonar", sonar, _no_sonar, ("sonar", "dive.toml"), ("nav",), _section("configs.sonar")),
+    Stage("map", fused_map, _no_map, PAIRS + ("sonar",), ("nav", "odometry"),
+          _section("process.map", "configs.map", "configs.stereo", "configs.sonar")),
+)
