@@ -57,3 +57,13 @@ def write_ply(cloud: Cloud, path: str | Path) -> None:
     pcd.colors = o3d.utility.Vector3dVector(cloud.colours)
     if not o3d.io.write_point_cloud(str(path), pcd) or len(o3d.io.read_point_cloud(str(path)).points) != len(cloud):
         raise OSError(f"{path}: the point cloud could not be written and read back")
+
+
+def read_ply(path: str | Path) -> Cloud:
+    """The points and colours of a PLY cloud (as `write_ply` writes it)."""
+    import open3d as o3d
+
+    pcd = o3d.io.read_point_cloud(str(path))
+    if not pcd.has_points():
+        raise OSError(f"{path}: not a readable PLY point cloud")
+    return Cloud(np.asarray(pcd.points), np.asarray(pcd.colors))

@@ -112,7 +112,7 @@ class TsdfVolume:
         o3d = self._o3d
         if self.block_count == 0:
             return o3d.geometry.TriangleMesh()
-        mesh = self._grid.extract_triangle_mesh(weight_threshold=self.config.min_weight).to_legacy()
+        mesh = canonical_mesh(self._grid.extract_triangle_mesh(weight_threshold=self.config.min_weight).to_legacy())
         if len(mesh.vertices):
             mesh.compute_vertex_normals()
         return mesh
@@ -122,4 +122,40 @@ class TsdfVolume:
         o3d = self._o3d
         if self.block_count == 0:
             return o3d.geometry.PointCloud()
-        return self._grid.extract_point_cloud(weight_threshold=self.config.min_weight).to_legacy()
+        return canonical_cloud(self._grid.extract_point_cloud(weight_threshold=self.config.min_weight).to_legacy())
+
+
+def _order(points: np.ndarray) -> np.ndarray:
+    """The lexicographic order of points by x, then y, then z."""
+    return np.lexsort(points.T[::-1])
+
+
+def canonical_mesh(mesh):
+    """`mesh` with its vertices in lexicographic order and its triangles sorted (each starting at its smallest
+    vertex, winding kept): the grid's hash map hands them out in an order that changes from run to run."""
+    import open3d as o3d
+
+    v = np.asarray(mesh.vertices)
+    order = _order(v)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    tri = rank[np.asarray(mesh.triangles)]
+    tri = np.take_along_axis(tri, (np.argmin(tri, axis=1)[:, None] + np.arange(3)) % 3, axis=1)
+    tri = tri[np.lexsort(tri.T[::-1])]
+    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[order]), o3d.utility.Vector3iVector(tri))
+    if mesh.has_vertex_colors():
+        out.vertex_colors = o3d.utility.Vector3dVector(np.asarray(mesh.vertex_colors)[order])
+    return out
+
+
+def canonical_cloud(cloud):
+    """`cloud` with its points (and their colours and normals) in lexicographic order."""
+    import open3d as o3d
+
+    order = _order(np.asarray(cloud.points))
+    out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(cloud.points)[order]))
+    if cloud.has_colors():
+        out.colors = o3d.utility.Vector3dVector(np.asarray(cloud.colors)[order])
+    if cloud.has_normals():
+        out.normals = o3d.utility.Vector3dVector(np.asarray(cloud.normals)[order])
+    return out

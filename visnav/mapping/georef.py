@@ -86,6 +86,6 @@ def write_laz(points_ned, colours, normals, origin_lat_lon, path) -> dict:
             las[name] = column.astype(np.float32)
     with atomic_path(path) as temp:
         las.write(temp, do_compress=True, laz_backend=laspy.LazBackend.LazrsParallel)
-    return {"path": str(Path(path)), "points": len(points), "epsg": epsg,
+    return {"path": Path(path).name, "points": len(points), "epsg": epsg,
             "bounds_m": {"min": xyz.min(axis=0).tolist(), "max": xyz.max(axis=0).tolist()},
             "axes": "UTM easting, northing, elevation up (m)"}

@@ -281,7 +281,7 @@ def write_geotiff(layers: Layers, path: str | Path) -> dict:
             dst.set_band_description(band, name)
         dst.set_band_unit(1, "metre")
         dst.update_tags(frame=doc["frame"], source_codes=json.dumps(SOURCE_CODES))
-    return {"path": str(Path(path)), "bands": list(BANDS), "source_codes": SOURCE_CODES, "grid": doc,
+    return {"path": Path(path).name, "bands": list(BANDS), "source_codes": SOURCE_CODES, "grid": doc,
             "areas_m2": layers.areas_m2()}
 
 
@@ -382,5 +382,5 @@ def write_layers(out_dir: str | Path, mesh, track_ne, cell_m: float, *, sonar: S
                           origin_lat_lon=origin_lat_lon)
     doc = write_geotiff(layers, Path(out_dir) / "layers.tif")
     write_preview(layers, track_ne, Path(out_dir) / "layers.png", low_visibility=low_visibility, title=title)
-    return {**doc, "preview": str(Path(out_dir) / "layers.png"),
+    return {**doc, "preview": "layers.png",
             "sonar_registration": T_map_sonar.as_dict() if T_map_sonar else None}

@@ -43,6 +43,7 @@ class MapRequest:
     refine: str = "icp"
     device: str = "cpu"
     workers: int = 2
+    source: str | None = None            # what the trajectory is, for map.json (default: "given: PATH")
 
 
 def dive_trajectory(dive: Dive, out: Path) -> tuple[Trajectory, str]:
@@ -115,7 +116,7 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
     out = request.out
     out.mkdir(parents=True, exist_ok=True)
     if request.trajectory is not None:
-        traj, source = read_tum(request.trajectory), f"given: {request.trajectory}"
+        traj, source = read_tum(request.trajectory), request.source or f"given: {request.trajectory}"
     else:
         traj, source = dive_trajectory(dive, out)
     log.info("poses from %s", source)

@@ -229,9 +229,10 @@ def body_poses(run: DiveRun) -> tuple[Path, str]:
     """The trajectory the map is built on: the nav stage's, else the odometry's body trajectory."""
     nav_path = run.product("nav", "trajectory.tum")
     if nav_path is not None:
-        return nav_path, "aided INS (nav stage)"
-    return run.product("odometry", "trajectory.tum"), \
-        "stereo visual odometry alone (the body starts at the origin, level, heading north)"
+        return nav_path, "aided INS (the nav stage's nav/trajectory.tum)"
+    return run.product("odometry", "trajectory.tum"), ("stereo visual odometry alone (the odometry stage's "
+                                                       "odometry/trajectory.tum: the body starts at the origin, "
+                                                       "level, heading north)")
 
 
 def fused_map(run: DiveRun, out: Path) -> dict:
@@ -243,7 +244,8 @@ def fused_map(run: DiveRun, out: Path) -> dict:
         raise StageError("map: no trajectory: neither the nav nor the odometry stage produced one")
     log.info(f"map: poses from {source}")
     m = run.settings.map
-    doc = map_dive(MapRequest(run.dive.folder, out, traj, m.method, m.refine, m.device, run.workers), run.configs.map)
+    doc = map_dive(MapRequest(run.dive.folder, out, traj, m.method, m.refine, m.device, run.workers, source),
+                   run.configs.map)
     if doc["pairs_skipped"]:
         log.warning(f"map: {doc['pairs_skipped']} of {doc['pairs']} pairs not fused (reasons in map/map.json)")
     return {"pairs_fused": doc["pairs_fused"], "pairs": doc["pairs"], "vertices": doc["vertices"],
