@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from visnav.dive import TRUTH, Dive, Mount  # noqa: E402
+from stereo_rig.dive.info import TRUTH, Dive, Mount  # noqa: E402
 from visnav.sonar.map_dive import load_mapping_config, planar, read_lines, run_mapping  # noqa: E402
 from visnav.trajectory import read_tum  # noqa: E402
 

@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from visnav.dive import Dive                                          # noqa: E402
+from stereo_rig.dive.info import Dive                                          # noqa: E402
 from visnav.odometry.pipeline import run_odometry                     # noqa: E402
 from visnav.odometry.planar import open_planar                        # noqa: E402
 from visnav.odometry.stereo import open_stereo                        # noqa: E402

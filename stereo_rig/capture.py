@@ -18,7 +18,7 @@ from pathlib import Path
 from stereo_rig.cameras import CameraError, Frame
 from stereo_rig.config import field
 from stereo_rig.exposure import ExposureSetting, auto_exposure
-from stereo_rig.pairs import PairWriter
+from stereo_rig.dive.pairs import PairWriter
 from stereo_rig.trigger import Trigger
 
 UNSYNCED_HEADER = "seq,t_left_s,t_right_s,reason"

@@ -12,7 +12,7 @@ import math
 import cv2
 import numpy as np
 
-from stereo_rig.pairs import PairWriter
+from stereo_rig.dive.pairs import PairWriter
 from stereo_rig.sync import SyncError
 
 

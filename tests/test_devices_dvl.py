@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from visnav.devices.dvl_a50 import (Beam, JsonStreamParser, SerialSentenceParser, crc8, format_sentence,
-                                    read_dvl_jsonl, read_dvl_serial, velocity_message, wru_sentences,
+from stereo_rig.dive.dvl import Beam, JsonStreamParser, read_dvl_jsonl, velocity_message
+from visnav.devices.dvl_a50 import (SerialSentenceParser, crc8, format_sentence, read_dvl_serial, wru_sentences,
                                     wrz_sentence)
 
 A50_LOGS = ("circle_2021-05-28.jsonl", "still_60s.jsonl", "no_bottom_lock.jsonl")

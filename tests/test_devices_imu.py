@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from visnav.devices.depth import pressure_to_depth_m, read_depth_csv
-from visnav.devices.imu import imu_stream, read_imu_csv
-from visnav.devices.mag import read_mag_csv
+from stereo_rig.dive.depth import pressure_to_depth_m, read_depth_csv
+from stereo_rig.dive.imu import imu_stream, read_imu_csv
+from stereo_rig.dive.mag import read_mag_csv
 from visnav.devices.pool_run import read_pool_run
-from visnav.devices.stream_stats import DeviceDataError
+from stereo_rig.dive.stream_stats import DeviceDataError
 
 HEADER = "t_s,ax,ay,az,gx,gy,gz\n"
 

@@ -6,10 +6,11 @@ import socket
 import numpy as np
 import pytest
 
-from visnav.devices.dvl_a50 import Beam, JsonStreamParser, SerialSentenceParser, read_dvl_jsonl, velocity_message
+from stereo_rig.dive.dvl import Beam, JsonStreamParser, read_dvl_jsonl, velocity_message
+from stereo_rig.dive.imu import imu_stream
+from visnav.devices.dvl_a50 import SerialSentenceParser
 from visnav.devices.emulators import (PtyEmulator, TcpEmulator, UdpEmulator, a50_json_items, a50_serial_items,
                                       imu_items, replay_a50_log)
-from visnav.devices.imu import imu_stream
 from visnav.devices.mavlink_out import MavlinkListener, MavlinkOut, confidence_from_fom
 from visnav.devices.transports import LiveMux, SerialSource, TcpSource, UdpSource, reports
 

@@ -3,8 +3,8 @@ import math
 
 import pytest
 
-from visnav.devices.nmea import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
-from visnav.devices.stream_stats import LineBuffer
+from stereo_rig.dive.gps import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
+from stereo_rig.dive.stream_stats import LineBuffer
 
 GGA = "$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47"
 RMC = "$GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,230394,003.1,W*6A"
@@ -50,8 +50,8 @@ def test_device_modules_stay_light():
     import subprocess
     import sys
 
-    code = ("import sys, visnav.devices.dvl_a50, visnav.devices.imu, visnav.devices.depth, visnav.devices.mag, "
-            "visnav.devices.nmea, visnav.devices.pool_run, visnav.devices.transports, visnav.devices.emulators, "
+    code = ("import sys, visnav.devices.dvl_a50, stereo_rig.dive.dvl, stereo_rig.dive.imu, stereo_rig.dive.depth, stereo_rig.dive.mag, "
+            "stereo_rig.dive.gps, visnav.devices.pool_run, visnav.devices.transports, visnav.devices.emulators, "
             "visnav.devices.mavlink_out; "
             "heavy = [m for m in ('open3d', 'torch', 'cv2', 'matplotlib') if m in sys.modules]; print(heavy)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

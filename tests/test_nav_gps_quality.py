@@ -7,7 +7,7 @@ import pytest
 
 from stereo_rig.config import ConfigError, load_section
 from visnav.cli import main
-from visnav.devices.nmea import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
+from stereo_rig.dive.gps import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
 from visnav.nav.filter_config import load_filter_config
 from visnav.nav.navigate import navigate
 from visnav.nav.streams import GpsStream

@@ -132,7 +132,7 @@ def test_stereo_pairs_without_velocities_run_the_odometry(dive, tmp_path, monkey
     import visnav.odometry.stereo as stereo
     from visnav.nav.filter_config import FilterConfig
     from visnav.nav.run import load_input
-    from visnav.odometry.velocity import VelocityRow
+    from stereo_rig.dive.velocities import VelocityRow
 
     folder = tmp_path / "with_pairs"
     shutil.copytree(dive, folder)

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
+from stereo_rig.dive.velocities import write_velocities
 from visnav.odometry.pipeline import run_odometry
 from visnav.odometry.sequences import FrameError, SequenceError
 from visnav.odometry.stereo import Motion, invalid_motion
-from visnav.odometry.velocity import write_velocities
 
 
 def _step(dz):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from visnav.devices.nmea import parse_sentence
+from stereo_rig.dive.gps import parse_sentence
 from stereo_rig.core.geodesy import ned_to_geodetic
 from visnav.sim import nav_files
 from visnav.sim.nav_sensors import (DepthConfig, DvlConfig, GpsConfig, ImuConfig, MagConfig, dvl_beams, simulate_depth,

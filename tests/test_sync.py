@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stereo_rig.pairs import read_frames
+from stereo_rig.dive.pairs import read_frames
 from stereo_rig.sync import (SyncError, estimate_offset, flash_offset, moving_target_offset, read_video,
                              stereo_residuals, sync_acceptance)
 from stereo_rig.sync_pairs import extract_pairs

@@ -27,8 +27,8 @@ def _progress(n: int, every_s: float = 5.0):
 
 
 def odometry_command(args) -> int:
+    from stereo_rig.dive.velocities import write_velocities
     from visnav.odometry.pipeline import run_odometry
-    from visnav.odometry.velocity import write_velocities
     from visnav.trajectory import write_kitti_poses
     sequence = Path(args.sequence)
     if args.mode == "planar":

@@ -3,7 +3,7 @@ stream) or on a pseudo-terminal (its serial sentences), and an IMU streaming CSV
 
 An emulator plays a sequence of ``(delay_s, bytes)`` items in a background thread: each item is
 written `delay_s` after the previous one. The item makers below replay a recorded log with its own
-timing (`replay_a50_log`) or turn generated reports (`dvl_a50.velocity_message` dicts) into JSON
+timing (`replay_a50_log`) or turn generated reports (`stereo_rig.dive.dvl.velocity_message` dicts) into JSON
 lines or serial sentences; divide the delays by `speed` (0: as fast as possible). Tests add bad
 bytes by inserting their own items.
 """
@@ -17,8 +17,8 @@ import time
 import tty
 from typing import Iterable, Iterator
 
+from stereo_rig.dive.stream_stats import read_lines
 from visnav.devices.dvl_a50 import wru_sentences, wrz_sentence
-from visnav.devices.stream_stats import read_lines
 
 Items = Iterable[tuple[float, bytes]]
 

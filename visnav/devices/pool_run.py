@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from visnav.devices import depth as depth_mod
-from visnav.devices import imu as imu_mod
-from visnav.devices.csv_table import CsvStream
-from visnav.devices.dvl_a50 import DvlLog, DvlReport
-from visnav.devices import mag as mag_mod
-from visnav.devices.mag import MagSamples
-from visnav.devices.stream_stats import DeviceDataError, StreamStats
+from stereo_rig.dive import depth as depth_mod
+from stereo_rig.dive import imu as imu_mod
+from stereo_rig.dive import mag as mag_mod
+from stereo_rig.dive.csv_table import CsvStream
+from stereo_rig.dive.dvl import DvlLog, DvlReport
+from stereo_rig.dive.mag import MagSamples
+from stereo_rig.dive.stream_stats import DeviceDataError, StreamStats
 
 FLU_TO_FRD = np.array([1.0, -1.0, -1.0])
 MOUNTS = {"imu": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),

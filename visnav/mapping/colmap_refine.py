@@ -533,7 +533,7 @@ class ColmapRefiner:
         self.inputs[key] = T_input
 
     def poses(self) -> dict[int, np.ndarray]:
-        from stereo_rig.pairs import image_name
+        from stereo_rig.dive.pairs import image_name
 
         folder = self.reader.folder
         pairs = [(k, self.times[k], folder / "left" / image_name(k), folder / "right" / image_name(k))

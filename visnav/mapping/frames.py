@@ -20,7 +20,7 @@ from recon.dense import StereoConfig, compute_disparity, default_max_disparity
 from recon.depth import DepthMap, depth_from_disparity, drop_depth_edges, pool_depth, pooling_factor
 from recon.visibility import Visibility, measure_visibility, window_radius_for
 from stereo_rig.calibration import StereoCalibration
-from stereo_rig.pairs import PairReader, PairsError
+from stereo_rig.dive.pairs import PairReader, PairsError
 from visnav.mapping.config import MapConfig
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from visnav.dive import SONAR, Dive, Mount
+from stereo_rig.dive.info import SONAR, Dive, Mount
 from visnav.mapping.layers import Rigid2D, SonarGrid, register_sonar
 from visnav.trajectory import Trajectory
 

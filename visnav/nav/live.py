@@ -83,8 +83,8 @@ class LiveNavigator:
         streams = Streams(ImuStream(t, f, w))
         if self._dvl_buffer:
             from visnav.nav.run import dvl_stream
-            from visnav.devices.dvl_a50 import DvlLog
-            from visnav.devices.stream_stats import StreamStats
+            from stereo_rig.dive.dvl import DvlLog
+            from stereo_rig.dive.stream_stats import StreamStats
             log = DvlLog(self._dvl_buffer, [], [], StreamStats("live"))
             streams.dvl = dvl_stream(log, self.config.dvl_sigma_m_s, self.config.dvl_sigma_floor_m_s)
         self.nav = start_navigator(streams, self.mounts, self.config, self.mode)
@@ -128,15 +128,16 @@ class LiveNavigator:
 
 def _sources(args):
     """(name, source, parser) for each live device named on the command line."""
+    from stereo_rig.dive.dvl import JsonStreamParser
+    from stereo_rig.dive.imu import imu_stream
     from visnav.devices import dvl_a50
-    from visnav.devices.imu import imu_stream
     from visnav.devices.transports import SerialSource, TcpSource, UdpSource
 
     idle = args.idle_s
     out = []
     if args.dvl_tcp:
         out.append(("dvl", TcpSource(*_host_port(args.dvl_tcp, "--dvl-tcp"), max_idle_s=idle),
-                    dvl_a50.JsonStreamParser("dvl-tcp", time.time())))
+                    JsonStreamParser("dvl-tcp", time.time())))
     elif args.dvl_serial:
         out.append(("dvl", SerialSource(args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=idle),
                     dvl_a50.SerialSentenceParser("dvl-serial", time.time())))
@@ -158,7 +159,7 @@ def run_live(args, config: FilterConfig) -> int:
 
     mounts = {}
     if args.mounts:
-        from visnav.dive import read_dive_info
+        from stereo_rig.dive.info import read_dive_info
         folder = Path(args.mounts).parent if Path(args.mounts).is_file() else Path(args.mounts)
         mounts = {name: Lever.from_mount(m) for name, m in read_dive_info(folder).sensors.items()}
     mavlink = None

@@ -69,56 +69,17 @@ def dvl_stream(log, sigma_m_s: float, floor_m_s: float) -> VelocityStream:
     return _velocity_stream(log.t_s, log.velocity_m_s, np.array(covs).reshape(-1, 3, 3), log.valid, log.altitude_m)
 
 
-class VelocityFileError(ValueError):
-    """A vision-velocity CSV that cannot be used (missing columns, no rows)."""
-
-
-def read_velocities_csv(path: str | Path) -> VelocityStream:
-    """Vision velocities of the camera in its own frame, from the CSV of `visnav odometry --velocities`
-    (visnav/odometry/velocity.py: t_s, vx, vy, vz, ..., var_vx, var_vy, var_vz, ..., inliers, valid, ...).
-
-    Needed columns t_s, vx, vy, vz (m/s); optional var_vx, var_vy, var_vz ((m/s)^2), inliers, valid (1/0)
-    and pose_source (only 'measured' rows are usable). A row with a non-finite velocity or variance is an
-    invalid report; a row that is not numbers where numbers are needed is an error naming its line.
-    """
-    path = Path(path)
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        raise VelocityFileError(f"{path}: empty file")
-    col = {h.strip(): i for i, h in enumerate(rows[0])}
-    missing = [c for c in ("t_s", "vx", "vy", "vz") if c not in col]
-    if missing:
-        raise VelocityFileError(f"{path}: line 1: missing column {missing[0]!r} (header {','.join(rows[0])})")
-    numeric = [c for c in ("t_s", "vx", "vy", "vz", "var_vx", "var_vy", "var_vz", "inliers", "valid") if c in col]
-    values = np.full((len(rows) - 1, len(numeric)), np.nan)
-    measured = np.ones(len(rows) - 1, bool)
-    for n, r in enumerate(rows[1:]):
-        try:
-            values[n] = [float(r[col[c]]) for c in numeric]
-        except (ValueError, IndexError):
-            raise VelocityFileError(f"{path}: line {n + 2}: not a number in {','.join(numeric)}") from None
-        if "pose_source" in col and len(r) > col["pose_source"]:
-            measured[n] = r[col["pose_source"]].strip() == "measured"
-    if not len(values):
-        raise VelocityFileError(f"{path}: no data rows")
-    get = {c: values[:, i] for i, c in enumerate(numeric)}
-    v = np.stack([get["vx"], get["vy"], get["vz"]], 1)
-    var = np.stack([get.get(f"var_v{a}", np.full(len(v), 1e-4)) for a in "xyz"], 1)
-    valid = measured & (get.get("valid", np.ones(len(v))) > 0) & np.isfinite(v).all(1) & np.isfinite(var).all(1)
-    cov = np.einsum("ni,ij->nij", np.where(np.isfinite(var), var, 1.0), np.eye(3))
-    inliers = np.nan_to_num(get.get("inliers", np.full(len(v), 1e6)), nan=0).astype(int)
-    return _velocity_stream(get["t_s"], v, cov, valid, None, inliers)
-
-
 def _rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     return x @ R.T
 
 
 def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path | None = None) -> NavInput:
     """The streams of a dive folder (see the module text)."""
-    from visnav.devices import depth as depth_mod, dvl_a50, imu as imu_mod, mag as mag_mod, nmea
-    from visnav.dive import DEPTH, DVL, GPS, IMU, MAG, STEREO, TRUTH, Dive
+    from stereo_rig.dive import depth as depth_mod, imu as imu_mod, mag as mag_mod
+    from stereo_rig.dive.dvl import read_dvl_jsonl
+    from stereo_rig.dive.gps import read_gps_nmea
+    from stereo_rig.dive.info import DEPTH, DVL, GPS, IMU, MAG, STEREO, TRUTH, Dive
+    from stereo_rig.dive.velocities import read_velocities_csv
 
     dive = Dive(folder)
     info = dive.info
@@ -131,7 +92,7 @@ def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path |
     streams = Streams(ImuStream(imu.t_s, _rotate(R_bi, imu.accel_m_s2), _rotate(R_bi, imu.gyro_rad_s)),
                       skips={"imu": imu.stats.summary()})
     if dive.has(DVL):
-        log = dvl_a50.read_dvl_jsonl(dive.path(DVL), info.start_time_s)
+        log = read_dvl_jsonl(dive.path(DVL), info.start_time_s)
         streams.dvl = dvl_stream(log, config.dvl_sigma_m_s, config.dvl_sigma_floor_m_s)
         streams.skips["dvl"] = log.stats.summary()
     if dive.has(DEPTH):
@@ -144,7 +105,7 @@ def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path |
     origin = info.origin_lat_lon
     notes = []
     if dive.has(GPS):
-        log = nmea.read_gps_nmea(dive.path(GPS))
+        log = read_gps_nmea(dive.path(GPS))
         streams.skips["gps"] = log.stats.summary()
         fixes = [f for f in log.fixes if f.kind == "GGA"] or log.fixes     # RMC (quality 1): autonomous
         valid = [f for f in fixes if f.valid and config.gps_fix_model(f.quality) is not None]
@@ -158,7 +119,8 @@ def load_dive(folder: str | Path, config: FilterConfig, velocities: str | Path |
             streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
                                     config.gps_sigma_m * hdop, np.array([f.quality for f in fixes]))
     if velocities is not None:
-        streams.vision = read_velocities_csv(velocities)
+        v = read_velocities_csv(velocities)
+        streams.vision = _velocity_stream(v.t_s, v.velocity_m_s, v.covariance, v.valid, None, v.inliers)
     elif dive.has(STEREO) and (Path(folder) / STEREO / "frames.csv").exists():
         streams.vision = odometry_velocities(Path(folder))
     return NavInput(streams, mounts, origin, dive.path(TRUTH) if dive.has(TRUTH) else None, notes)
@@ -182,7 +144,7 @@ def odometry_velocities(folder: Path) -> VelocityStream | None:
 def load_pool_run(folder: str | Path, config: FilterConfig) -> NavInput:
     """A SONIA pool run (MATLAB files) as navigation streams."""
     from visnav.devices.pool_run import read_pool_run
-    from visnav.dive import Mount
+    from stereo_rig.dive.info import Mount
 
     run = read_pool_run(folder)
     mounts = {name: Lever.from_mount(Mount(*m)) for name, m in run.mounts.items()}

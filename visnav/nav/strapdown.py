@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visnav.rotations import skew
+from stereo_rig.core.rotations import skew
 
 EARTH_RATE_RAD_S = 7.292115e-5
 

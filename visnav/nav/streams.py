@@ -40,7 +40,7 @@ class GpsStream:
     ne_m: np.ndarray         # (K, 2) north, east about the local origin
     fix: np.ndarray          # (K,) bool
     sigma_m: np.ndarray      # (K,) the autonomous fix's correlated 1-sigma at the fix's HDOP (gps_sigma_m x HDOP)
-    quality: np.ndarray | None = None   # (K,) GGA fix quality (visnav.devices.nmea); None: all 1 (autonomous)
+    quality: np.ndarray | None = None   # (K,) GGA fix quality (stereo_rig.dive.gps); None: all 1 (autonomous)
 
     def quality_at(self, k: int) -> int:
         return 1 if self.quality is None else int(self.quality[k])

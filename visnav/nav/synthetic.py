@@ -201,48 +201,44 @@ def write_dive(run: SyntheticRun, folder, name: str = "synthetic", vision_csv: s
     truth/trajectory.tum), nav/gps.nmea (GGA, when the run has GPS and `origin_lat_lon` is given: the
     geodetic origin of its local frame, not written to dive.toml) and the vision velocities as `vision_csv`
     (the columns of `visnav odometry --velocities`) in the folder; returns the folder."""
-    import json
-
-    from visnav.devices.dvl_a50 import velocity_message
-    from visnav.dive import DiveInfo, Mount, write_dive_info
+    from stereo_rig.core.geodesy import ned_to_geodetic
+    from stereo_rig.dive import info as paths
+    from stereo_rig.dive.depth import write_depth_csv
+    from stereo_rig.dive.dvl import velocity_message, write_dvl_jsonl
+    from stereo_rig.dive.gps import gga_sentence, write_gps_nmea
+    from stereo_rig.dive.imu import write_imu_csv
+    from stereo_rig.dive.info import DiveInfo, Mount, write_dive_info
+    from stereo_rig.dive.mag import write_mag_csv
+    from stereo_rig.dive.velocities import VelocityRow, write_velocities
     from visnav.trajectory import Trajectory, write_tum
 
     folder = Path(folder)
-    (folder / "nav").mkdir(parents=True, exist_ok=True)
     s = run.streams
     sensors = {"imu": Mount()}
     for name_, lever in run.mounts.items():
         rpy = Rotation.from_matrix(lever.R_bs).as_euler("ZYX", degrees=True)[::-1]
         sensors[name_] = Mount(tuple(float(x) for x in lever.l_b), tuple(float(x) for x in rpy))
     write_dive_info(folder, DiveInfo(name, float(s.imu.t_s[0]), sensors=sensors))
-    np.savetxt(folder / "nav/imu.csv", np.column_stack([s.imu.t_s, s.imu.f_b, s.imu.w_b]), delimiter=",",
-               fmt="%.6f", header="t_s,ax,ay,az,gx,gy,gz", comments="")
-    with (folder / "nav/dvl.jsonl").open("w") as f:
-        since = np.diff(s.dvl.t_s, prepend=s.dvl.t_s[0])
-        for k, t in enumerate(s.dvl.t_s):
-            msg = velocity_message(float(t), s.dvl.v_s[k], bool(s.dvl.valid[k]), float(s.dvl.altitude_m[k]),
-                                   0.002, s.dvl.cov[k], since_last_s=float(since[k]))
-            f.write(json.dumps({**msg, "host_time_s": float(t) + 0.003}) + "\n")
-    np.savetxt(folder / "nav/depth.csv", np.column_stack([s.depth.t_s, s.depth.value]), delimiter=",", fmt="%.6f",
-               header="t_s,depth_m", comments="")
-    np.savetxt(folder / "nav/mag.csv", np.column_stack([s.mag.t_s, s.mag.m_b]), delimiter=",", fmt="%.6f",
-               header="t_s,mx,my,mz", comments="")
-    (folder / "truth").mkdir(exist_ok=True)
-    write_tum(folder / "truth/trajectory.tum", Trajectory(run.truth_t_s, run.truth_p_n,
-                                                          Rotation.from_matrix(run.truth_R_nb).as_quat()))
+    write_imu_csv(folder / paths.IMU, s.imu.t_s, s.imu.f_b, s.imu.w_b, fmt="%.6f")
+    since = np.diff(s.dvl.t_s, prepend=s.dvl.t_s[0])
+    write_dvl_jsonl(folder / paths.DVL, [
+        {**velocity_message(float(t), s.dvl.v_s[k], bool(s.dvl.valid[k]), float(s.dvl.altitude_m[k]), 0.002,
+                            s.dvl.cov[k], since_last_s=float(since[k])), "host_time_s": float(t) + 0.003}
+        for k, t in enumerate(s.dvl.t_s)])
+    write_depth_csv(folder / paths.DEPTH, s.depth.t_s, s.depth.value, fmt="%.6f")
+    write_mag_csv(folder / paths.MAG, s.mag.t_s, s.mag.m_b, fmt="%.6f")
+    write_tum(folder / paths.TRUTH, Trajectory(run.truth_t_s, run.truth_p_n,
+                                               Rotation.from_matrix(run.truth_R_nb).as_quat()))
     if s.gps is not None and origin_lat_lon is not None:
-        from visnav.devices.nmea import gga_sentence
-        from stereo_rig.core.geodesy import ned_to_geodetic
-        with (folder / "nav/gps.nmea").open("w") as f:
-            for t, ne, fix in zip(s.gps.t_s, s.gps.ne_m, s.gps.fix):
-                lat, lon = ned_to_geodetic(ne[0], ne[1], origin_lat_lon)
-                f.write(f"{t:.6f},{gga_sentence(float(t), lat, lon, quality=int(fix), hdop=1.0)}\n")
+        lat, lon = ned_to_geodetic(s.gps.ne_m[:, 0], s.gps.ne_m[:, 1], origin_lat_lon)
+        write_gps_nmea(folder / paths.GPS, [(t, gga_sentence(float(t), lat[k], lon[k], quality=int(fix), hdop=1.0))
+                                            for k, (t, fix) in enumerate(zip(s.gps.t_s, s.gps.fix))])
     if vision_csv and s.vision is not None:
-        v = s.vision
-        var = np.stack([v.cov[:, i, i] for i in range(3)], 1)
-        np.savetxt(folder / vision_csv, np.column_stack([v.t_s, v.v_s, var, v.inliers, v.valid]), delimiter=",",
-                   fmt=["%.6f"] + ["%.6g"] * 6 + ["%d", "%d"],
-                   header="t_s,vx,vy,vz,var_vx,var_vy,var_vz,inliers,valid", comments="")
+        v, nan3 = s.vision, np.full(3, np.nan)
+        write_velocities(folder / vision_csv, [
+            VelocityRow(float(t), np.concatenate([v.v_s[k], nan3]), np.concatenate([np.diag(v.cov[k]), nan3]),
+                        int(v.inliers[k]), bool(v.valid[k]), 1.0 if v.valid[k] else 0.0, "measured")
+            for k, t in enumerate(v.t_s)])
     return folder
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from visnav.nav.eskf import BD, BG, GE, MA, N_STATES, SF, TH, V, ErrorStateKF
-from visnav.rotations import skew
+from stereo_rig.core.rotations import skew
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class Lever:
 
     @classmethod
     def from_mount(cls, mount) -> "Lever":
-        """From a visnav.dive.Mount (or None: identity at the body origin)."""
+        """From a stereo_rig.dive.info.Mount (or None: identity at the body origin)."""
         if mount is None:
             return cls(np.eye(3), np.zeros(3))
         return cls(np.asarray(mount.R_body_sensor, float), np.asarray(mount.position_m, float))

@@ -18,8 +18,9 @@ from typing import Callable
 
 import numpy as np
 
+from stereo_rig.dive.velocities import VelocityRow
 from visnav.odometry.sequences import FrameError, SequenceError
-from visnav.odometry.velocity import VelocityRow, motion_of, twist
+from visnav.odometry.velocity import motion_of, twist
 
 NAN6 = np.full(6, np.nan)
 LOOKAHEAD = 2                          # frames prepared at once in worker threads, beside the motion estimate

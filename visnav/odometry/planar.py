@@ -122,8 +122,8 @@ class PlanarOdometry:
 def dive_altitude(dive) -> tuple[np.ndarray, np.ndarray, float]:
     """(t_s, DVL altitude m) of the reports with a valid altitude, and the camera-minus-DVL height offset (m,
     positive when the camera sits lower, from the dive's mounts; 0 when not recorded)."""
-    from visnav.devices.dvl_a50 import read_dvl_jsonl
-    from visnav.dive import DVL
+    from stereo_rig.dive.dvl import read_dvl_jsonl
+    from stereo_rig.dive.info import DVL
     if not dive.has(DVL):
         raise SequenceError(f"{dive.path(DVL)}: missing; planar odometry needs the DVL altitude")
     log = read_dvl_jsonl(dive.path(DVL), start_time_s=dive.info.start_time_s)
@@ -139,7 +139,7 @@ def dive_altitude(dive) -> tuple[np.ndarray, np.ndarray, float]:
 
 def open_planar(path, detector: str = "sift", cfg: PlanarConfig = PlanarConfig()):
     """(frame count, frame times s, prepare(i), measure(prev, curr)) of a dive's left camera in planar mode."""
-    from visnav.dive import Dive
+    from stereo_rig.dive.info import Dive
     from visnav.odometry.sequences import read_dive_stereo
     seq = read_dive_stereo(path)
     t_alt, alt, offset = dive_altitude(Dive(path))

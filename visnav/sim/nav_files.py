@@ -1,13 +1,9 @@
-"""Writers of a dive's navigation files (docs/dive-format.md), in the formats the real devices produce.
-
-Times passed in are Unix seconds. `nav/imu.csv` (t_s,ax,ay,az,gx,gy,gz), `nav/depth.csv` (t_s,depth_m or
-t_s,pressure_pa), `nav/mag.csv` (t_s,mx,my,mz), `nav/dvl.jsonl` (Water Linked A50 json_v3 velocity reports
-plus `host_time_s`), `nav/gps.nmea` (`t_s,` then a GGA or RMC sentence with its checksum), and
-`truth/events.csv` (t_s,event,detail).
+"""What the simulated DVL and GPS receiver send, in the formats the real devices produce: Water Linked A50
+json_v3 velocity reports plus `host_time_s` (for `nav/dvl.jsonl`) and GGA / RMC sentences stamped on arrival
+(`nav/gps.nmea`). Times passed in are Unix seconds; the files are written by stereo_rig.dive's writers.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -15,24 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.core.geodesy import ned_to_geodetic
-from visnav.devices.dvl_a50 import Beam, velocity_message
-from visnav.devices.nmea import format_angle, gga_sentence, nmea_checksum
+from stereo_rig.dive.dvl import Beam, velocity_message
+from stereo_rig.dive.gps import format_angle, gga_sentence, nmea_checksum, write_gps_nmea
 from visnav.sim.nav_sensors import DvlReports
 
 KNOTS_PER_M_S = 1.0 / 0.514444
 SERIAL_S_PER_CHAR = 10 / 9600  # a GPS receiver's serial line: 9600 baud, 10 bits per character
-
-
-def _open(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return open(path, "w", newline="\n")
-
-
-def write_csv(path: Path, header: str, t_s: np.ndarray, values: np.ndarray, fmt: str = "%.7f") -> None:
-    """A CSV with `header`: t_s with microseconds, then the columns of `values` (N,K)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = np.column_stack([t_s, np.reshape(values, (len(t_s), -1))])
-    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt=["%.6f"] + [fmt] * (data.shape[1] - 1))
 
 
 def dvl_messages(reports: DvlReports, t0_s: float, cfg) -> list[dict]:
@@ -55,12 +39,6 @@ def dvl_messages(reports: DvlReports, t0_s: float, cfg) -> list[dict]:
 def _rssi_dbm(altitude_m: float) -> float:
     """A plausible echo strength: weaker with distance (spherical spreading)."""
     return -30.0 - 20.0 * math.log10(max(altitude_m, 0.05) + 1.0)
-
-
-def write_jsonl(path: Path, messages: list[dict]) -> None:
-    with _open(path) as f:
-        for m in messages:
-            f.write(json.dumps(m, separators=(",", ":")) + "\n")
 
 
 # --------------------------------------------------------------------------------------------------- NMEA
@@ -93,20 +71,13 @@ def write_nmea(path: Path, t_s: np.ndarray, position_m: np.ndarray, velocity_m_s
     """A GGA then an RMC line per epoch (fix time t_s), each stamped when its last byte arrived at 9600 baud;
     GGA with the receiver's fix `quality` and `minute_decimals` (see `gps_sentences`)."""
     lat, lon = ned_to_geodetic(position_m[:, 0], position_m[:, 1], origin_lat_lon)
-    with _open(path) as f:
-        for k, t in enumerate(t_s):
-            speed = float(np.hypot(velocity_m_s[k, 0], velocity_m_s[k, 1]))
-            course = math.degrees(math.atan2(velocity_m_s[k, 1], velocity_m_s[k, 0]))
-            received = t
-            for sentence in gps_sentences(t, lat[k], lon[k], bool(fix[k]), speed, course, satellites, hdop, quality,
-                                          minute_decimals):
-                received += (len(sentence) + 2) * SERIAL_S_PER_CHAR
-                f.write(f"{received:.6f},{sentence}\n")
-
-
-def write_events(path: Path, events: list[tuple[float, str, str]]) -> None:
-    """truth/events.csv: t_s,event,detail, in time order."""
-    with _open(path) as f:
-        f.write("t_s,event,detail\n")
-        for t, event, detail in sorted(events):
-            f.write(f"{t:.6f},{event},{detail}\n")
+    lines = []
+    for k, t in enumerate(t_s):
+        speed = float(np.hypot(velocity_m_s[k, 0], velocity_m_s[k, 1]))
+        course = math.degrees(math.atan2(velocity_m_s[k, 1], velocity_m_s[k, 0]))
+        received = t
+        for sentence in gps_sentences(t, lat[k], lon[k], bool(fix[k]), speed, course, satellites, hdop, quality,
+                                      minute_decimals):
+            received += (len(sentence) + 2) * SERIAL_S_PER_CHAR
+            lines.append((received, sentence))
+    write_gps_nmea(path, lines)

@@ -31,7 +31,7 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from stereo_rig.config import ConfigError, field, non_negative, positive
-from visnav.dive import Mount, rpy_to_matrix
+from stereo_rig.dive.info import Mount, rpy_to_matrix
 from visnav.sim.vehicle import VehiclePath, VehicleState
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
 from stereo_rig.config import ConfigError, field, load_section, positive, read_toml
-from visnav.dive import rpy_to_matrix
+from stereo_rig.dive.info import rpy_to_matrix
 from visnav.sim.camera_render import WaterConfig
 from visnav.sim.moving import MovingBodyConfig, check_bodies
 from visnav.sim.nav_sensors import DepthConfig, DvlConfig, GpsConfig, ImuConfig, MagConfig, Mounted, without_errors

@@ -16,9 +16,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.calibration import write_calibration_yaml
-from stereo_rig.pairs import PairWriter
-from visnav import dive as dive_paths
-from visnav.dive import DiveInfo, write_dive_info
+from stereo_rig.dive import info as dive_paths
+from stereo_rig.dive.depth import write_depth_csv
+from stereo_rig.dive.dvl import write_dvl_jsonl
+from stereo_rig.dive.events import write_events
+from stereo_rig.dive.imu import write_imu_csv
+from stereo_rig.dive.info import DiveInfo, write_dive_info
+from stereo_rig.dive.mag import write_mag_csv
+from stereo_rig.dive.pairs import PairWriter
 from visnav.sim import nav_files
 from visnav.sim import moving
 from visnav.sim.camera_render import pixel_rays, render_view
@@ -102,7 +107,7 @@ def simulate(scenario: ScenarioConfig, out, overwrite: bool = False, progress: P
             label, count, more = writer(out, world, path, scenario, progress)
             summary.counts[label] = count
             events += more
-    nav_files.write_events(out / dive_paths.EVENTS, events)
+    write_events(out / dive_paths.EVENTS, events)
     summary.seconds = time.perf_counter() - started
     return summary
 
@@ -110,7 +115,7 @@ def simulate(scenario: ScenarioConfig, out, overwrite: bool = False, progress: P
 def write_imu(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, progress: Progress):
     """nav/imu.csv."""
     t, f, w = simulate_imu(path, s.imu, rng_for(s.dive.seed, "imu"))
-    nav_files.write_csv(out / dive_paths.IMU, "t_s,ax,ay,az,gx,gy,gz", s.dive.start_time_s + t, np.hstack([f, w]))
+    write_imu_csv(out / dive_paths.IMU, s.dive.start_time_s + t, f, w)
     return "imu samples", len(t), []
 
 
@@ -118,15 +123,15 @@ def write_dvl(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, pro
     """nav/dvl.jsonl and the DVL lock events."""
     progress.say("DVL")
     reports = simulate_dvl(world, path, s.dvl, rng_for(s.dive.seed, "dvl"))
-    nav_files.write_jsonl(out / dive_paths.DVL, nav_files.dvl_messages(reports, s.dive.start_time_s, s.dvl))
+    write_dvl_jsonl(out / dive_paths.DVL, nav_files.dvl_messages(reports, s.dive.start_time_s, s.dvl))
     return "dvl reports", len(reports.t_s), dvl_events(world, path, reports, s)
 
 
 def write_depth(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, progress: Progress):
     """nav/depth.csv."""
     t, z = simulate_depth(path, s.depth, rng_for(s.dive.seed, "depth"))
-    header, values = ("t_s,depth_m", z) if s.depth.output == "depth_m" else ("t_s,pressure_pa", s.depth.pressure_pa(z))
-    nav_files.write_csv(out / dive_paths.DEPTH, header, s.dive.start_time_s + t, values, "%.4f")
+    values = z if s.depth.output == "depth_m" else s.depth.pressure_pa(z)
+    write_depth_csv(out / dive_paths.DEPTH, s.dive.start_time_s + t, values, s.depth.output)
     return "depth samples", len(t), []
 
 
@@ -144,7 +149,7 @@ def write_gps(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, pro
 def write_mag(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, progress: Progress):
     """nav/mag.csv."""
     t, m = simulate_mag(path, s.mag, rng_for(s.dive.seed, "mag"))
-    nav_files.write_csv(out / dive_paths.MAG, "t_s,mx,my,mz", s.dive.start_time_s + t, m, "%.4f")
+    write_mag_csv(out / dive_paths.MAG, s.dive.start_time_s + t, m)
     return "mag samples", len(t), []
 
 

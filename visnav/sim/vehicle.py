@@ -19,7 +19,7 @@ from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter1d
 
 from stereo_rig.config import field, non_negative, positive
-from visnav.rotations import euler_matrix
+from stereo_rig.core.rotations import euler_matrix
 
 GRID_S = 0.05  # sample spacing of the path before the splines, s
 

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.config import load_section, read_toml
-from visnav.dive import SONAR, Dive, Mount
+from stereo_rig.dive.info import SONAR, Dive, Mount
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.sonar.scan_formation import SonarMap
 from visnav.trajectory import Trajectory, read_tum, write_tum
@@ -65,7 +65,7 @@ def navigation(dive: Dive, args, out: Path, notes: list[str]) -> Trajectory | No
     """The trajectory to map with: --trajectory, else the INS filter's, else None (no navigation)."""
     if args.trajectory:
         return read_tum(args.trajectory)
-    from visnav.dive import IMU
+    from stereo_rig.dive.info import IMU
     if not dive.has(IMU):
         notes.append(f"no navigation: {dive.path(IMU)} is absent and no --trajectory given; the vehicle is "
                      "held still and its motion comes from the scan registrations alone")

@@ -185,7 +185,7 @@ def write_sonar_dive(folder, lines: ScanLineSet, start_time_s: float = 176722560
     """A dive folder holding dive.toml (sonar at the body origin, log starting with the dive) and the lines as
     a Ping Viewer log sonar/ping360.bin; line times are taken relative to the dive start. Returns its Path."""
     from pathlib import Path
-    from visnav.dive import DiveInfo, Mount, write_dive_info
+    from stereo_rig.dive.info import DiveInfo, Mount, write_dive_info
     from visnav.sonar.protocol import encode_device_data, sample_period_ticks_for_range
     from visnav.sonar.viewer_log import ViewerLogWriter
     folder = Path(folder)

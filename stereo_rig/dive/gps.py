@@ -1,4 +1,5 @@
-"""NMEA 0183 GPS: GGA and RMC sentences, checksum checked; the dive's ``nav/gps.nmea`` (``t_s,$..GGA,...``).
+"""NMEA 0183 GPS: GGA and RMC sentences, checksum checked; the dive's ``nav/gps.nmea`` (``t_s,$..GGA,...``),
+read and written.
 
 The checksum is the XOR of every byte between ``$`` and ``*``, two hex digits. GGA gives position, fix
 quality (field 6: 0 no fix, 1 GPS, 2 DGPS/SBAS, 3 PPS, 4 RTK fixed, 5 RTK float, 6 estimated (dead
@@ -15,7 +16,8 @@ import dataclasses
 import math
 from functools import reduce
 
-from visnav.devices.stream_stats import StreamStats, read_lines
+from stereo_rig.core.files import atomic_path
+from stereo_rig.dive.stream_stats import StreamStats, read_lines
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,3 +142,10 @@ def gga_sentence(t_s: float, lat_deg: float, lon_deg: float, alt_m: float = 0.0,
             f"{format_angle(lon_deg, 3, 'EW', minute_decimals)},{quality},{satellites:02d},{hdop:.1f},"
             f"{alt_m:.1f},M,0.0,M,,")
     return f"${body}*{nmea_checksum(body):02X}"
+
+
+def write_gps_nmea(path, lines) -> None:
+    """``nav/gps.nmea``: one ``t_s,<sentence>`` line per (t_s Unix s, sentence with its checksum) of `lines`."""
+    with atomic_path(path) as temp, open(temp, "w", newline="\n") as f:
+        for t_s, sentence in lines:
+            f.write(f"{t_s:.6f},{sentence}\n")

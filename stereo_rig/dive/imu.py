@@ -1,4 +1,4 @@
-"""IMU samples: the dive's ``nav/imu.csv`` (``t_s,ax,ay,az,gx,gy,gz``) and live CSV lines.
+"""IMU samples: the dive's ``nav/imu.csv`` (``t_s,ax,ay,az,gx,gy,gz``), its writer, and live CSV lines.
 
 Units and frame: specific force in m/s^2 and angular rate in rad/s, in the IMU frame, which
 ``[sensors.imu]`` of dive.toml maps to body FRD (identity: the IMU frame is body FRD, x forward,
@@ -18,8 +18,8 @@ import math
 
 import numpy as np
 
-from visnav.devices.csv_table import CsvStream, read_csv_stream
-from visnav.devices.stream_stats import StreamStats
+from stereo_rig.dive.csv_table import CsvStream, read_csv_stream, write_csv
+from stereo_rig.dive.stream_stats import StreamStats
 
 COLUMNS = ("t_s", "ax", "ay", "az", "gx", "gy", "gz")
 MAX_RATE_RAD_S = 10.0
@@ -74,3 +74,8 @@ def samples_from_stream(stream: CsvStream) -> ImuSamples:
 def read_imu_csv(path, max_rate_rad_s: float = MAX_RATE_RAD_S, max_accel_m_s2: float = MAX_ACCEL_M_S2) -> ImuSamples:
     """A dive's ``nav/imu.csv``. DeviceDataError for a missing or wrong header, OSError if unreadable."""
     return samples_from_stream(read_csv_stream(path, (COLUMNS,), imu_check(max_rate_rad_s, max_accel_m_s2)))
+
+
+def write_imu_csv(path, t_s: np.ndarray, accel_m_s2: np.ndarray, gyro_rad_s: np.ndarray, fmt: str = "%.7f") -> None:
+    """``nav/imu.csv``: t_s (N,) Unix s, specific force (N,3) m/s^2 and rate (N,3) rad/s, IMU frame."""
+    write_csv(path, ",".join(COLUMNS), t_s, np.hstack([accel_m_s2, gyro_rad_s]), fmt)

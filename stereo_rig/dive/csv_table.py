@@ -1,4 +1,5 @@
-"""Timestamped numeric CSV streams (`t_s,...`): the shared reader of the IMU, depth and magnetometer files.
+"""Timestamped numeric CSV streams (`t_s,...`): the shared reader and writer of the IMU, depth and magnetometer
+files.
 
 The first non-empty line is the header and must be one of the allowed column lists. Each row after
 it is kept or skipped, never half-used: a row with the wrong number of fields (cut short), a field
@@ -13,7 +14,8 @@ from typing import Callable
 
 import numpy as np
 
-from visnav.devices.stream_stats import DeviceDataError, LineBuffer, StreamStats, read_lines
+from stereo_rig.core.files import atomic_path
+from stereo_rig.dive.stream_stats import DeviceDataError, LineBuffer, StreamStats, read_lines
 
 # check(values without t_s, header) -> None when plausible, else (reason, detail)
 RowCheck = Callable[[list[float], tuple[str, ...]], "tuple[str, str] | None"]
@@ -122,3 +124,11 @@ def read_csv_stream(path, headers: tuple[tuple[str, ...], ...], check: RowCheck 
     if stream.header is None:
         raise DeviceDataError(f"{path}: empty file (no header line)")
     return stream
+
+
+def write_csv(path, header: str, t_s: np.ndarray, values: np.ndarray, fmt: str = "%.7f") -> None:
+    """A CSV with `header`: t_s with microseconds, then the columns of `values` (N,K) in `fmt`."""
+    data = np.column_stack([t_s, np.reshape(values, (len(t_s), -1))])
+    with atomic_path(path) as temp:
+        np.savetxt(temp, data, delimiter=",", header=header, comments="",
+                   fmt=["%.6f"] + [fmt] * (data.shape[1] - 1))

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.config import ConfigError, read_toml
-from visnav.rotations import euler_matrix
+from stereo_rig.core.files import write_text_atomic
+from stereo_rig.core.rotations import euler_matrix
 
 FORMAT = "dive/1"
 CALIBRATION = "calibration.yaml"
@@ -133,10 +134,7 @@ def write_dive_info(folder: str | os.PathLike, info: DiveInfo) -> Path:
                   f"rotation_rpy_deg = {_toml_list(mount.rotation_rpy_deg)}"]
         if name == "sonar" and info.sonar_log_start_time_s is not None:
             lines.append(f"log_start_time_s = {info.sonar_log_start_time_s!r}")
-    path = Path(folder) / "dive.toml"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_text_atomic(Path(folder) / "dive.toml", "\n".join(lines) + "\n")
 
 
 class Dive:

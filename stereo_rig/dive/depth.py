@@ -1,4 +1,4 @@
-"""Depth: the dive's ``nav/depth.csv``, either ``t_s,depth_m`` or ``t_s,pressure_pa``.
+"""Depth: the dive's ``nav/depth.csv``, either ``t_s,depth_m`` or ``t_s,pressure_pa``: reader and writer.
 
 Pressure to depth (hydrostatic, constant density):
     depth_m = (pressure_pa - surface_pressure_pa) / (water_density_kg_m3 * gravity_m_s2)
@@ -14,8 +14,8 @@ import dataclasses
 
 import numpy as np
 
-from visnav.devices.csv_table import read_csv_stream
-from visnav.devices.stream_stats import StreamStats
+from stereo_rig.dive.csv_table import read_csv_stream, write_csv
+from stereo_rig.dive.stream_stats import StreamStats
 
 DEPTH_COLUMNS = ("t_s", "depth_m")
 PRESSURE_COLUMNS = ("t_s", "pressure_pa")
@@ -67,3 +67,11 @@ def read_depth_csv(path, water_density_kg_m3: float = SEA_WATER_KG_M3,
         return DepthSamples(t, pressure_to_depth_m(p, water_density_kg_m3, surface_pressure_pa, gravity_m_s2), p,
                             stream.stats)
     return DepthSamples(t, v[:, 0], None, stream.stats)
+
+
+def write_depth_csv(path, t_s: np.ndarray, values: np.ndarray, column: str = "depth_m", fmt: str = "%.4f") -> None:
+    """``nav/depth.csv``: t_s (N,) Unix s and `values` (N,), depth in m (`column` ``depth_m``) or absolute
+    pressure in Pa (``pressure_pa``)."""
+    if column not in (DEPTH_COLUMNS[1], PRESSURE_COLUMNS[1]):
+        raise ValueError(f"depth column {column!r}: expected {DEPTH_COLUMNS[1]!r} or {PRESSURE_COLUMNS[1]!r}")
+    write_csv(path, f"t_s,{column}", t_s, values, fmt)
