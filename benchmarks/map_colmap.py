@@ -28,8 +28,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from stereo_rig.calibration import load_calibration                   # noqa: E402
-from stereo_rig.dive.pairs import image_name, read_frames                  # noqa: E402
 from stereo_rig.dive.info import Dive                                          # noqa: E402
+from stereo_rig.dive.pairs import image_name, read_frames                  # noqa: E402
 from visnav.mapping.colmap_refine import ColmapSettings, refine_with_colmap  # noqa: E402
 from visnav.mapping.poses import T_body_rectified                     # noqa: E402
 from visnav.trajectory import read_tum                                 # noqa: E402

@@ -44,8 +44,8 @@ from recon.depth import DepthMap, depth_from_disparity, pool_depth, pooling_fact
 from recon.register import organized_normals, register_to_cloud  # noqa: E402
 from recon.spectral_registration import spectral_register, view_weights  # noqa: E402
 from stereo_rig.calibration import load_calibration  # noqa: E402
-from stereo_rig.dive.pairs import PairReader  # noqa: E402
 from stereo_rig.dive.info import CALIBRATION, TRUTH, Dive  # noqa: E402
+from stereo_rig.dive.pairs import PairReader  # noqa: E402
 from visnav.mapping.poses import T_body_rectified  # noqa: E402
 from visnav.sim.moving import MOVING_TRUTH  # noqa: E402
 from visnav.sim.scenario import scenario_from_dict  # noqa: E402

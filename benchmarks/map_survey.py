@@ -206,8 +206,8 @@ def tsdf_backends(dive: Path, config, score) -> dict:
     from recon.dense import load_stereo_config
     from recon.tsdf import TsdfVolume
     from stereo_rig.calibration import load_calibration
-    from stereo_rig.dive.pairs import PairReader
     from stereo_rig.dive.info import Dive
+    from stereo_rig.dive.pairs import PairReader
     from visnav.mapping.frames import PairDepth, frame_results
     from visnav.mapping.poses import T_body_rectified, camera_pose
 

@@ -2,7 +2,7 @@
 
 One thread per camera waits for a trigger and grabs; the main loop fires the trigger source, assembles the
 two frames of the same trigger, checks that their times agree within a tolerance, and writes the pair
-atomically (stereo_rig/pairs.py). A pair further apart than the tolerance goes to `stereo/unsynced.csv`,
+atomically (stereo_rig/dive/pairs.py). A pair further apart than the tolerance goes to `stereo/unsynced.csv`,
 never into frames.csv. A camera that stops answering is reopened every `reopen_after_s` while the other
 keeps running; its lost pairs are counted. Every `exposure_every` pairs both cameras get one new common
 exposure (stereo_rig/exposure.py).
@@ -17,8 +17,8 @@ from pathlib import Path
 
 from stereo_rig.cameras import CameraError, Frame
 from stereo_rig.config import field
-from stereo_rig.exposure import ExposureSetting, auto_exposure
 from stereo_rig.dive.pairs import PairWriter
+from stereo_rig.exposure import ExposureSetting, auto_exposure
 from stereo_rig.trigger import Trigger
 
 UNSYNCED_HEADER = "seq,t_left_s,t_right_s,reason"

@@ -6,8 +6,8 @@ import pytest
 
 from stereo_rig.cameras import SimulatedCamera
 from stereo_rig.capture import CaptureConfig, StereoCapture, max_frame_rate_hz
-from stereo_rig.exposure import ExposureSetting, auto_exposure
 from stereo_rig.dive.pairs import PairReader
+from stereo_rig.exposure import ExposureSetting, auto_exposure
 from stereo_rig.trigger import SerialTrigger, SoftwareTrigger, TriggerBoardEmulator, TriggerError
 
 FAST = CaptureConfig(rate_hz=200.0, grab_timeout_s=0.3, reopen_after_s=0.0)

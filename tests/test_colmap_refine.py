@@ -11,8 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from stereo_rig.calibration import load_calibration
 from stereo_rig.config import ConfigError, load_section
-from stereo_rig.dive.pairs import image_name, read_frames
 from stereo_rig.dive.info import Dive
+from stereo_rig.dive.pairs import image_name, read_frames
 from visnav.mapping import colmap_refine
 from visnav.mapping.colmap_refine import (ANCHOR_AXIS_RATIO, ANCHOR_REPEATS, ColmapError, ColmapSettings,
                                           anchor_focal_px, anchors, colmap_pose, refine_with_colmap, world_pose)

@@ -5,8 +5,8 @@ import pytest
 from stereo_rig.dive.depth import pressure_to_depth_m, read_depth_csv
 from stereo_rig.dive.imu import imu_stream, read_imu_csv
 from stereo_rig.dive.mag import read_mag_csv
-from visnav.devices.pool_run import read_pool_run
 from stereo_rig.dive.stream_stats import DeviceDataError
+from visnav.devices.pool_run import read_pool_run
 
 HEADER = "t_s,ax,ay,az,gx,gy,gz\n"
 

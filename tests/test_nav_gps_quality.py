@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from stereo_rig.config import ConfigError, load_section
-from visnav.cli import main
+from stereo_rig.core.geodesy import geodetic_to_ned, ned_to_geodetic
 from stereo_rig.dive.gps import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
+from visnav.cli import main
 from visnav.nav.filter_config import load_filter_config
 from visnav.nav.navigate import navigate
 from visnav.nav.streams import GpsStream
 from visnav.nav.synthetic import Motion, SensorGrade, matched_config, simulate, write_dive
-from stereo_rig.core.geodesy import geodetic_to_ned, ned_to_geodetic
 from visnav.sim import nav_files
 from visnav.sim.nav_sensors import GpsConfig
 from visnav.trajectory import read_tum

@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
-from visnav.cli import main
 from stereo_rig.dive.dvl import velocity_message
+from visnav.cli import main
 from visnav.devices.emulators import TcpEmulator, UdpEmulator, a50_json_items, imu_items
 from visnav.devices.mavlink_out import MavlinkListener
 from visnav.trajectory import read_tum

@@ -130,9 +130,9 @@ def test_stereo_pairs_without_velocities_run_the_odometry(dive, tmp_path, monkey
     and its valid rows become the vision stream; invalid rows (NaN) are kept as invalid reports."""
     import visnav.odometry.pipeline as pipeline
     import visnav.odometry.stereo as stereo
+    from stereo_rig.dive.velocities import VelocityRow
     from visnav.nav.filter_config import FilterConfig
     from visnav.nav.run import load_input
-    from stereo_rig.dive.velocities import VelocityRow
 
     folder = tmp_path / "with_pairs"
     shutil.copytree(dive, folder)

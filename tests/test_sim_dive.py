@@ -9,14 +9,14 @@ import cv2
 import numpy as np
 import pytest
 
-from stereo_rig.dive.pairs import PairReader
-from visnav.cli import main
 from stereo_rig.dive.depth import read_depth_csv
 from stereo_rig.dive.dvl import read_dvl_jsonl
-from stereo_rig.dive.imu import read_imu_csv
-from stereo_rig.dive.mag import read_mag_csv
 from stereo_rig.dive.gps import read_gps_nmea
+from stereo_rig.dive.imu import read_imu_csv
 from stereo_rig.dive.info import read_dive_info
+from stereo_rig.dive.mag import read_mag_csv
+from stereo_rig.dive.pairs import PairReader
+from visnav.cli import main
 from visnav.sim.nav_sensors import simulate_dvl, simulate_imu
 from visnav.sim.scenario import scenario_from_dict
 from visnav.sim.simulate import Progress, rng_for, simulate

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from stereo_rig.dive.gps import parse_sentence
 from stereo_rig.core.geodesy import ned_to_geodetic
+from stereo_rig.dive.gps import parse_sentence
 from visnav.sim import nav_files
 from visnav.sim.nav_sensors import (DepthConfig, DvlConfig, GpsConfig, ImuConfig, MagConfig, dvl_beams, simulate_depth,
                                     simulate_dvl, simulate_gps, simulate_imu, simulate_mag, without_errors)

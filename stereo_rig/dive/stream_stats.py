@@ -1,8 +1,8 @@
 """Counting what a device reader skipped, and where, plus the line splitter the readers share.
 
-Every reader in `visnav.devices` keeps the good data around a bad item and records the bad item
-here: its reason, its 1-based line number and the byte offset of the line's first byte in the
-stream (file or socket), so a report can point at it (``imu.csv:1207 (byte 58411): nan_field``).
+Every navigation reader (stereo_rig.dive, visnav.devices) keeps the good data around a bad item and
+records the bad item here: its reason, its 1-based line number and the byte offset of the line's first
+byte in the stream (file or socket), so a report can point at it (``imu.csv:1207 (byte 58411): nan_field``).
 """
 from __future__ import annotations
 

@@ -22,11 +22,11 @@ from recon.cloud import Cloud, write_ply
 from recon.dense import METHODS, default_max_disparity, load_stereo_config
 from recon.images import read_pair
 from stereo_rig.calibration import load_calibration
-from stereo_rig.dive.pairs import PairReader, image_name
 from stereo_rig.dive import info as dive_paths
+from stereo_rig.dive.info import Dive
+from stereo_rig.dive.pairs import PairReader, image_name
 from visnav.cli import main as visnav
 from visnav.commands.stereo import run_stereo
-from stereo_rig.dive.info import Dive
 from visnav.sim.scenario import load_scenario
 from visnav.sim.simulate import Progress, simulate
 from visnav.odometry.rigid import arun

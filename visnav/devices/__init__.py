@@ -1,4 +1,5 @@
-"""Device readers and live links: DVL A50, IMU, depth, GPS, magnetometer, MAVLink out, emulators.
+"""Device links: A50 serial sentences, live transports, SONIA pool runs, MAVLink out, emulators. The dive's
+file readers and the line parsers they share with the live links are in stereo_rig.dive.
 
 Light on imports (numpy, scipy.io, pyserial, pymavlink only where used): runs on a vehicle computer.
 """

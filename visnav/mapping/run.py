@@ -14,9 +14,9 @@ import numpy as np
 
 from recon.dense import load_stereo_config
 from stereo_rig.calibration import load_calibration
-from stereo_rig.dive.pairs import PairReader
 from stereo_rig.dive import info as dive_files
 from stereo_rig.dive.info import Dive
+from stereo_rig.dive.pairs import PairReader
 from visnav.mapping.build import FusedMap, fuse_frames
 from visnav.mapping.config import MapConfig
 from visnav.mapping.frames import PairDepth, frame_results

@@ -26,8 +26,8 @@ from filterpy.kalman import predict as kf_predict, update as kf_update
 from scipy.special import chdtri
 
 from stereo_rig.config import field
-from visnav.nav.strapdown import NavState, Strapdown, exp_so3
 from stereo_rig.core.rotations import skew
+from visnav.nav.strapdown import NavState, Strapdown, exp_so3
 
 P, V, TH, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 SF, MA, BD, GE = slice(15, 16), slice(16, 19), slice(19, 22), slice(22, 24)

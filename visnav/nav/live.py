@@ -82,9 +82,9 @@ class LiveNavigator:
         t, f, w = (np.array(x) for x in zip(*self._imu_buffer))
         streams = Streams(ImuStream(t, f, w))
         if self._dvl_buffer:
-            from visnav.nav.run import dvl_stream
             from stereo_rig.dive.dvl import DvlLog
             from stereo_rig.dive.stream_stats import StreamStats
+            from visnav.nav.run import dvl_stream
             log = DvlLog(self._dvl_buffer, [], [], StreamStats("live"))
             streams.dvl = dvl_stream(log, self.config.dvl_sigma_m_s, self.config.dvl_sigma_floor_m_s)
         self.nav = start_navigator(streams, self.mounts, self.config, self.mode)

@@ -143,8 +143,8 @@ def odometry_velocities(folder: Path) -> VelocityStream | None:
 
 def load_pool_run(folder: str | Path, config: FilterConfig) -> NavInput:
     """A SONIA pool run (MATLAB files) as navigation streams."""
-    from visnav.devices.pool_run import read_pool_run
     from stereo_rig.dive.info import Mount
+    from visnav.devices.pool_run import read_pool_run
 
     run = read_pool_run(folder)
     mounts = {name: Lever.from_mount(Mount(*m)) for name, m in run.mounts.items()}

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visnav.nav.eskf import BD, BG, GE, MA, N_STATES, SF, TH, V, ErrorStateKF
 from stereo_rig.core.rotations import skew
+from visnav.nav.eskf import BD, BG, GE, MA, N_STATES, SF, TH, V, ErrorStateKF
 
 
 @dataclass(frozen=True)

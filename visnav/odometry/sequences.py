@@ -116,8 +116,8 @@ def _read(path: Path) -> np.ndarray:
 def read_dive_stereo(folder: str | Path) -> StereoSequence:
     """The stereo pairs of a dive folder (stereo/ through stereo_rig.dive.pairs, calibration.yaml), rectified
     on loading when the calibration is for raw images. Frame time: mean of the left and right times."""
-    from stereo_rig.dive.pairs import PairReader, PairsError
     from stereo_rig.dive.info import CALIBRATION, STEREO, Dive
+    from stereo_rig.dive.pairs import PairReader, PairsError
     dive = Dive(folder)
     if not dive.has(CALIBRATION):
         raise SequenceError(f"{dive.path(CALIBRATION)}: missing (the dive's stereo calibration)")
