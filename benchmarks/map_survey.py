@@ -30,6 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from stereo_rig.dive.events import read_events                        # noqa: E402
 from visnav.mapping.config import load_map_config                     # noqa: E402
 from visnav.odometry.rigid import arun                                 # noqa: E402
 from visnav.mapping.run import MapRequest, map_dive                   # noqa: E402
@@ -180,9 +181,9 @@ def run_map(dive: Path, out: Path, trajectory: Path, refine: str, config) -> tup
 
 def visibility_error(dive: Path, doc: dict) -> dict:
     """The found low-visibility spans against the truth's visibility_low / visibility_restored events (s)."""
-    rows = [line.split(",") for line in (dive / "truth" / "events.csv").read_text().splitlines()[1:]]
-    low = [float(r[0]) for r in rows if r[1] == "visibility_low"]
-    high = [float(r[0]) for r in rows if r[1] == "visibility_restored"]
+    rows = read_events(dive / "truth" / "events.csv")
+    low = [t for t, event, _ in rows if event == "visibility_low"]
+    high = [t for t, event, _ in rows if event == "visibility_restored"]
     found = doc["low_visibility"]
     t = np.array([f["t_s"] for f in doc["frames"]])
     return {"truth": [[a, b] for a, b in zip(low, high)], "found": found,

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from stereo_rig.dive.events import read_events
 from visnav.cli import main as visnav
 from visnav.trajectory import Trajectory, read_tum, write_tum
 
@@ -102,9 +103,9 @@ def test_map_writes_every_product_in_the_dive_frame(dive, mapped):
 
 def test_the_silt_cloud_is_found_within_a_pair_interval(dive, mapped):
     doc = json.loads((mapped / "map.json").read_text())
-    events = [line.split(",") for line in (dive / "truth" / "events.csv").read_text().splitlines()[1:]]
-    low = next(float(e[0]) for e in events if e[1] == "visibility_low")
-    high = next(float(e[0]) for e in events if e[1] == "visibility_restored")
+    events = read_events(dive / "truth" / "events.csv")
+    low = next(t for t, event, _ in events if event == "visibility_low")
+    high = next(t for t, event, _ in events if event == "visibility_restored")
     assert len(doc["low_visibility"]) == 1
     start, end = doc["low_visibility"][0]
     assert abs(start - low) <= 0.5 and abs(end - high) <= 0.5
