@@ -50,8 +50,9 @@ def test_device_modules_stay_light():
     import subprocess
     import sys
 
-    code = ("import sys, visnav.devices.dvl_a50, stereo_rig.dive.dvl, stereo_rig.dive.imu, stereo_rig.dive.depth, stereo_rig.dive.mag, "
-            "stereo_rig.dive.gps, visnav.devices.pool_run, visnav.devices.transports, visnav.devices.emulators, "
+    code = ("import sys, visnav.devices.dvl_a50, stereo_rig.dive.dvl, stereo_rig.dive.imu, stereo_rig.dive.depth, "
+            "stereo_rig.dive.mag, stereo_rig.dive.gps, stereo_rig.dive.velocities, stereo_rig.dive.events, "
+            "stereo_rig.dive.info, visnav.devices.pool_run, visnav.devices.transports, visnav.devices.emulators, "
             "visnav.devices.mavlink_out; "
             "heavy = [m for m in ('open3d', 'torch', 'cv2', 'matplotlib') if m in sys.modules]; print(heavy)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

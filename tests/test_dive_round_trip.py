@@ -41,7 +41,8 @@ def test_imu_csv_round_trip_and_a_corrupt_row_counted(tmp_path):
     assert len(back) == 5 and back.stats.counts["bad_row"] == 1 and back.stats.first("bad_row").line == 3
 
 
-@pytest.mark.parametrize("column, values", [("depth_m", [1.0, 1.5, 2.25]), ("pressure_pa", [111000.0, 112000.5, 113000.0])])
+@pytest.mark.parametrize("column, values", [("depth_m", [1.0, 1.5, 2.25]),
+                                            ("pressure_pa", [111000.0, 112000.5, 113000.0])])
 def test_depth_csv_round_trip_either_column(tmp_path, column, values):
     path = tmp_path / "depth.csv"
     write_depth_csv(path, T0 + np.arange(3.0), np.array(values), column)
