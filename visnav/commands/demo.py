@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from recon.cloud import Cloud, read_ply, write_ply
-from visnav import dive as dive_paths
-from visnav.dive import Dive
+from stereo_rig.dive import info as dive_paths
+from stereo_rig.dive.info import Dive
 from visnav.odometry.rigid import arun
 from visnav.pipeline.run import ProcessOptions, process_dive
 from visnav.pipeline.settings import load_process_settings

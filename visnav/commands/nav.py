@@ -13,10 +13,10 @@ log = logging.getLogger(__name__)
 def vision_velocities(dive: Path, velocities: str | None):
     """The vision stream for `visnav nav`: the given VEL.csv, else the odometry of the dive's stereo pairs when
     it has them (the odometry stage, run here before the navigation), else None."""
-    from visnav.nav.run import read_velocities_csv, vision_stream
+    from visnav.nav.run import vision_file, vision_stream
 
     if velocities is not None:
-        return read_velocities_csv(velocities)
+        return vision_file(velocities)
     if not (dive / "stereo" / "frames.csv").is_file():
         return None
     from visnav.odometry.dive_odometry import dive_odometry

@@ -157,7 +157,7 @@ def map_command(args: argparse.Namespace) -> int:
     written to OUT/nav.tum) when it has an IMU, else none; then the sonar stage."""
     from dataclasses import replace
 
-    from visnav.dive import IMU, Dive
+    from stereo_rig.dive.info import IMU, Dive
     from visnav.sonar.map_dive import load_mapping_config, map_sonar, write_sonar
     from visnav.trajectory import read_tum
 

@@ -25,7 +25,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Iterator
 
-from visnav.dive import Dive
+from stereo_rig.dive.info import Dive
 from visnav.json_out import write_json
 from visnav.pipeline import cache
 from visnav.pipeline.settings import ProcessSettings

@@ -22,8 +22,8 @@ from typing import Callable
 
 import numpy as np
 
-from visnav import dive as files
-from visnav.dive import Dive
+from stereo_rig.dive import info as files
+from stereo_rig.dive.info import Dive
 from visnav.json_out import write_json
 from visnav.pipeline.settings import ProcessSettings
 
@@ -99,7 +99,7 @@ def sync(run: DiveRun, out: Path) -> dict:
     """sync.json: the offsets between the two cameras' capture times over the dive's pairs, and the largest
     against the one-pixel rule at the speed, distance and turn rate of configs/process.toml [sync]."""
     from stereo_rig.calibration import load_calibration
-    from stereo_rig.pairs import read_frames
+    from stereo_rig.dive.pairs import read_frames
     from stereo_rig.sync import sync_acceptance
 
     records = read_frames(run.dive.path(files.STEREO))
@@ -135,7 +135,7 @@ def stereo(run: DiveRun, out: Path) -> dict:
     from recon.images import read_pair
     from recon.stereo_pair import run_stereo
     from stereo_rig.calibration import load_calibration
-    from stereo_rig.pairs import PairReader, image_name
+    from stereo_rig.dive.pairs import PairReader, image_name
 
     reader = PairReader(run.dive.path(files.STEREO))
     calib = load_calibration(run.dive.path(files.CALIBRATION))
@@ -162,10 +162,10 @@ def odometry(run: DiveRun, out: Path) -> dict:
     from stereo_rig.calibration import load_calibration
     from visnav.mapping.poses import T_body_rectified
     from visnav.odometry.dive_odometry import body_trajectory, dive_odometry
-    from visnav.odometry.velocity import write_velocities
+    from stereo_rig.dive.velocities import write_velocities
     from visnav.trajectory import write_kitti_poses, write_tum
 
-    from stereo_rig.pairs import read_frames
+    from stereo_rig.dive.pairs import read_frames
 
     n = len(read_frames(run.dive.path(files.STEREO)))
     update = run.progress("odometry frames", n)
@@ -191,10 +191,10 @@ def _no_imu(run: DiveRun) -> str | None:
 def nav(run: DiveRun, out: Path) -> dict:
     """trajectory.tum, trajectory.cov.csv, trajectory.nav.json and the navigation report, aided by the
     odometry's velocities when that stage ran."""
-    from visnav.nav.run import read_velocities_csv, run_nav
+    from visnav.nav.run import run_nav, vision_file
 
     velocities = run.product("odometry", "velocities.csv")
-    vision = read_velocities_csv(velocities) if velocities is not None else None
+    vision = vision_file(velocities) if velocities is not None else None
     result, nav_input = run_nav(run.dive.folder, out / "trajectory.tum", "auto", run.configs.nav, vision, out)
     for note in nav_input.notes + result.notes:
         log.info(f"nav: {note}")

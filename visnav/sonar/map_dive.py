@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from stereo_rig.config import load_section, read_toml
 from stereo_rig.core.files import atomic_path
-from visnav.dive import SONAR, Dive, Mount
+from stereo_rig.dive.info import SONAR, Dive, Mount
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.json_out import write_json
 from visnav.sonar.scan_formation import SonarMap
