@@ -30,7 +30,8 @@ import numpy as np
 from stereo_rig.calibration import StereoCalibration
 from stereo_rig.config import load_section
 from visnav.sim.camera_render import WaterConfig, render_pair
-from visnav.sim.sonar_sim import ping360_samples, sample_period_ticks_for_range
+from visnav.sim.sonar_sim import ping360_samples
+from visnav.sonar.device import sample_period_ticks
 from visnav.sim.world import WorldConfig, make_world
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sim_render.json"
@@ -75,7 +76,7 @@ def sonar_case(repeats: int) -> dict:
     tank = make_world(load_section(WorldConfig, {"kind": "tank", "size_m": [4.0, 2.0], "depth_m": 2.0}))
     T = np.eye(4)
     T[:3, 3] = [0.2, 0.1, 0.6]
-    ticks = sample_period_ticks_for_range(10.0, 1200, 1500.0)
+    ticks = sample_period_ticks(10.0, 1200, 1500.0)
     rng = np.random.default_rng(0)
     angles = iter(range(10 ** 6))
     per_ping, per_ping_cpu = median_time(

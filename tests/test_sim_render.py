@@ -10,8 +10,8 @@ from stereo_rig.calibration import StereoCalibration
 from stereo_rig.config import ConfigError, load_section
 from visnav.sim.camera_render import (BLUR_LEVELS_PX, WaterConfig, _attenuation_table, _blur_by_range, _sensor,
                                       _transmission, pixel_rays, render_pair, render_view)
-from visnav.sim.sonar_sim import (SonarSimError, ping360_samples, sample_period_ticks_for_range,
-                                  sample_ranges_m, transmit_duration_us_for_range)
+from visnav.sim.sonar_sim import ping360_samples
+from visnav.sonar.device import SonarSettingsError, sample_period_ticks, sample_ranges_m, transmit_duration_us
 from visnav.sim.world import WorldConfig, make_world
 
 SIZE = (320, 240)
@@ -151,10 +151,10 @@ def test_ping360_wall_peak_is_at_the_wall_distance():
     tank = make_world(load_section(WorldConfig, {"kind": "tank", "size_m": [8.0, 4.0], "depth_m": 3.0}))
     pose = np.eye(4)
     pose[:3, 3] = [0.3, 0.2, 1.0]
-    period = sample_period_ticks_for_range(6.0, 1200, 1480.0)
-    ranges = sample_ranges_m(1200, period, 1480.0)
+    period = sample_period_ticks(6.0, 1200, 1480.0)
+    ranges = sample_ranges_m(period, 1200, 1480.0)
     step = ranges[1] - ranges[0]
-    pulse_m = 1480.0 * transmit_duration_us_for_range(ranges[-1], 1480.0) * 1e-6 / 2
+    pulse_m = 1480.0 * transmit_duration_us(period, 1200, 1480.0) * 1e-6 / 2
     rng = np.random.default_rng(0)
     far = ranges > 0.5  # past the ring-down
     # angle 0 along x (north), 100 grad towards y (east), 200 south, 300 west
@@ -176,8 +176,8 @@ def test_ping360_sees_a_seabed_from_the_beam_edge_on_and_gain_adds_6_db():
                                                  "soft_fraction": 0.0, "depth_m": 6.0, "grid_spacing_m": 0.1}))
     pose = np.eye(4)
     pose[:3, 3] = [0.0, 0.0, 4.5]  # 1.5 m above the floor, level
-    period = sample_period_ticks_for_range(12.0, 1200, 1500.0)
-    ranges = sample_ranges_m(1200, period, 1500.0)
+    period = sample_period_ticks(12.0, 1200, 1500.0)
+    ranges = sample_ranges_m(period, 1200, 1500.0)
     lines = [ping360_samples(flat, pose, 50, 1200, period, 1500.0, np.random.default_rng(0), gain=g,
                              ringdown_m=0.0, speckle=False).astype(int) for g in (0, 1, 2)]
     echo = ranges[lines[0] > 6 + 10]
@@ -189,16 +189,8 @@ def test_ping360_sees_a_seabed_from_the_beam_edge_on_and_gain_adds_6_db():
     np.testing.assert_allclose(lines[2][strong] - lines[1][strong], 6.0 * 255 / 60, atol=1.5)
 
 
-def test_ping360_sample_period_follows_the_protocol():
-    # 2 * range / (n * c * 25 ns), truncated: the real log's 88 ticks are a 1.98 m range at 1500 m/s
-    assert sample_period_ticks_for_range(1.9806, 1200, 1500.0) == 88
-    assert sample_period_ticks_for_range(50.0, 1200, 1500.0) == int(2 * 50.0 / (1200 * 1500.0 * 25e-9))
-    assert sample_ranges_m(1200, 88, 1500.0)[0] == pytest.approx(0.5 * 88 * 25e-9 * 1500.0 / 2)
-    with pytest.raises(SonarSimError, match="sample period"):
-        sample_period_ticks_for_range(1.0, 1200, 1500.0)  # below the firmware's 80 ticks
-    with pytest.raises(SonarSimError, match="n_samples"):
-        sample_period_ticks_for_range(10.0, 2000, 1500.0)
-    with pytest.raises(SonarSimError, match="gain"):
+def test_ping360_refuses_a_gain_it_does_not_have():
+    with pytest.raises(SonarSettingsError, match="gain"):
         ping360_samples(make_world(WorldConfig(size_m=(4.0, 4.0))), np.eye(4), 0, 1200, 100, 1500.0,
                         np.random.default_rng(0), gain=3)
 

@@ -8,6 +8,7 @@ import pytest
 
 from visnav.cli import main
 from visnav.sonar import protocol as P
+from visnav.sonar.device import range_m
 from visnav.sonar.fan import fan_image
 from visnav.sonar.viewer_log import (ScanLineReader, ViewerLogError, ViewerLogReader, ViewerLogWriter,
                                      format_timestamp, parse_timestamp, read_viewer_log)
@@ -195,7 +196,7 @@ def test_map_without_its_module_says_so(tmp_path, capsys, monkeypatch):
 
 
 def test_fan_image_puts_echoes_at_their_angle_and_range():
-    step_m = P.range_m(100, 1, 1500.0)
+    step_m = range_m(100, 1, 1500.0)
     lines = []
     for angle in range(0, 400, 2):
         data = np.zeros(200, np.uint8)

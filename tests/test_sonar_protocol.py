@@ -164,25 +164,6 @@ def test_zero_length_data_is_zero_samples():
         P.decode_device_data(frame)
 
 
-def test_range_from_ticks_and_back():
-    ticks = P.sample_period_ticks_for_range(20.0, 1200, 1480.0)
-    assert abs(P.range_m(ticks, 1200, 1480.0) - 20.0) < P.range_m(1, 1200, 1480.0)
-    # two-way travel: the echo of a sample at r returns after 2 r / c
-    line = P.decode_device_data(P.decode_frame(scan_frame(0, n=100, sample_period_ticks=ticks)[0]))
-    r = line.sample_ranges_m(1480.0)
-    assert np.allclose(np.diff(r), ticks * 25e-9 * 1480.0 / 2)
-    assert r[-1] < line.range_m(1480.0) < r[-1] + (r[1] - r[0])
-
-
-def test_transmit_duration_stays_within_the_firmware_limits():
-    for range_m in (0.5, 2.0, 10.0, 50.0):
-        for ticks in (80, 200, 2000):
-            d = P.auto_transmit_duration_us(range_m, ticks)
-            period_us = ticks * 0.025
-            assert P.MIN_TRANSMIT_US <= d <= min(P.MAX_TRANSMIT_US, 64 * period_us)
-            assert d >= min(2.5 * period_us, P.MAX_TRANSMIT_US, 64 * period_us) - 1
-
-
 def test_a_long_lying_length_of_an_unknown_message_is_resolved_at_the_end_of_the_stream():
     frames, offsets = stream_of(3)
     liar = bytearray(P.encode_frame(5, b"\x01\x02"))

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from visnav.sonar.protocol import SOUND_SPEED_M_S, ParseIssue, count_kinds
+from visnav.sonar.device import SOUND_SPEED_M_S
+from visnav.sonar.protocol import ParseIssue, count_kinds
 from visnav.sonar.scan_csv import CSV_COLUMNS, csv_header, csv_row
 
 ISSUES_SHOWN = 20

@@ -23,7 +23,7 @@ from visnav.sim.camera_render import WaterConfig
 from visnav.sim.moving import MovingBodyConfig, check_bodies
 from visnav.sim.nav_sensors import DepthConfig, DvlConfig, GpsConfig, ImuConfig, MagConfig, Mounted, without_errors
 from visnav.sim.sonar_scan import SonarConfig
-from visnav.sim.sonar_sim import SonarSimError, sample_period_ticks_for_range
+from visnav.sonar.device import SonarSettingsError, sample_period_ticks
 from visnav.sim.vehicle import TrajectoryConfig, survey_waypoints
 from visnav.sim.world import WorldConfig
 
@@ -175,8 +175,8 @@ def _check(s: ScenarioConfig, where: str) -> None:
         raise ConfigError(f"{where}: [dive].origin_lat_lon_deg: a scenario with [gps] needs a geographic origin")
     if s.sonar is not None:
         try:
-            sample_period_ticks_for_range(s.sonar.range_m, s.sonar.number_of_samples, s.dive.sound_speed_m_s)
-        except SonarSimError as exc:
+            sample_period_ticks(s.sonar.range_m, s.sonar.number_of_samples, s.dive.sound_speed_m_s)
+        except SonarSettingsError as exc:
             raise ConfigError(f"{where}: [sonar].range_m: {exc}") from None
     half = np.asarray(s.world.size_m) / 2
     points = np.vstack([survey_waypoints(s.trajectory), s.trajectory.start_ne_m])

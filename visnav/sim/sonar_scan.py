@@ -18,23 +18,22 @@ import numpy as np
 
 from stereo_rig.config import ConfigError, field
 from visnav.sim.nav_sensors import Mounted, sensor_points
-from visnav.sim.sonar_sim import ping360_samples, sample_period_ticks_for_range, transmit_duration_us_for_range
+from visnav.sim.sonar_sim import ping360_samples
 from visnav.sim.vehicle import VehiclePath
+from visnav.sonar.device import GAIN_SETTINGS, GRAD_PER_TURN, MAX_SAMPLES, sample_period_ticks, transmit_duration_us
 from visnav.sonar.protocol import encode_device_data
 from visnav.sonar.viewer_log import ViewerLogWriter
-
-GRAD_PER_TURN = 400
 
 
 @dataclass(frozen=True)
 class SonarConfig(Mounted):
     """[sonar]: a Blue Robotics Ping360 (angles in gradians, 400 per turn)."""
     range_m: float = field(10.0, lambda v: 0.75 <= v <= 50, "0.75 to 50 m (the Ping360's range)")
-    number_of_samples: int = field(1200, lambda v: 1 <= v <= 1200, "1 to 1200")
+    number_of_samples: int = field(MAX_SAMPLES, lambda v: 1 <= v <= MAX_SAMPLES, f"1 to {MAX_SAMPLES}")
     step_grad: int = field(1, lambda v: 1 <= v <= 50, "1 to 50 gradians")
     sector_grad: tuple[int, ...] = field((), lambda v: len(v) in (0, 2) and all(0 <= a < 400 for a in v),
                                          "[start, stop] gradians in 0-399, or empty for full turns")
-    gain_setting: int = field(0, lambda v: 0 <= v <= 2, "0, 1 or 2")
+    gain_setting: int = field(0, lambda v: v in GAIN_SETTINGS, "0, 1 or 2")
     transmit_frequency_khz: int = field(750, lambda v: 500 <= v <= 1000, "500 to 1000 kHz")
     ping_overhead_s: float = field(0.015, lambda v: v >= 0, "seconds, non-negative")
     log_start_offset_s: float = 0.0  # when the Ping Viewer log started, seconds after the dive start
@@ -68,8 +67,8 @@ def simulate_sonar(world, path: VehiclePath, cfg: SonarConfig, sound_speed_m_s: 
     period = ping_period_s(cfg, sound_speed_m_s)
     t = np.arange(max(cfg.log_start_offset_s, 0.0), path.duration_s, period)
     angles = scan_angles(len(t), cfg)
-    ticks = sample_period_ticks_for_range(cfg.range_m, cfg.number_of_samples, sound_speed_m_s)
-    duration_us = transmit_duration_us_for_range(cfg.range_m, sound_speed_m_s)
+    ticks = sample_period_ticks(cfg.range_m, cfg.number_of_samples, sound_speed_m_s)
+    duration_us = transmit_duration_us(ticks, cfg.number_of_samples, sound_speed_m_s)
     state = path.state(t)
     position, R_ws = sensor_points(state, cfg.mount)
     log_path.parent.mkdir(parents=True, exist_ok=True)

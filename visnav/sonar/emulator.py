@@ -16,9 +16,9 @@ from typing import Callable
 
 import numpy as np
 
-from visnav.sonar.protocol import (ACK, DEVICE_ID, GRAD_PER_TURN, MOTOR_OFF, NACK, RESET, SOUND_SPEED_M_S,
-                                   TRANSDUCER, Frame, StreamParser, decode_transducer, encode_device_data,
-                                   encode_frame, range_m)
+from visnav.sonar.device import GRAD_PER_TURN, SOUND_SPEED_M_S, grad_to_rad, sample_ranges_m
+from visnav.sonar.protocol import (ACK, DEVICE_ID, MOTOR_OFF, NACK, RESET, TRANSDUCER, Frame, StreamParser,
+                                   decode_transducer, encode_device_data, encode_frame)
 
 Echo = Callable[[int, np.ndarray], np.ndarray]
 Fault = Callable[[int, bytes], bytes]
@@ -28,7 +28,7 @@ def tank_echo(angle_grad: int, ranges_m: np.ndarray, wall_radius_m: float = 3.0,
               head_offset_m: tuple[float, float] = (0.8, -0.4)) -> np.ndarray:
     """Echo of a circular wall of radius `wall_radius_m` around a head at `head_offset_m` (x, y) from the
     tank's centre, seen at `angle_grad`: a bright peak at the wall's range on a weak, range-decaying floor."""
-    theta = angle_grad * 2 * np.pi / GRAD_PER_TURN
+    theta = grad_to_rad(angle_grad)
     u = np.array([np.cos(theta), np.sin(theta)])
     p = np.asarray(head_offset_m)
     b = p @ u                                            # |p + r u| = R  ->  r = -b + sqrt(b^2 - |p|^2 + R^2)
@@ -75,8 +75,7 @@ class Ping360Emulator:
             self.angle_grad = cmd.angle_grad % GRAD_PER_TURN
             if not cmd.transmit:
                 return b""
-            step_m = range_m(cmd.sample_period_ticks, 1, self.sound_speed_m_s)
-            ranges = (np.arange(cmd.number_of_samples) + 0.5) * step_m
+            ranges = sample_ranges_m(cmd.sample_period_ticks, cmd.number_of_samples, self.sound_speed_m_s)
             return encode_device_data(self.angle_grad, self.echo(self.angle_grad, ranges), mode=cmd.mode,
                                       gain_setting=cmd.gain_setting, transmit_duration_us=cmd.transmit_duration_us,
                                       sample_period_ticks=cmd.sample_period_ticks,

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from visnav.sonar.protocol import GRAD_PER_TURN, SOUND_SPEED_M_S, DeviceData
+from visnav.sonar.device import GRAD_PER_TURN, SOUND_SPEED_M_S
+from visnav.sonar.protocol import DeviceData
 
 
 class FanError(ValueError):

@@ -11,18 +11,12 @@ import time
 from dataclasses import dataclass
 from typing import Iterator, Protocol, TextIO
 
-from visnav.sonar.protocol import (DEVICE_DATA, SOUND_SPEED_M_S, DeviceData, Frame, ParseIssue, ProtocolError,
-                                   StreamParser, auto_transmit_duration_us, decode_device_data, encode_motor_off,
-                                   encode_transducer, sample_period_ticks_for_range)
+from visnav.sonar import device
+from visnav.sonar.device import MAX_SAMPLES, SOUND_SPEED_M_S, SonarSettingsError
+from visnav.sonar.protocol import (DEVICE_DATA, DeviceData, Frame, ParseIssue, ProtocolError, StreamParser,
+                                   decode_device_data, encode_motor_off, encode_transducer)
 from visnav.sonar.scan_csv import csv_header, csv_row
 from visnav.sonar.viewer_log import ViewerLogWriter
-
-MIN_SAMPLE_PERIOD_TICKS, MAX_SAMPLE_PERIOD_TICKS = 80, 40000     # firmware limits
-MAX_SAMPLES = 1200
-
-
-class SonarSettingsError(ValueError):
-    """Scan settings the Ping360 cannot run."""
 
 
 class Transport(Protocol):
@@ -105,21 +99,18 @@ class ScanSettings:
 
     @property
     def sample_period_ticks(self) -> int:
-        return sample_period_ticks_for_range(self.range_m, self.number_of_samples, self.sound_speed_m_s)
+        """The device's sample period for this range (SonarSettingsError if it has none)."""
+        return device.sample_period_ticks(self.range_m, self.number_of_samples, self.sound_speed_m_s)
 
     @property
     def transmit_duration_us(self) -> int:
-        """Ping Viewer's automatic transmit duration for this range (11 us at the real log's 1.98 m, as it has)."""
-        return auto_transmit_duration_us(self.range_m, self.sample_period_ticks, self.sound_speed_m_s)
+        """The automatic transmit duration of this sample period (11 us at the real log's 1.98 m, as it has)."""
+        return device.transmit_duration_us(self.sample_period_ticks, self.number_of_samples, self.sound_speed_m_s)
 
     def check(self) -> None:
-        if not 1 <= self.number_of_samples <= MAX_SAMPLES:
-            raise SonarSettingsError(f"number_of_samples {self.number_of_samples}: 1..{MAX_SAMPLES}")
-        if not MIN_SAMPLE_PERIOD_TICKS <= self.sample_period_ticks <= MAX_SAMPLE_PERIOD_TICKS:
-            raise SonarSettingsError(
-                f"range {self.range_m} m with {self.number_of_samples} samples needs a sample period of "
-                f"{self.sample_period_ticks} ticks, outside {MIN_SAMPLE_PERIOD_TICKS}..{MAX_SAMPLE_PERIOD_TICKS}: "
-                "change the range or the number of samples")
+        """SonarSettingsError for settings the Ping360 cannot run."""
+        device.sample_period_ticks(self.range_m, self.number_of_samples, self.sound_speed_m_s)
+        device.check_gain(self.gain_setting)
         if not (0 <= self.start_grad <= self.stop_grad < 400 and 1 <= self.step_grad < 400):
             raise SonarSettingsError(f"sector {self.start_grad}..{self.stop_grad} step {self.step_grad} grad: "
                                      "0 <= start <= stop < 400, 1 <= step")

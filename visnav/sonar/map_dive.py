@@ -15,7 +15,6 @@ import argparse
 import csv
 import itertools
 import json
-import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -26,12 +25,12 @@ from scipy.spatial.transform import Rotation
 
 from stereo_rig.config import load_section, read_toml
 from visnav.dive import SONAR, Dive, Mount
+from visnav.sonar.device import grad_to_rad
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.sonar.scan_formation import SonarMap
 from visnav.trajectory import Trajectory, read_tum, write_tum
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sonar.toml"
-GRAD_TO_RAD = 2 * math.pi / 400
 MAP_FRAME = ("world NED seen from above: rows run north to south, columns west to east; pixel (row, col) "
              "is centred at north = origin_north_m - row * metres_per_pixel, east = origin_east_m + col * "
              "metres_per_pixel; values are mean echo strength above the threshold (0..1), NaN unseen")
@@ -93,7 +92,7 @@ def read_lines(dive: Dive, traj: Trajectory | None, counts: dict) -> Iterator[tu
             counts["outside_navigation"] = counts.get("outside_navigation", 0) + 1
             continue
         d = line.data
-        yield t, d.angle_grad * GRAD_TO_RAD, np.asarray(d.data, dtype=np.float32) / 255.0, d.range_m(c)
+        yield t, grad_to_rad(d.angle_grad), np.asarray(d.data, dtype=np.float32) / 255.0, d.range_m(c)
     for kind, n in reader.counts().items():
         counts[kind] = counts.get(kind, 0) + n
     counts["issues"] = [str(issue) for issue in reader.issues[:20]]

@@ -2,7 +2,7 @@
 
 A frame (little-endian throughout): b"BR", u16 payload length, u16 message id, u8 source id, u8 destination
 id, the payload, then a u16 checksum, the sum of every preceding byte of the frame modulo 2**16.
-Ping360 angles are in gradians (400 per turn); samples are taken every `sample_period_ticks` x 25 ns.
+The device's rules (ticks, ranges, angles, limits) are in visnav.sonar.device.
 """
 from __future__ import annotations
 
@@ -11,14 +11,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from visnav.sonar.device import GRAD_PER_TURN, SOUND_SPEED_M_S, range_m, sample_ranges_m
+
 START = b"BR"
 HEADER_SIZE = 8
 CHECKSUM_SIZE = 2
-TICK_S = 25e-9                   # one sample-period tick
-GRAD_PER_TURN = 400
 MAX_PAYLOAD = 8192               # longer claimed payloads are rejected at once as lying lengths
-SOUND_SPEED_M_S = 1500.0
-MIN_TRANSMIT_US, MAX_TRANSMIT_US = 5, 500   # firmware limits of the transmit duration
 HOST_ID = 0                      # source id of the commands we send
 DEVICE_ID = 2                    # source id a Ping360 replies with (as in the real log)
 
@@ -111,26 +109,6 @@ def _length_lies(message_id: int, length: int, buf, start: int) -> bool:
 
 # ---------------------------------------------------------------------------------------------- Ping360 messages
 
-def range_m(sample_period_ticks: int, number_of_samples: int, sound_speed_m_s: float = SOUND_SPEED_M_S) -> float:
-    """Range (m) covered by `number_of_samples` samples taken every `sample_period_ticks` x 25 ns (two-way time)."""
-    return sample_period_ticks * TICK_S * number_of_samples * sound_speed_m_s / 2.0
-
-
-def sample_period_ticks_for_range(range_m_: float, number_of_samples: int,
-                                  sound_speed_m_s: float = SOUND_SPEED_M_S) -> int:
-    """The sample period (25 ns ticks) whose `number_of_samples` samples reach `range_m_` metres."""
-    return max(1, round(2.0 * range_m_ / (sound_speed_m_s * TICK_S * number_of_samples)))
-
-
-def auto_transmit_duration_us(range_m_: float, sample_period_ticks: int,
-                              sound_speed_m_s: float = SOUND_SPEED_M_S) -> int:
-    """Ping Viewer's automatic transmit duration (us): 8000 us x range / sound speed, at least 2.5 sample
-    periods, within the firmware's limits (5 us up to the smaller of 500 us and 64 sample periods)."""
-    period_us = sample_period_ticks * TICK_S * 1e6
-    duration = max(round(8000 * range_m_ / sound_speed_m_s), int(2.5 * period_us))
-    return max(MIN_TRANSMIT_US, min(MAX_TRANSMIT_US, int(64 * period_us), duration))
-
-
 @dataclass(frozen=True)
 class DeviceData:
     """One Ping360 scan line (device_data 2300 or auto_device_data 2301): echo intensities `data` (uint8,
@@ -149,8 +127,7 @@ class DeviceData:
 
     def sample_ranges_m(self, sound_speed_m_s: float = SOUND_SPEED_M_S) -> np.ndarray:
         """Range (m) of the centre of each sample."""
-        step = range_m(self.sample_period_ticks, 1, sound_speed_m_s)
-        return (np.arange(len(self.data)) + 0.5) * step
+        return sample_ranges_m(self.sample_period_ticks, len(self.data), sound_speed_m_s)
 
     def encode(self, src_id: int = DEVICE_ID, dst_id: int = 0) -> bytes:
         """This scan line as a device_data (2300) frame."""

@@ -186,15 +186,18 @@ def write_sonar_dive(folder, lines: ScanLineSet, start_time_s: float = 176722560
     a Ping Viewer log sonar/ping360.bin; line times are taken relative to the dive start. Returns its Path."""
     from pathlib import Path
     from visnav.dive import DiveInfo, Mount, write_dive_info
-    from visnav.sonar.protocol import encode_device_data, sample_period_ticks_for_range
+    from visnav.sonar.device import rad_to_grad, sample_period_ticks, transmit_duration_us
+    from visnav.sonar.protocol import encode_device_data
     from visnav.sonar.viewer_log import ViewerLogWriter
     folder = Path(folder)
     write_dive_info(folder, DiveInfo("synthetic-tank", start_time_s, sound_speed_m_s, sensors={"sonar": Mount()},
                                      sonar_log_start_time_s=start_time_s))
     (folder / "sonar").mkdir(parents=True, exist_ok=True)
-    ticks = sample_period_ticks_for_range(lines.range_m, lines.samples.shape[1], sound_speed_m_s)
-    grad = np.rint(lines.beam_yaw_rad * 400 / (2 * math.pi)).astype(int) % 400
+    n = lines.samples.shape[1]
+    ticks = sample_period_ticks(lines.range_m, n, sound_speed_m_s)
+    duration_us = transmit_duration_us(ticks, n, sound_speed_m_s)
     with ViewerLogWriter(folder / "sonar" / "ping360.bin", flush_each=False) as log:
-        for t, a, s in zip(lines.t_s, grad, lines.samples):
-            log.write(t, encode_device_data(int(a), np.rint(s * 255).astype(np.uint8), sample_period_ticks=ticks))
+        for t, a, s in zip(lines.t_s, rad_to_grad(lines.beam_yaw_rad), lines.samples):
+            log.write(t, encode_device_data(int(a), np.rint(s * 255).astype(np.uint8), sample_period_ticks=ticks,
+                                            transmit_duration_us=duration_us))
     return folder
