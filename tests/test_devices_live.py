@@ -11,7 +11,7 @@ from visnav.devices.emulators import (PtyEmulator, TcpEmulator, UdpEmulator, a50
                                       imu_items, replay_a50_log)
 from visnav.devices.imu import imu_stream
 from visnav.devices.mavlink_out import MavlinkListener, MavlinkOut, confidence_from_fom
-from visnav.devices.transports import LiveMux, SerialSource, TcpSource, UdpSource, reports
+from visnav.devices.transports import LiveMux, SerialLink, TcpLink, UdpLink, reports
 
 
 def _messages(n, t0=1_767_225_600.0):
@@ -32,7 +32,7 @@ def test_tcp_replay_of_real_log_matches_file_reader(shared_data, tmp_path):
     items = list(replay_a50_log(log_path, speed=0))
     items.insert(10, (0.0, items[10][1][:60] + b"\n"))     # a report cut short on the wire
     emulator.start(items)
-    source = TcpSource(*emulator.address, max_idle_s=2.0)
+    source = TcpLink(*emulator.address, max_idle_s=2.0)
     parser = JsonStreamParser("tcp")
     got = [r for r in reports(source, parser)]
     source.close()
@@ -49,7 +49,7 @@ def test_tcp_replay_of_real_log_matches_file_reader(shared_data, tmp_path):
 def test_tcp_generated_reports_use_time_of_validity():
     messages = _messages(12)
     emulator = TcpEmulator().start(a50_json_items(messages, speed=0))
-    source = TcpSource(*emulator.address, max_idle_s=2.0)
+    source = TcpLink(*emulator.address, max_idle_s=2.0)
     got = list(reports(source, JsonStreamParser()))
     source.close()
     np.testing.assert_allclose([r.t_s for r in got], [m["time_of_validity"] * 1e-6 for m in messages])
@@ -64,7 +64,7 @@ def test_serial_pty_sentences_with_garbage_and_bad_checksum():
     items[4] = (0.0, corrupted)
     items.insert(2, (0.0, b"\x00\x13\xff\xaa noise \x11\n"))
     emulator = PtyEmulator()
-    source = SerialSource(emulator.port_name, max_idle_s=1.0)
+    source = SerialLink(emulator.port_name, max_idle_s=1.0)
     emulator.start(items)
     parser = SerialSentenceParser("pty")
     got = list(reports(source, parser))
@@ -83,7 +83,7 @@ def test_serial_pty_sentences_with_garbage_and_bad_checksum():
 
 
 def test_imu_over_udp():
-    receiver = UdpSource("127.0.0.1", 0, max_idle_s=1.0)
+    receiver = UdpLink("127.0.0.1", 0, listen=True, line_per_datagram=True, max_idle_s=1.0)
     t = 1000.0 + 0.01 * np.arange(50)
     accel = np.tile([0.0, 0.0, -9.81], (50, 1))
     gyro = np.tile([0.0, 0.0, 0.1], (50, 1))
@@ -132,9 +132,9 @@ def test_mavlink_round_trip():
 def test_live_mux_dvl_on_pty_and_imu_on_udp():
     messages = _messages(6)
     dvl = PtyEmulator()
-    imu_rx = UdpSource("127.0.0.1", 0, max_idle_s=1.0)
+    imu_rx = UdpLink("127.0.0.1", 0, listen=True, line_per_datagram=True, max_idle_s=1.0)
     mux = LiveMux()
-    mux.add("dvl", SerialSource(dvl.port_name, max_idle_s=1.0), SerialSentenceParser())
+    mux.add("dvl", SerialLink(dvl.port_name, max_idle_s=1.0), SerialSentenceParser())
     mux.add("imu", imu_rx, imu_stream(live=True))
     t = 2000.0 + 0.01 * np.arange(30)
     dvl.start(a50_serial_items(messages, speed=50.0))

@@ -7,9 +7,11 @@ import pytest
 
 from visnav.cli import main
 from visnav.sonar import protocol as P
+from visnav.devices.emulators import PtyEmulator, UdpEmulator
+from visnav.devices.transports import LinkError, SerialLink, UdpLink, open_link
+from visnav.sonar.device import SonarSettingsError
 from visnav.sonar.emulator import Ping360Emulator, tank_echo
-from visnav.sonar.live import (Ping360, ScanSettings, SerialTransport, SonarSettingsError, UdpTransport, acquire,
-                               open_transport)
+from visnav.sonar.live import Ping360, ScanSettings, acquire
 from visnav.sonar.viewer_log import ScanLineReader, ViewerLogWriter, read_viewer_log
 
 SETTINGS = ScanSettings(range_m=4.0, number_of_samples=400, start_grad=0, stop_grad=399, step_grad=8)
@@ -27,12 +29,12 @@ def test_emulator_answers_commands():
     assert ack.message_id == P.ACK and ack.payload == P.MOTOR_OFF.to_bytes(2, "little")
 
 
-def run_acquisition(transport, tmp_path, lines=30, timeout_s=0.5):
+def run_acquisition(link, tmp_path, lines=30, timeout_s=0.5):
     log, out = tmp_path / "live.bin", tmp_path / "live.csv"
-    sonar = Ping360(transport, timeout_s=timeout_s)
+    sonar = Ping360(link, timeout_s=timeout_s)
     with ViewerLogWriter(log) as writer, open(out, "w") as csv_file:
         stats = acquire(sonar, SETTINGS, lines=lines, log=writer, csv=csv_file)
-    transport.close()
+    link.close()
     return sonar, stats, log, out
 
 
@@ -49,17 +51,18 @@ def check_recorded(log, out, lines):
 
 
 def test_serial_acquisition_on_a_pseudo_terminal(tmp_path):
-    with Ping360Emulator() as emu:
-        sonar, stats, log, out = run_acquisition(SerialTransport(emu.serve_pty()), tmp_path)
+    emu = Ping360Emulator()
+    with PtyEmulator().serve(emu.respond) as pty:
+        sonar, stats, log, out = run_acquisition(SerialLink(pty.port_name), tmp_path)
     assert stats.lines == 30 and sonar.timeouts == 0 and sonar.issues == []
     check_recorded(log, out, 30)
     assert emu.commands[-1].message_id == P.MOTOR_OFF
 
 
 def test_udp_acquisition_on_loopback(tmp_path):
-    with Ping360Emulator() as emu:
-        host, port = emu.serve_udp()
-        sonar, stats, log, out = run_acquisition(open_transport(f"udp:{host}:{port}"), tmp_path)
+    with UdpEmulator().serve(Ping360Emulator().respond) as udp:
+        host, port = udp.address
+        sonar, stats, log, out = run_acquisition(open_link(f"udp:{host}:{port}"), tmp_path)
     assert stats.lines == 30 and sonar.timeouts == 0
     check_recorded(log, out, 30)
 
@@ -74,9 +77,8 @@ def test_damaged_replies_are_counted_and_retried(tmp_path):
             return b"\x07\x42garbage" + frame
         return frame
 
-    with Ping360Emulator(fault=fault) as emu:
-        sonar, stats, log, out = run_acquisition(SerialTransport(emu.serve_pty()), tmp_path, lines=20,
-                                                   timeout_s=0.1)
+    with PtyEmulator().serve(Ping360Emulator(fault=fault).respond) as pty:
+        sonar, stats, log, out = run_acquisition(SerialLink(pty.port_name), tmp_path, lines=20, timeout_s=0.1)
     counts = P.count_kinds(sonar.issues)
     assert stats.lines == 20 and sonar.timeouts == counts["bad checksum"] >= 4
     assert counts["garbage"] >= 4
@@ -84,7 +86,7 @@ def test_damaged_replies_are_counted_and_retried(tmp_path):
 
 
 def test_a_silent_device_times_out():
-    udp = UdpTransport("127.0.0.1", 9)                # nothing answers there
+    udp = UdpLink("127.0.0.1", 9)                     # nothing answers there
     sonar = Ping360(udp, timeout_s=0.05, retries=1)
     with pytest.raises(TimeoutError, match="2 tries"):
         sonar.ping(10, SETTINGS)
@@ -103,8 +105,8 @@ def test_settings_are_checked():
         ScanSettings(range_m=0.5, number_of_samples=1200).check()
     with pytest.raises(SonarSettingsError, match="sector"):
         ScanSettings(start_grad=300, stop_grad=400).check()
-    with pytest.raises(SonarSettingsError, match="udp:HOST:PORT"):
-        open_transport("udp:nowhere")
+    with pytest.raises(LinkError, match="udp://HOST:PORT"):
+        open_link("udp:nowhere")
 
 
 def test_settings_reproduce_the_real_log(shared_data):

@@ -87,7 +87,9 @@ def add_export(parser: argparse.ArgumentParser) -> None:
 
 
 def run_live(args: argparse.Namespace) -> int:
-    from visnav.sonar.live import Ping360, ScanSettings, SonarSettingsError, acquire, lines_per_turn, open_transport
+    from visnav.devices.transports import open_link
+    from visnav.sonar.device import SonarSettingsError
+    from visnav.sonar.live import Ping360, ScanSettings, acquire, lines_per_turn
     from visnav.sonar.viewer_log import ViewerLogWriter
     if args.log is None and args.csv is None:
         raise SonarSettingsError("nothing to write: give --log and/or --csv")
@@ -101,18 +103,19 @@ def run_live(args: argparse.Namespace) -> int:
     emulator = None
     device = args.device
     if device == "emulator":
+        from visnav.devices.emulators import UdpEmulator
         from visnav.sonar.emulator import Ping360Emulator
-        emulator = Ping360Emulator()
-        host, port = emulator.serve_udp()
-        device = f"udp:{host}:{port}"
-    transport = open_transport(device, args.baud)
+        emulator = UdpEmulator().serve(Ping360Emulator().respond)
+        host, port = emulator.address
+        device = f"udp://{host}:{port}"
+    link = open_link(device, args.baud)
     log = ViewerLogWriter(args.log) if args.log else None
     csv = open(args.csv, "w", newline="") if args.csv else None
-    sonar = Ping360(transport, timeout_s=args.timeout)
+    sonar = Ping360(link, timeout_s=args.timeout)
     try:
         stats = acquire(sonar, settings, lines=lines, duration_s=args.duration, log=log, csv=csv)
     finally:
-        for thing in (log, csv, transport, emulator):
+        for thing in (log, csv, link, emulator):
             if thing is not None:
                 thing.close()
     print(f"{stats.lines} scan lines from {args.device} in {stats.seconds:.1f} s "
@@ -129,7 +132,8 @@ def add_live(parser: argparse.ArgumentParser) -> None:
                           "the device_data replies into a Ping Viewer log (--log, readable by Ping Viewer and "
                           "`visnav sonar export`) and/or a CSV (--csv, the export's columns; time since start).")
     parser.add_argument("device", help="serial port or pyserial URL (/dev/ttyUSB0, socket://host:port), "
-                                       "udp:HOST:PORT, or 'emulator' (a built-in emulated Ping360)")
+                                       "udp://HOST:PORT (or udp:HOST:PORT), tcp://HOST:PORT, or 'emulator' "
+                                       "(a built-in emulated Ping360)")
     parser.add_argument("--log", type=Path, help="Ping Viewer log (.bin) to write")
     parser.add_argument("--csv", type=Path, help="CSV to write")
     parser.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")

@@ -1,21 +1,24 @@
-"""Device emulators writing the real protocol bytes: a Water Linked A50 on a TCP socket (its JSON
-stream) or on a pseudo-terminal (its serial sentences), and an IMU streaming CSV lines over UDP or a pty.
+"""Device emulators writing the real protocol bytes over TCP, UDP or a pseudo-terminal, the device side of
+visnav.devices.transports: a Water Linked A50 on a TCP socket (its JSON stream) or on a pty (its serial
+sentences), an IMU streaming CSV lines over UDP or a pty, and a Ping360 (visnav.sonar.emulator) answering
+commands on a pty or UDP.
 
-An emulator plays a sequence of ``(delay_s, bytes)`` items in a background thread: each item is
-written `delay_s` after the previous one. The item makers below replay a recorded log with its own
-timing (`replay_a50_log`) or turn generated reports (`dvl_a50.velocity_message` dicts) into JSON
-lines or serial sentences; divide the delays by `speed` (0: as fast as possible). Tests add bad
-bytes by inserting their own items.
+An emulator either plays a sequence of ``(delay_s, bytes)`` items in a background thread (each item is
+written `delay_s` after the previous one) or serves: answers what it reads with a function's reply. The
+item makers below replay a recorded log with its own timing (`replay_a50_log`) or turn generated reports
+(`dvl_a50.velocity_message` dicts) into JSON lines or serial sentences; divide the delays by `speed` (0: as
+fast as possible). Tests add bad bytes by inserting their own items.
 """
 from __future__ import annotations
 
 import json
 import os
+import select
 import socket
 import threading
 import time
 import tty
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 from visnav.devices.dvl_a50 import wru_sentences, wrz_sentence
 from visnav.devices.stream_stats import read_lines
@@ -72,16 +75,25 @@ def imu_items(t_s, accel_m_s2, gyro_rad_s, speed: float = 1.0) -> Iterator[tuple
         yield _scaled(delay, speed), (f"{t:.6f}," + ",".join(f"{x:.6g}" for x in (*a, *g)) + "\n").encode()
 
 
-class _Emulator:
-    """Plays items through `self._write` in a thread; `wait()` joins it, `close()` ends the link."""
+class Emulator:
+    """The device side of a loopback link. `start(items)` plays items, `serve(respond)` answers what the host
+    sends with `respond(bytes) -> bytes` (a Ping360's replies to its commands); both run on a thread. `wait()`
+    joins a playing thread, `close()` stops serving and ends the link. Subclasses give the endpoint."""
 
     def __init__(self):
         self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
         self.error: BaseException | None = None
         self.sent_bytes = 0
 
-    def start(self, items: Items) -> "_Emulator":
-        self._thread = threading.Thread(target=self._play, args=(list(items),), daemon=True)
+    def start(self, items: Items) -> "Emulator":
+        return self._run(self._play, list(items))
+
+    def serve(self, respond: Callable[[bytes], bytes]) -> "Emulator":
+        return self._run(self._serve, respond)
+
+    def _run(self, target, arg) -> "Emulator":
+        self._thread = threading.Thread(target=target, args=(arg,), daemon=True, name=type(self).__name__)
         self._thread.start()
         return self
 
@@ -91,12 +103,29 @@ class _Emulator:
             for delay, data in items:
                 if delay:
                     time.sleep(delay)
-                self._write(data)
-                self.sent_bytes += len(data)
+                self._send(data)
         except (OSError, TimeoutError) as e:
             self.error = e
         finally:
             self._finish()
+
+    def _serve(self, respond: Callable[[bytes], bytes]) -> None:
+        try:
+            self._open()
+            while not self._stop.is_set():
+                data = self._read(0.05)
+                reply = respond(data) if data else b""
+                if reply:
+                    self._send(reply)
+        except (OSError, TimeoutError) as e:
+            if not self._stop.is_set():
+                self.error = e
+        finally:
+            self._finish()
+
+    def _send(self, data: bytes) -> None:
+        self._write(data)
+        self.sent_bytes += len(data)
 
     def _open(self) -> None:
         pass
@@ -108,10 +137,22 @@ class _Emulator:
         if self._thread is not None:
             self._thread.join(timeout_s)
 
+    def close(self) -> None:
+        """Stop serving (a playing thread first finishes its items) and release the endpoint."""
+        self._stop.set()
+        self.wait()
+        self._finish()
 
-class TcpEmulator(_Emulator):
+    def __enter__(self) -> "Emulator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class TcpEmulator(Emulator):
     """A TCP server like the A50's (port 16171 on the device; here `port` 0 picks a free one): accepts one
-    client, sends it the items, then closes the connection."""
+    client, then talks to it; the connection closes when the items are played or on `close()`."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, accept_timeout_s: float = 10.0):
         super().__init__()
@@ -126,6 +167,16 @@ class TcpEmulator(_Emulator):
     def _open(self) -> None:
         self.client, _ = self.server.accept()
 
+    def _read(self, timeout_s: float) -> bytes:
+        self.client.settimeout(timeout_s)
+        try:
+            data = self.client.recv(65536)
+        except TimeoutError:
+            return b""
+        if not data:
+            raise ConnectionResetError("the host closed the connection")
+        return data
+
     def _write(self, data: bytes) -> None:
         self.client.sendall(data)
 
@@ -135,9 +186,10 @@ class TcpEmulator(_Emulator):
                 s.close()
 
 
-class PtyEmulator(_Emulator):
-    """A pseudo-terminal pair: the emulator writes the master side, a reader opens `port_name`
-    (the slave, e.g. /dev/pts/5) with pyserial as if it were the device's serial port."""
+class PtyEmulator(Emulator):
+    """A pseudo-terminal pair (what a USB serial adapter looks like): the emulator works the master side, a
+    host opens `port_name` (the slave, e.g. /dev/pts/5) with pyserial as if it were the device's serial port.
+    Both ends stay open until `close()`, so the host never sees a hang-up before it."""
 
     def __init__(self):
         super().__init__()
@@ -145,14 +197,18 @@ class PtyEmulator(_Emulator):
         tty.setraw(self._slave_fd)
         self.port_name = os.ttyname(self._slave_fd)
 
+    def _read(self, timeout_s: float) -> bytes:
+        ready, _, _ = select.select([self.master_fd], [], [], timeout_s)
+        return os.read(self.master_fd, 4096) if ready else b""
+
     def _write(self, data: bytes) -> None:
         view = memoryview(data)
         while view:
             view = view[os.write(self.master_fd, view):]
 
     def close(self) -> None:
-        """Close both ends (a reader then sees the port go away)."""
-        self.wait()
+        """Stop, then close both ends (a host then sees the port go away)."""
+        super().close()
         for fd in (self.master_fd, self._slave_fd):
             try:
                 os.close(fd)
@@ -160,13 +216,27 @@ class PtyEmulator(_Emulator):
                 pass
 
 
-class UdpEmulator(_Emulator):
-    """Sends each item as one datagram to `target` (host, port): an IMU streaming over UDP."""
+class UdpEmulator(Emulator):
+    """A UDP socket bound to `bind` (port 0: a free one): sends each item as one datagram to `target` (an IMU
+    streaming over UDP), or answers each datagram to its sender (a Ping360 behind an Ethernet bridge)."""
 
-    def __init__(self, target: tuple[str, int]):
+    def __init__(self, target: tuple[str, int] | None = None, bind: tuple[str, int] = ("127.0.0.1", 0)):
         super().__init__()
         self.target = target
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(bind)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def _read(self, timeout_s: float) -> bytes:
+        self.sock.settimeout(timeout_s)
+        try:
+            data, self.target = self.sock.recvfrom(65536)
+        except TimeoutError:
+            return b""
+        return data
 
     def _write(self, data: bytes) -> None:
         self.sock.sendto(data, self.target)

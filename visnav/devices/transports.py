@@ -1,127 +1,204 @@
-"""Live byte sources: a TCP client (the A50 serves JSON on port 16171), a serial port (pyserial) and UDP.
+"""Live byte links to devices, one layer for all of them: a serial port (pyserial), a TCP client and UDP.
 
-Each source's `chunks()` yields ``(host_time_s, bytes)`` as data arrives -- the receive time is
-`time.time()` right after the read -- and stops when the peer closes, `max_idle_s` passes with no
-data, or `close()` is called. Feed the chunks to a parser (`JsonStreamParser.feed`,
-`SerialSentenceParser.feed`, `imu_stream(live=True).feed`); `reports(source, parser)` does that, and
-`LiveMux` runs several sources at once (the DVL and the IMU of `visnav nav --live`).
+`open_link(spec)` opens a link from a URL-like spec: "tcp://HOST:PORT", "udp://HOST:PORT" (the "//" may be left
+out: "udp:HOST:PORT"), else a serial port or pyserial URL ("/dev/ttyUSB0", "COM3", a pty, "socket://h:p") at
+`baudrate`. Every link has `read(timeout_s)` (what arrives within the time-out, b"" if nothing; LinkClosed
+once the peer has closed or the port went away), `write(bytes)` and `close()`, and `chunks()` yields
+``(host_time_s, bytes)`` as data arrives -- the receive time is `time.time()` right after the read -- until
+the peer closes, `max_idle_s` passes with no data, or the link is closed. Feed the chunks to a parser
+(`JsonStreamParser.feed`, `SerialSentenceParser.feed`, `imu_stream(live=True).feed`); `reports(link, parser)`
+does that, and `LiveMux` runs several links at once (the DVL and the IMU of `visnav nav --live`). The
+Ping360 driver (visnav.sonar.live) writes commands and reads replies on the same links.
 """
 from __future__ import annotations
 
+import abc
+import re
 import socket
 import time
 from typing import Iterator
 
+BAUDRATE = 115200
+_NETWORK_SPEC = re.compile(r"(tcp|udp):(?://)?([^/]+):(\d+)")
 
-class TcpSource:
-    """A TCP client reading a device's stream (the A50 serves port 16171; on a BlueROV2 it is often 192.168.2.95)."""
 
-    def __init__(self, host: str, port: int = 16171, connect_timeout_s: float = 5.0, max_idle_s: float = 5.0):
-        self.sock = socket.create_connection((host, port), timeout=connect_timeout_s)
-        self.sock.settimeout(max_idle_s)
+class LinkError(ValueError):
+    """A link spec that names no link; the message shows the forms it can take."""
 
-    def send(self, data: bytes) -> None:
-        """Send a command (``{"command": "reset_dead_reckoning"}`` and the like)."""
-        self.sock.sendall(data)
+
+class LinkClosed(OSError):
+    """The peer closed the link, or the port went away."""
+
+
+class Link(abc.ABC):
+    """What every link has."""
+
+    max_idle_s: float = 5.0
+
+    @abc.abstractmethod
+    def read(self, timeout_s: float) -> bytes:
+        """What arrives within `timeout_s` (b"" if nothing; LinkClosed once the link has ended)."""
+
+    @abc.abstractmethod
+    def write(self, data: bytes) -> None:
+        """Send `data` to the device."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release the port or socket."""
 
     def chunks(self) -> Iterator[tuple[float, bytes]]:
+        """(receive time s, bytes) until the peer closes or `max_idle_s` passes without data."""
         while True:
             try:
-                data = self.sock.recv(65536)
-            except (TimeoutError, OSError):
+                data = self.read(self.max_idle_s)
+            except LinkClosed:
                 return
             if not data:
                 return
             yield time.time(), data
 
-    def close(self) -> None:
-        self.sock.close()
 
+class SerialLink(Link):
+    """A serial port or pyserial URL, 8N1 (the A50: 115200; IMUs and the Ping360 at their own rate)."""
 
-class SerialSource:
-    """A serial port via pyserial (the A50: 115200 8N1; IMUs at their own rate). `port` may be a pty."""
-
-    def __init__(self, port: str, baudrate: int = 115200, max_idle_s: float = 5.0):
+    def __init__(self, port: str, baudrate: int = BAUDRATE, max_idle_s: float = 5.0):
         import serial
-
-        self.port = serial.Serial(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1, timeout=0.05)
+        try:
+            self.port = serial.serial_for_url(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
+                                              timeout=0.05)
+        except serial.SerialException as exc:
+            raise OSError(f"{port}: cannot open the serial port: {exc}") from exc
         self.max_idle_s = max_idle_s
 
-    def send(self, data: bytes) -> None:
-        self.port.write(data)
+    def read(self, timeout_s: float) -> bytes:
+        """What arrives within `timeout_s`: the first byte, then all that is waiting."""
+        try:
+            self.port.timeout = timeout_s
+            first = self.port.read(1)
+            return first + self.port.read(self.port.in_waiting) if first else b""
+        except OSError as exc:                     # pyserial's SerialException; the far end of a pty closed
+            raise LinkClosed(f"{self.port.name}: {exc}") from exc
 
-    def chunks(self) -> Iterator[tuple[float, bytes]]:
-        last = time.monotonic()
-        while self.port.is_open:
-            try:
-                data = self.port.read(max(1, self.port.in_waiting))
-            except OSError:  # the other end of a pty closed
-                return
-            if data:
-                last = time.monotonic()
-                yield time.time(), data
-            elif time.monotonic() - last > self.max_idle_s:
-                return
+    def write(self, data: bytes) -> None:
+        self.port.write(data)
 
     def close(self) -> None:
         self.port.close()
 
 
-class UdpSource:
-    """Datagrams on a local UDP port (an IMU streaming one CSV line per datagram, say)."""
+class TcpLink(Link):
+    """A TCP client reading a device's stream (the A50 serves port 16171; on a BlueROV2 often 192.168.2.95)."""
 
-    def __init__(self, host: str = "0.0.0.0", port: int = 0, max_idle_s: float = 5.0):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.sock.settimeout(max_idle_s)
+    def __init__(self, host: str, port: int, connect_timeout_s: float = 5.0, max_idle_s: float = 5.0):
+        self.sock = socket.create_connection((host, port), timeout=connect_timeout_s)
+        self.max_idle_s = max_idle_s
 
-    @property
-    def address(self) -> tuple[str, int]:
-        return self.sock.getsockname()
+    def read(self, timeout_s: float) -> bytes:
+        try:
+            self.sock.settimeout(timeout_s)
+            data = self.sock.recv(65536)
+        except TimeoutError:
+            return b""
+        except OSError as exc:                     # closed here, or reset by the peer
+            raise LinkClosed(f"tcp: {exc}") from exc
+        if not data:
+            raise LinkClosed("tcp: the peer closed the connection")
+        return data
 
-    def chunks(self) -> Iterator[tuple[float, bytes]]:
-        while True:
-            try:
-                data, _ = self.sock.recvfrom(65536)
-            except (TimeoutError, OSError):
-                return
-            yield time.time(), data if data.endswith(b"\n") else data + b"\n"
+    def write(self, data: bytes) -> None:
+        """Send a command (``{"command": "reset_dead_reckoning"}`` and the like)."""
+        self.sock.sendall(data)
 
     def close(self) -> None:
         self.sock.close()
 
 
-def reports(source, parser) -> Iterator:
-    """Every item `parser` makes of `source`'s chunks, timed by their receive time, until the source ends."""
-    for host_time_s, data in source.chunks():
+class UdpLink(Link):
+    """UDP datagrams: to and from a device at (host, port) (a Ping360 behind an Ethernet bridge), or, with
+    `listen`, those arriving at the local address (host, port) (an IMU streaming to us). With
+    `line_per_datagram` each datagram is one text line: a missing newline is added."""
+
+    def __init__(self, host: str, port: int, *, listen: bool = False, line_per_datagram: bool = False,
+                 max_idle_s: float = 5.0):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if listen:
+            self.sock.bind((host, port))
+        else:
+            self.sock.connect((host, port))
+        self.line_per_datagram, self.max_idle_s = line_per_datagram, max_idle_s
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The local (host, port)."""
+        return self.sock.getsockname()
+
+    def read(self, timeout_s: float) -> bytes:
+        """One datagram within `timeout_s` (b"" on time-out, or after waiting it out when the peer's address
+        refuses: nothing listens there yet)."""
+        try:
+            self.sock.settimeout(timeout_s)
+            data = self.sock.recv(65536)
+        except TimeoutError:
+            return b""
+        except ConnectionRefusedError:
+            time.sleep(timeout_s)
+            return b""
+        except OSError as exc:
+            raise LinkClosed(f"udp: {exc}") from exc
+        return data + b"\n" if self.line_per_datagram and not data.endswith(b"\n") else data
+
+    def write(self, data: bytes) -> None:
+        self.sock.send(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def open_link(spec: str, baudrate: int = BAUDRATE, max_idle_s: float = 5.0) -> Link:
+    """The link `spec` names: "tcp://HOST:PORT", "udp://HOST:PORT" (or "udp:HOST:PORT"), else a serial port
+    or pyserial URL opened at `baudrate`."""
+    scheme = spec.partition(":")[0]
+    if scheme in ("tcp", "udp"):
+        match = _NETWORK_SPEC.fullmatch(spec)
+        if match is None:
+            raise LinkError(f"{spec}: a network link is {scheme}://HOST:PORT")
+        kind, host, port = match.groups()
+        return (TcpLink if kind == "tcp" else UdpLink)(host, int(port), max_idle_s=max_idle_s)
+    return SerialLink(spec, baudrate, max_idle_s=max_idle_s)
+
+
+def reports(link: Link, parser) -> Iterator:
+    """Every item `parser` makes of `link`'s chunks, timed by their receive time, until the link ends."""
+    for host_time_s, data in link.chunks():
         yield from parser.feed(data, host_time_s)
     yield from parser.finish()
 
 
 class LiveMux:
-    """Several live sources read at once, one thread each, their items merged in arrival order.
+    """Several live links read at once, one thread each, their items merged in arrival order.
 
-    ``mux.add("dvl", TcpSource(...), JsonStreamParser())``, then ``for name, item in mux.items(): ...``
-    ends when every source has ended (or `idle_s` passes with no item); `close()` closes the sources.
+    ``mux.add("dvl", TcpLink(...), JsonStreamParser())``, then ``for name, item in mux.items(): ...``
+    ends when every link has ended (or `idle_s` passes with no item); `close()` closes the links.
     """
 
     def __init__(self):
         import queue
 
         self._queue: queue.Queue = queue.Queue()
-        self._sources: dict[str, object] = {}
+        self._links: dict[str, Link] = {}
         self._running = 0
 
-    def add(self, name: str, source, parser) -> None:
+    def add(self, name: str, link: Link, parser) -> None:
         import threading
 
-        self._sources[name] = source
+        self._links[name] = link
         self._running += 1
-        threading.Thread(target=self._pump, args=(name, source, parser), daemon=True).start()
+        threading.Thread(target=self._pump, args=(name, link, parser), daemon=True).start()
 
-    def _pump(self, name: str, source, parser) -> None:
+    def _pump(self, name: str, link: Link, parser) -> None:
         try:
-            for item in reports(source, parser):
+            for item in reports(link, parser):
                 self._queue.put((name, item))
         finally:
             self._queue.put((name, None))
@@ -140,5 +217,5 @@ class LiveMux:
                 yield name, item
 
     def close(self) -> None:
-        for source in self._sources.values():
-            source.close()
+        for link in self._links.values():
+            link.close()

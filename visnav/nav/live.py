@@ -127,24 +127,24 @@ class LiveNavigator:
 
 
 def _sources(args):
-    """(name, source, parser) for each live device named on the command line."""
+    """(name, link, parser) for each live device named on the command line."""
     from visnav.devices import dvl_a50
     from visnav.devices.imu import imu_stream
-    from visnav.devices.transports import SerialSource, TcpSource, UdpSource
+    from visnav.devices.transports import SerialLink, TcpLink, UdpLink
 
     idle = args.idle_s
     out = []
     if args.dvl_tcp:
-        out.append(("dvl", TcpSource(*_host_port(args.dvl_tcp, "--dvl-tcp"), max_idle_s=idle),
+        out.append(("dvl", TcpLink(*_host_port(args.dvl_tcp, "--dvl-tcp"), max_idle_s=idle),
                     dvl_a50.JsonStreamParser("dvl-tcp", time.time())))
     elif args.dvl_serial:
-        out.append(("dvl", SerialSource(args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=idle),
+        out.append(("dvl", SerialLink(args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=idle),
                     dvl_a50.SerialSentenceParser("dvl-serial", time.time())))
     if args.imu_udp:
-        out.append(("imu", UdpSource(*_host_port(args.imu_udp, "--imu-udp"), max_idle_s=idle),
-                    imu_stream("imu-udp", live=True)))
+        out.append(("imu", UdpLink(*_host_port(args.imu_udp, "--imu-udp"), listen=True, line_per_datagram=True,
+                                   max_idle_s=idle), imu_stream("imu-udp", live=True)))
     elif args.imu_serial:
-        out.append(("imu", SerialSource(args.imu_serial, args.imu_baud, max_idle_s=idle),
+        out.append(("imu", SerialLink(args.imu_serial, args.imu_baud, max_idle_s=idle),
                     imu_stream("imu-serial", live=True)))
     if not any(name == "imu" for name, _, _ in out):
         raise NavInputError("--live needs an IMU: --imu-udp HOST:PORT or --imu-serial PORT")
@@ -168,8 +168,8 @@ def run_live(args, config: FilterConfig) -> int:
     live = LiveNavigator(mounts, config, args.aiding, mavlink)
     mux = LiveMux()
     parsers = {}
-    for name, source, parser in _sources(args):
-        mux.add(name, source, parser)
+    for name, link, parser in _sources(args):
+        mux.add(name, link, parser)
         parsers[name] = parser
     started = time.monotonic()
     try:

@@ -1,5 +1,7 @@
-"""An emulated Ping360 for tests and demos: answers transducer commands with device_data, on a pseudo-terminal
-pair (what a USB serial adapter looks like) or on UDP loopback (what an Ethernet bridge looks like).
+"""An emulated Ping360 for tests and demos: answers transducer commands with device_data. Serve it on a
+pseudo-terminal pair (what a USB serial adapter looks like) or on UDP loopback (what an Ethernet bridge looks
+like) with the device side of the transport layer: ``PtyEmulator().serve(Ping360Emulator().respond)``
+(visnav.devices.emulators).
 
 The echo at each angle comes from a callable `echo(angle_grad, ranges_m) -> intensities (0..255)`; the default
 is a circular tank wall off-centre from the head. `fault(reply_index, frame_bytes) -> bytes` may damage
@@ -7,11 +9,6 @@ replies to test the host's recovery.
 """
 from __future__ import annotations
 
-import os
-import select
-import socket
-import threading
-import tty
 from typing import Callable
 
 import numpy as np
@@ -39,8 +36,7 @@ def tank_echo(angle_grad: int, ranges_m: np.ndarray, wall_radius_m: float = 3.0,
 
 
 class Ping360Emulator:
-    """The device side of the protocol. `respond(bytes) -> bytes` is the whole behaviour; `serve_pty` and
-    `serve_udp` run it on a thread behind a pseudo-terminal or a UDP socket until `close()`."""
+    """The device side of the protocol: `respond(bytes) -> bytes` is the whole behaviour."""
 
     def __init__(self, echo: Echo = tank_echo, *, device_id: int = DEVICE_ID, fault: Fault | None = None,
                  sound_speed_m_s: float = SOUND_SPEED_M_S):
@@ -50,12 +46,7 @@ class Ping360Emulator:
         self.commands: list[Frame] = []
         self.replies_sent = 0
         self._parser = StreamParser()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._fds: list[int] = []
-        self._sock: socket.socket | None = None
 
-    # ---------------------------------------------------------------------------------------- behaviour
     def respond(self, data: bytes) -> bytes:
         """The bytes the device sends back after receiving `data`."""
         out = b""
@@ -85,65 +76,3 @@ class Ping360Emulator:
             return encode_frame(ACK, frame.message_id.to_bytes(2, "little"), self.device_id, frame.src_id)
         text = b"not emulated\x00"
         return encode_frame(NACK, frame.message_id.to_bytes(2, "little") + text, self.device_id, frame.src_id)
-
-    # ---------------------------------------------------------------------------------------- transports
-    def serve_pty(self) -> str:
-        """Serve on a new pseudo-terminal pair; returns the path of the terminal a host opens (pyserial)."""
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        self._fds = [master, slave]             # the slave stays open here so the master never sees a hang-up
-        self._start(self._pty_loop, master)
-        return os.ttyname(slave)
-
-    def serve_udp(self, host: str = "127.0.0.1", port: int = 0) -> tuple[str, int]:
-        """Serve on a UDP socket, replying to each datagram's sender; returns the bound (host, port)."""
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((host, port))
-        self._sock.settimeout(0.05)
-        self._start(self._udp_loop, self._sock)
-        return self._sock.getsockname()
-
-    def _start(self, loop, arg) -> None:
-        self._thread = threading.Thread(target=loop, args=(arg,), daemon=True, name="ping360-emulator")
-        self._thread.start()
-
-    def _pty_loop(self, master: int) -> None:
-        while not self._stop.is_set():
-            ready, _, _ = select.select([master], [], [], 0.05)
-            if not ready:
-                continue
-            try:
-                reply = self.respond(os.read(master, 4096))
-            except OSError:
-                return
-            while reply:
-                reply = reply[os.write(master, reply):]
-
-    def _udp_loop(self, sock: socket.socket) -> None:
-        while not self._stop.is_set():
-            try:
-                data, sender = sock.recvfrom(65536)
-            except socket.timeout:
-                continue
-            except OSError:
-                return
-            reply = self.respond(data)
-            if reply:
-                sock.sendto(reply, sender)
-
-    def close(self) -> None:
-        """Stop serving and release the terminal or socket."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-        for fd in self._fds:
-            os.close(fd)
-        self._fds = []
-        if self._sock is not None:
-            self._sock.close()
-
-    def __enter__(self) -> "Ping360Emulator":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -1,87 +1,20 @@
-"""Live Ping360 acquisition over a serial port (pyserial) or UDP: step the head with transducer commands and
+"""Live Ping360 acquisition on a link of visnav.devices.transports (a serial port, a pyserial URL, or UDP for a
+Ping360 behind an Ethernet bridge: `open_link("udp:HOST:PORT")`): step the head with transducer commands and
 read the device_data replies, optionally into a Ping Viewer log and a CSV.
-
-Device names: a serial port or pyserial URL ("/dev/ttyUSB0", "COM3", "socket://host:port") or
-"udp:HOST:PORT" for a Ping360 behind an Ethernet bridge.
 """
 from __future__ import annotations
 
-import socket
 import time
 from dataclasses import dataclass
-from typing import Iterator, Protocol, TextIO
+from typing import Iterator, TextIO
 
+from visnav.devices.transports import Link
 from visnav.sonar import device
 from visnav.sonar.device import MAX_SAMPLES, SOUND_SPEED_M_S, SonarSettingsError
 from visnav.sonar.protocol import (DEVICE_DATA, DeviceData, Frame, ParseIssue, ProtocolError, StreamParser,
                                    decode_device_data, encode_motor_off, encode_transducer)
 from visnav.sonar.scan_csv import csv_header, csv_row
 from visnav.sonar.viewer_log import ViewerLogWriter
-
-
-class Transport(Protocol):
-    def write(self, data: bytes) -> None: ...
-    def read(self, timeout_s: float) -> bytes: ...
-    def close(self) -> None: ...
-
-
-class SerialTransport:
-    """A serial port or pyserial URL."""
-
-    def __init__(self, port: str, baudrate: int = 115200):
-        import serial
-        try:
-            self.port = serial.serial_for_url(port, baudrate=baudrate, timeout=0.1)
-        except serial.SerialException as exc:
-            raise OSError(f"{port}: cannot open the serial port: {exc}") from exc
-
-    def write(self, data: bytes) -> None:
-        self.port.write(data)
-
-    def read(self, timeout_s: float) -> bytes:
-        """What arrives within `timeout_s` (at least one byte, unless it times out)."""
-        self.port.timeout = timeout_s
-        first = self.port.read(1)
-        return first + self.port.read(self.port.in_waiting) if first else b""
-
-    def close(self) -> None:
-        self.port.close()
-
-
-class UdpTransport:
-    """A Ping360 at a UDP address (each datagram holds whole or partial frames)."""
-
-    def __init__(self, host: str, port: int):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.connect((host, port))
-
-    def write(self, data: bytes) -> None:
-        self.sock.send(data)
-
-    def read(self, timeout_s: float) -> bytes:
-        """What one datagram brings within `timeout_s` (b"" on time-out, or after waiting it out when the
-        address refuses: nothing listens there)."""
-        self.sock.settimeout(timeout_s)
-        try:
-            return self.sock.recv(65536)
-        except socket.timeout:
-            return b""
-        except ConnectionRefusedError:
-            time.sleep(timeout_s)
-            return b""
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-def open_transport(device: str, baudrate: int = 115200) -> Transport:
-    """The transport a device name designates ("udp:HOST:PORT", else a serial port or pyserial URL)."""
-    if device.startswith("udp:"):
-        host, _, port = device[4:].rpartition(":")
-        if not host or not port.isdigit():
-            raise SonarSettingsError(f"{device}: a UDP device is udp:HOST:PORT")
-        return UdpTransport(host, int(port))
-    return SerialTransport(device, baudrate)
 
 
 @dataclass(frozen=True)
@@ -125,10 +58,10 @@ class ScanSettings:
 
 
 class Ping360:
-    """A Ping360 behind a transport: `ping(angle)` moves the head, transmits and returns the scan line."""
+    """A Ping360 on a link: `ping(angle)` moves the head, transmits and returns the scan line."""
 
-    def __init__(self, transport: Transport, timeout_s: float = 1.0, retries: int = 2):
-        self.transport, self.timeout_s, self.retries = transport, timeout_s, retries
+    def __init__(self, link: Link, timeout_s: float = 1.0, retries: int = 2):
+        self.link, self.timeout_s, self.retries = link, timeout_s, retries
         self.parser = StreamParser()
         self.unexpected: list[Frame] = []
         self.rejected: list[ParseIssue] = []
@@ -143,7 +76,7 @@ class Ping360:
                                     transmit_frequency_khz=settings.transmit_frequency_khz,
                                     number_of_samples=settings.number_of_samples)
         for _ in range(self.retries + 1):
-            self.transport.write(command)
+            self.link.write(command)
             reply = self._wait_for(angle_grad)
             if reply is not None:
                 return reply
@@ -154,7 +87,7 @@ class Ping360:
     def _wait_for(self, angle_grad: int) -> tuple[Frame, DeviceData] | None:
         deadline = time.monotonic() + self.timeout_s
         while (left := deadline - time.monotonic()) > 0:
-            for frame in self.parser.feed(self.transport.read(left)):
+            for frame in self.parser.feed(self.link.read(left)):
                 if frame.message_id != DEVICE_DATA:
                     self.unexpected.append(frame)
                     continue
@@ -169,7 +102,7 @@ class Ping360:
         return None
 
     def motor_off(self) -> None:
-        self.transport.write(encode_motor_off())
+        self.link.write(encode_motor_off())
 
     @property
     def issues(self) -> list[ParseIssue]:
