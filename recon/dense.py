@@ -14,9 +14,10 @@ import numpy as np
 
 from recon.propagation import PropagationConfig, match_propagation
 from stereo_rig.config import ConfigError, field, load_section, read_toml
+from stereo_rig.core.config_files import configs_dir
 
 METHODS = ("propagation", "sgbm", "quasidense")
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "stereo.toml"
+DEFAULT_CONFIG = configs_dir() / "stereo.toml"
 _positive = dict(check=lambda v: v > 0, why="must be > 0")
 _non_negative = dict(check=lambda v: v >= 0, why="must be >= 0")
 
@@ -62,9 +63,7 @@ class StereoConfig:
 
 
 def load_stereo_config(path: str | Path | None = None) -> StereoConfig:
-    """Stereo settings from the TOML file at `path` (default: the shipped configs/stereo.toml, or built-in defaults)."""
-    if path is None and not DEFAULT_CONFIG.is_file():
-        return StereoConfig()
+    """Stereo settings from the TOML file at `path` (default configs/stereo.toml)."""
     path = Path(path or DEFAULT_CONFIG)
     doc = read_toml(path)
     sections = {"sgbm": SgbmConfig, "quasidense": QuasiDenseConfig, "propagation": PropagationConfig}

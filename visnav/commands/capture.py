@@ -7,16 +7,15 @@ from pathlib import Path
 from stereo_rig.cameras import OpenCVCamera, VideoFileCamera
 from stereo_rig.capture import CaptureConfig, StereoCapture
 from stereo_rig.config import ConfigError, load_section, read_toml
+from stereo_rig.core.config_files import configs_dir
 from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
 from visnav.json_out import write_json
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "capture.toml"
+DEFAULT_CONFIG = configs_dir() / "capture.toml"
 
 
 def load_capture_config(path: str | None) -> CaptureConfig:
-    """The [capture] section of `path` (default configs/capture.toml, or built-in defaults)."""
-    if path is None and not DEFAULT_CONFIG.is_file():
-        return CaptureConfig()
+    """The [capture] section of `path` (default configs/capture.toml)."""
     path = Path(path or DEFAULT_CONFIG)
     doc = read_toml(path)
     unknown = sorted(set(doc) - {"capture"})

@@ -22,6 +22,7 @@ from recon.cloud import Cloud, write_ply
 from recon.dense import METHODS, default_max_disparity, load_stereo_config
 from recon.images import read_pair
 from stereo_rig.calibration import load_calibration
+from stereo_rig.core.config_files import configs_dir
 from stereo_rig.pairs import PairReader, image_name
 from visnav import dive as dive_paths
 from visnav.cli import main as visnav
@@ -32,7 +33,7 @@ from visnav.sim.simulate import Progress, simulate
 from visnav.odometry.rigid import arun
 from visnav.trajectory import read_tum
 
-DEMO_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "demo.toml"
+DEMO_SCENARIO = configs_dir() / "scenarios" / "demo.toml"
 
 
 def pick_pairs(n_pairs: int, count: int) -> list[int]:

@@ -8,8 +8,9 @@ from recon.tsdf import TsdfConfig
 from recon.visibility import VisibilityConfig
 from visnav.mapping.colmap_refine import ColmapSettings
 from stereo_rig.config import ConfigError, field, load_section, read_toml
+from stereo_rig.core.config_files import configs_dir
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "map.toml"
+DEFAULT_CONFIG = configs_dir() / "map.toml"
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class RefineSettings:
     stride: int = field(2, lambda v: v >= 1, ">= 1")                        # depth samples used: every n-th
     model_voxels: float = field(2.0, lambda v: v >= 1, ">= 1")              # model points: one per n voxels
     min_overlap: float = field(0.2, lambda v: 0 < v <= 1, "in (0, 1]")     # share of a pair's box
-    max_model_pairs: int = field(6, lambda v: v >= 1, ">= 1")              # most overlapping pairs in a model
+    max_model_pairs: int = field(3, lambda v: v >= 1, ">= 1")              # most overlapping pairs in a model
     icp_max_distance_voxels: float = field(3.0, lambda v: v > 0, "positive")
     icp_iterations: int = field(30, lambda v: v >= 1, ">= 1")
     min_fitness: float = field(0.3, lambda v: 0 < v <= 1, "in (0, 1]")
@@ -92,9 +93,7 @@ SECTIONS = {"stereo": StereoSettings, "visibility": VisibilityConfig, "pooling":
 
 
 def load_map_config(path: str | Path | None = None) -> MapConfig:
-    """Settings from `path` (default configs/map.toml; built-in defaults when that file is absent)."""
-    if path is None and not DEFAULT_CONFIG.is_file():
-        return MapConfig()
+    """Settings from `path` (default configs/map.toml)."""
     path = Path(path or DEFAULT_CONFIG)
     doc = read_toml(path)
     unknown = sorted(set(doc) - set(SECTIONS))

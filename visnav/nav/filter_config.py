@@ -6,12 +6,13 @@ from pathlib import Path
 from typing import NamedTuple
 
 from stereo_rig.config import ConfigError, field, load_section, read_toml
+from stereo_rig.core.config_files import configs_dir
 from visnav.nav.aiding import AidingConfig
 from visnav.nav.eskf import DvlErrors, ImuNoise
 
 _positive = (lambda v: v > 0, "positive")
 _nonneg = (lambda v: v >= 0, "non-negative")
-DEFAULT_PATH = Path(__file__).resolve().parents[2] / "configs" / "nav.toml"
+DEFAULT_PATH = configs_dir() / "nav.toml"
 ESTIMATED_FIX = 6       # GGA quality of a dead-reckoned position: not a fix
 
 
@@ -78,9 +79,7 @@ class FilterConfig:
 
 
 def load_filter_config(path: str | Path | None = None) -> FilterConfig:
-    """The configuration in `path` (default configs/nav.toml; defaults if that file is absent)."""
-    if path is None and not DEFAULT_PATH.exists():
-        return FilterConfig()
+    """The configuration in `path` (default configs/nav.toml)."""
     path = Path(path or DEFAULT_PATH)
     doc = read_toml(path)
     unknown = sorted(set(doc) - {"filter", "imu", "dvl", "aiding"})

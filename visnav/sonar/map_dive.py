@@ -24,13 +24,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.config import load_section, read_toml
+from stereo_rig.core.config_files import configs_dir
 from visnav.dive import SONAR, Dive, Mount
 from visnav.sonar.device import grad_to_rad
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.sonar.scan_formation import SonarMap
 from visnav.trajectory import Trajectory, read_tum, write_tum
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sonar.toml"
+DEFAULT_CONFIG = configs_dir() / "sonar.toml"
 MAP_FRAME = ("world NED seen from above: rows run north to south, columns west to east; pixel (row, col) "
              "is centred at north = origin_north_m - row * metres_per_pixel, east = origin_east_m + col * "
              "metres_per_pixel; values are mean echo strength above the threshold (0..1), NaN unseen")
@@ -41,9 +42,7 @@ class SonarMapError(ValueError):
 
 
 def load_mapping_config(path: str | Path | None) -> MappingConfig:
-    """The [map] section of `path` (default configs/sonar.toml; defaults if that file is absent)."""
-    if path is None and not DEFAULT_CONFIG.exists():
-        return MappingConfig()
+    """The [map] section of `path` (default configs/sonar.toml)."""
     path = Path(path or DEFAULT_CONFIG)
     return load_section(MappingConfig, read_toml(path).get("map"), f"{path}: [map]")
 
