@@ -21,12 +21,13 @@ from stereo_rig.dive.info import Dive
 from visnav.odometry.rigid import arun
 from visnav.pipeline.run import ProcessOptions, process_dive
 from visnav.pipeline.settings import load_process_settings
+from stereo_rig.core.config_files import configs_dir
 from visnav.sim.scenario import load_scenario
 from visnav.sim.simulate import Progress, simulate
 from visnav.trajectory import read_tum
 from visnav.json_out import write_json
 
-DEMO_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "demo.toml"
+DEMO_SCENARIO = configs_dir() / "scenarios" / "demo.toml"
 
 
 def seabed_error_m(points_world: np.ndarray, seabed: dict) -> float:

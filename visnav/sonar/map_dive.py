@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import itertools
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -22,15 +21,16 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.config import load_section, read_toml
+from stereo_rig.core.config_files import configs_dir
 from stereo_rig.core.files import atomic_path
 from stereo_rig.dive.info import SONAR, Dive, Mount
+from visnav.sonar.device import grad_to_rad
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.json_out import write_json
 from visnav.sonar.scan_formation import SonarMap
 from visnav.trajectory import Trajectory, write_tum
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sonar.toml"
-GRAD_TO_RAD = 2 * math.pi / 400
+DEFAULT_CONFIG = configs_dir() / "sonar.toml"
 MAP_FRAME = ("world NED seen from above: rows run north to south, columns west to east; pixel (row, col) "
              "is centred at north = origin_north_m - row * metres_per_pixel, east = origin_east_m + col * "
              "metres_per_pixel; values are mean echo strength above the threshold (0..1), NaN unseen")
@@ -41,9 +41,7 @@ class SonarMapError(ValueError):
 
 
 def load_mapping_config(path: str | Path | None) -> MappingConfig:
-    """The [map] section of `path` (default configs/sonar.toml; defaults if that file is absent)."""
-    if path is None and not DEFAULT_CONFIG.exists():
-        return MappingConfig()
+    """The [map] section of `path` (default configs/sonar.toml)."""
     path = Path(path or DEFAULT_CONFIG)
     return load_section(MappingConfig, read_toml(path).get("map"), f"{path}: [map]")
 
@@ -76,7 +74,7 @@ def read_lines(dive: Dive, traj: Trajectory | None, counts: dict) -> Iterator[tu
             counts["outside_navigation"] = counts.get("outside_navigation", 0) + 1
             continue
         d = line.data
-        yield t, d.angle_grad * GRAD_TO_RAD, np.asarray(d.data, dtype=np.float32) / 255.0, d.range_m(c)
+        yield t, grad_to_rad(d.angle_grad), np.asarray(d.data, dtype=np.float32) / 255.0, d.range_m(c)
     for kind, n in reader.counts().items():
         counts[kind] = counts.get(kind, 0) + n
     counts["issues"] = [str(issue) for issue in reader.issues[:20]]
