@@ -17,6 +17,7 @@ from stereo_rig.core.config_files import configs_dir
 from visnav.commands.capture import load_capture_config
 from visnav.mapping.config import MapConfig, load_map_config
 from visnav.nav.filter_config import FilterConfig, load_filter_config
+from visnav.pipeline.settings import ProcessSettings, load_process_settings
 from visnav.sonar.map_dive import load_mapping_config
 from visnav.sonar.mapping import MappingConfig
 
@@ -25,6 +26,7 @@ DEFAULTS = {                               # file: (its typed loader, the datacl
     "capture.toml": (load_capture_config, CaptureConfig()),
     "map.toml": (load_map_config, MapConfig()),
     "nav.toml": (load_filter_config, FilterConfig()),
+    "process.toml": (load_process_settings, ProcessSettings()),
     "sonar.toml": (load_mapping_config, MappingConfig()),
     "stereo.toml": (load_stereo_config, StereoConfig()),
 }

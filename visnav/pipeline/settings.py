@@ -6,8 +6,9 @@ from pathlib import Path
 from typing import Literal
 
 from stereo_rig.config import field, load_section, positive, read_toml
+from stereo_rig.core.config_files import configs_dir
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "process.toml"
+DEFAULT_CONFIG = configs_dir() / "process.toml"
 
 
 @dataclass(frozen=True)
@@ -43,8 +44,6 @@ class ProcessSettings:
 
 
 def load_process_settings(path: str | Path | None = None) -> ProcessSettings:
-    """Settings from `path` (default configs/process.toml; built-in defaults when that file is absent)."""
-    if path is None and not DEFAULT_CONFIG.is_file():
-        return ProcessSettings()
+    """Settings from `path` (default configs/process.toml)."""
     path = Path(path or DEFAULT_CONFIG)
     return load_section(ProcessSettings, read_toml(path), str(path))
