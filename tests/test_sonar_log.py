@@ -187,13 +187,10 @@ def test_export_cli_error_for_a_file_that_is_not_a_log(tmp_path, capsys):
     assert len(err) == 1 and "x.bin" in err[0]
 
 
-def test_map_without_its_module_says_so(tmp_path, capsys, monkeypatch):
-    import visnav.commands.sonar as sonar_command
-    monkeypatch.setattr(sonar_command, "MAP_MODULE", "visnav.sonar.absent_map_module")
+def test_map_of_a_folder_that_is_not_a_dive_is_one_line_naming_it(tmp_path, capsys):
     assert main(["sonar", "map", str(tmp_path), "--out", str(tmp_path / "o")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "not available yet" in err[0]
-
+    assert len(err) == 1 and str(tmp_path) in err[0] and "dive.toml" in err[0]
 
 def test_fan_image_puts_echoes_at_their_angle_and_range():
     step_m = range_m(100, 1, 1500.0)
