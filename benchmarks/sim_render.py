@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
-from stereo_rig.config import load_section
+from stereo_rig.core.config import load_section
 from visnav.sim.camera_render import WaterConfig, render_pair
 from visnav.sim.sonar_sim import ping360_samples, sample_period_ticks_for_range
 from visnav.sim.world import WorldConfig, make_world

@@ -13,12 +13,10 @@ import cv2
 import numpy as np
 
 from recon.propagation import PropagationConfig, match_propagation
-from stereo_rig.config import ConfigError, field, load_section, read_toml
+from stereo_rig.core.config import ConfigError, field, load_section, non_negative, positive, read_toml
 
 METHODS = ("propagation", "sgbm", "quasidense")
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "stereo.toml"
-_positive = dict(check=lambda v: v > 0, why="must be > 0")
-_non_negative = dict(check=lambda v: v >= 0, why="must be >= 0")
 
 
 class DisparityRangeError(ValueError):
@@ -29,11 +27,11 @@ class DisparityRangeError(ValueError):
 class SgbmConfig:
     """OpenCV StereoSGBM settings (P1, P2 in grey levels; windows in pixels)."""
     block_size: int = field(5, check=lambda v: v > 0 and v % 2 == 1, why="must be odd and > 0")
-    p1: int = field(200, **_non_negative)
-    p2: int = field(800, **_non_negative)
-    uniqueness_ratio: int = field(10, **_non_negative)
-    speckle_window_size: int = field(100, **_non_negative)
-    speckle_range: int = field(2, **_non_negative)
+    p1: int = field(200, non_negative)
+    p2: int = field(800, non_negative)
+    uniqueness_ratio: int = field(10, non_negative)
+    speckle_window_size: int = field(100, non_negative)
+    speckle_range: int = field(2, non_negative)
     disp12_max_diff: int = field(1)
     mode: Literal["sgbm", "hh", "3way", "hh4"] = "3way"
 
@@ -45,12 +43,12 @@ class SgbmConfig:
 @dataclass(frozen=True)
 class QuasiDenseConfig:
     """OpenCV contrib QuasiDenseStereo settings (windows in pixels, correlation as ZNCC in [-1, 1])."""
-    corr_window: int = field(5, **_positive)
+    corr_window: int = field(5, positive)
     correlation_threshold: float = field(0.5, check=lambda v: -1 <= v <= 1, why="must be in [-1, 1]")
-    texture_threshold: float = field(200.0, **_non_negative)
-    neighborhood_size: int = field(5, **_positive)
-    disparity_gradient: int = field(1, **_non_negative)
-    max_features: int = field(500, **_positive)
+    texture_threshold: float = field(200.0, non_negative)
+    neighborhood_size: int = field(5, positive)
+    disparity_gradient: int = field(1, non_negative)
+    max_features: int = field(500, positive)
 
 
 @dataclass(frozen=True)

@@ -11,15 +11,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, positive
 
 
 @dataclass(frozen=True)
 class FlowFilterConfig:
     """Neighbourhood size and tolerance (px) of the local flow test."""
     neighbours: int = field(8, lambda v: v >= 2, "at least 2")
-    tolerance_px: float = field(2.0, lambda v: v > 0, "positive")
-    max_distance_px: float = field(40.0, lambda v: v > 0, "positive")
+    tolerance_px: float = field(2.0, positive)
+    max_distance_px: float = field(40.0, positive)
 
 
 def flow_inliers(xy: np.ndarray, flow: np.ndarray, cfg: FlowFilterConfig = FlowFilterConfig()) -> np.ndarray:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative
 
 
 @dataclass(frozen=True)
@@ -26,14 +26,14 @@ class HarrisConfig:
     aperture: int = field(3, lambda v: v in (1, 3, 5, 7), "1, 3, 5 or 7")
     k: float = field(0.04, lambda v: 0 < v < 0.25, "between 0 and 0.25")
     # Response floor as a share of (grey-level range)^4; below it a corner is noise.
-    noise_floor: float = field(1e-7, lambda v: v >= 0, "non-negative")
-    border_px: int = field(4, lambda v: v >= 0, "non-negative")
+    noise_floor: float = field(1e-7, non_negative)
+    border_px: int = field(4, non_negative)
     # The interval applies to the whole image, split evenly over tiles x tiles cells, each
     # with its own threshold, so weakly lit parts of the scene keep their share of points.
     tiles: int = field(4, lambda v: v >= 1, "at least 1")
 
     def validate(self, where: str) -> None:
-        from stereo_rig.config import ConfigError
+        from stereo_rig.core.config import ConfigError
         if self.min_points > self.max_points:
             raise ConfigError(f"{where}: min_points {self.min_points} exceeds max_points {self.max_points}")
 

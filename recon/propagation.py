@@ -32,7 +32,7 @@ from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, detect_harris
 from recon.refine import fill_occlusions, fill_small_holes, redecide_steps, step_band, support_lut
 from recon.seed_matching import SeedMatchConfig, match_seeds
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative, positive
 
 
 @dataclass(frozen=True)
@@ -41,16 +41,16 @@ class PropagationConfig:
     window_radius: int = field(2, lambda v: 1 <= v <= 7, "1 to 7 px")
     min_ncc: float = field(0.6, lambda v: -1 < v < 1, "in (-1, 1)")
     min_texture_std: float = field(1.5, lambda v: v >= 0, "grey levels, non-negative")
-    radius_px: float = field(100.0, lambda v: v > 0, "positive")
+    radius_px: float = field(100.0, positive)
     flat_max_rms: float = field(3.0, lambda v: v >= 0, "grey levels, non-negative")
     # One right pixel per left pixel at integer resolution: strict, and too strict on slanted
     # surfaces (foreshortening maps two left pixels to one right pixel); the left-right
     # check does the job of uniqueness when it is off.
     unique: bool = False
     left_right_check: bool = True
-    left_right_tolerance_px: float = field(2.0, lambda v: v >= 0, "non-negative")
+    left_right_tolerance_px: float = field(2.0, non_negative)
     speckle_size_px: int = field(100, lambda v: v >= 0, "non-negative (0: off)")
-    speckle_range_px: float = field(1.0, lambda v: v > 0, "positive")
+    speckle_range_px: float = field(1.0, positive)
     # Matches within this many px (along the row) of a disparity step that lie on its near
     # side are dropped: a correlation window straddling an occlusion edge fattens the foreground.
     edge_trim_px: int = field(0, lambda v: v >= 0, "non-negative (0: off)")
@@ -65,10 +65,10 @@ class PropagationConfig:
     # Empty runs along a row beside a nearer surface on their right, no wider than the disparity
     # jump + occlusion_slack_px, are half-occlusions: they get the background's disparity.
     fill_occlusions: bool = True
-    occlusion_slack_px: int = field(5, lambda v: v >= 0, "non-negative")
+    occlusion_slack_px: int = field(5, non_negative)
     # Enclosed holes up to fill_max_area_px whose border spans <= fill_max_range_px are filled.
     fill_max_area_px: int = field(200, lambda v: v >= 0, "non-negative (0: off)")
-    fill_max_range_px: float = field(4.0, lambda v: v >= 0, "non-negative")
+    fill_max_range_px: float = field(4.0, non_negative)
     harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
     seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
     flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)

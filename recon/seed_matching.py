@@ -15,18 +15,18 @@ import numba as nb
 import numpy as np
 
 from recon.correlation import CRITERIA, WindowStats, window_cost, zncc
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative
 
 
 @dataclass(frozen=True)
 class SeedMatchConfig:
     """Seed matching settings; `max_cost` is in the criterion's own units (see correlation.py)."""
     criterion: Literal["ssd", "zncc", "znssd"] = "zncc"
-    band_px: int = field(1, lambda v: v >= 0, "non-negative")
+    band_px: int = field(1, non_negative)
     max_cost_ssd: float = field(400.0, lambda v: v > 0, "positive, grey levels^2")
     max_cost_zncc: float = field(0.2, lambda v: 0 < v <= 2, "in (0, 2]")
     ratio: float = field(0.8, lambda v: 0 < v <= 1, "in (0, 1]")
-    refine_px: int = field(2, lambda v: v >= 0, "non-negative")
+    refine_px: int = field(2, non_negative)
 
     def max_cost(self) -> float:
         """The cost limit on the scale of the chosen criterion."""

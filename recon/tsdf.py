@@ -17,21 +17,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from recon.depth import DepthMap
-from stereo_rig.config import field
+from stereo_rig.core.config import Range, field, non_negative, positive
+
+VOXEL_M = Range(0.001, 1.0)    # the voxel sizes the fusion accepts, metres
 
 
 @dataclass(frozen=True)
 class TsdfConfig:
     """Voxel size (m), truncation band (voxels each side), weight cap and filter, block side (voxels)."""
-    voxel_m: float = field(0.01, lambda v: 0.001 <= v <= 1.0, "metres in [0.001, 1]")
+    voxel_m: float = field(0.01, VOXEL_M, "metres in [0.001, 1]")
     trunc_voxels: float = field(4.0, lambda v: 1.0 <= v <= 32.0, "voxels in [1, 32]")
     max_weight: float = field(20.0, lambda v: 1 <= v <= 65535, "1 to 65535 (stored as uint16)")
-    min_weight: float = field(2.0, lambda v: v >= 0, "non-negative")
+    min_weight: float = field(2.0, non_negative)
     block_resolution: int = field(8, lambda v: v in (4, 8, 16), "4, 8 or 16")
-    max_depth_m: float = field(6.0, lambda v: v > 0, "positive")
+    max_depth_m: float = field(6.0, positive)
 
     def validate(self, where: str):
-        from stereo_rig.config import ConfigError
+        from stereo_rig.core.config import ConfigError
         if self.min_weight > self.max_weight:
             raise ConfigError(f"{where}.min_weight: {self.min_weight} exceeds max_weight ({self.max_weight})")
 

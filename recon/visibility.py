@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative, positive
 
 _NOISE_MASK = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 _DOG_SIGMAS = (1.0, 4.0)       # px: the band of a 5 x 5 to 9 x 9 correlation window
@@ -25,12 +25,12 @@ _DOG_SIGMAS = (1.0, 4.0)       # px: the band of a 5 x 5 to 9 x 9 correlation wi
 @dataclass(frozen=True)
 class VisibilityConfig:
     """Thresholds of the usable-image verdict (grey levels 0..255 for brightness)."""
-    min_snr: float = field(1.0, lambda v: v > 0, "positive")
+    min_snr: float = field(1.0, positive)
     min_brightness: float = field(8.0, lambda v: 0 <= v < 255, "grey levels in [0, 255)")
     max_brightness: float = field(247.0, lambda v: 0 < v <= 255, "grey levels in (0, 255]")
     # share of texture energy kept at the finest scale (DoG 0.5-1 px) against the band's: below it the
     # image is blurred (motion or focus), not merely of low contrast
-    min_sharpness: float = field(0.05, lambda v: v >= 0, "non-negative")
+    min_sharpness: float = field(0.05, non_negative)
 
 
 @dataclass(frozen=True)

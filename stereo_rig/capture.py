@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field as dc_field
 from pathlib import Path
 
 from stereo_rig.cameras import CameraError, Frame
-from stereo_rig.config import field
+from stereo_rig.core.config import field
 from stereo_rig.exposure import ExposureSetting, auto_exposure
 from stereo_rig.pairs import PairWriter
 from stereo_rig.trigger import Trigger

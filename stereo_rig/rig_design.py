@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
 
+from stereo_rig.core.config import fraction, positive
+
 WATER_REFRACTIVE_INDEX = 1.34    # sea water, visible light: flat-port magnification of the focal length
 
 
@@ -138,11 +140,9 @@ def design_rig(gsd_mm: float, camera: Camera, overlap: float = 0.6, speed_m_s: f
 
 def _positive(**values: float) -> None:
     for name, value in values.items():
-        if not value > 0:
-            raise RigDesignError(f"{name} must be positive, got {value}")
+        positive.check(value, name, RigDesignError)
 
 
 def _fraction(**values: float) -> None:
     for name, value in values.items():
-        if not 0.0 <= value < 1.0:
-            raise RigDesignError(f"{name} must be in [0, 1), got {value}")
+        fraction.check(value, name, RigDesignError)

@@ -28,6 +28,8 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.optimize import minimize_scalar
 
+from stereo_rig.core.config import positive
+
 MAX_WIDTH_PX = 640              # videos are analysed at most this wide (motion signals are sub-pixel anyway)
 CANDIDATES = 12                 # integer lags refined: the best-correlating local maxima ...
 CANDIDATE_SHARE = 0.8           # ... reaching this share of the best correlation
@@ -439,8 +441,7 @@ def sync_acceptance(sync_error_s: float, speed_m_s: float, distance_m: float, fo
     """Worst image shift (px) during `sync_error_s` for a vehicle at `speed_m_s` over a scene `distance_m`
     away, seen by a camera of focal `focal_px`, plus the sweep of a turn at `rotation_deg_s`."""
     for name, value in (("distance_m", distance_m), ("focal_px", focal_px), ("max_shift_px", max_shift_px)):
-        if not value > 0:
-            raise SyncError(f"{name} must be positive, got {value}")
+        positive.check(value, name, SyncError)
     dt = abs(sync_error_s)
     gsd_mm = distance_m * 1000.0 / focal_px
     turn_px_s = math.radians(abs(rotation_deg_s)) * focal_px

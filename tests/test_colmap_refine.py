@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.calibration import load_calibration
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 from stereo_rig.pairs import image_name, read_frames
 from visnav.dive import Dive
 from visnav.mapping import colmap_refine

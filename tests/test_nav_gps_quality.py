@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 from visnav.cli import main
 from visnav.devices.nmea import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
 from visnav.nav.filter_config import load_filter_config

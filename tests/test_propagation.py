@@ -12,7 +12,7 @@ from recon.harris import HarrisConfig, adaptive_threshold, detect_harris
 from recon.propagation import PropagationConfig, match_propagation
 from recon.refine import fill_occlusions, fill_small_holes, step_band, support_lut, support_ncc
 from recon.seed_matching import SeedMatchConfig, match_seeds
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 
 
 def texture(h, w, seed=0, blur=1.2):

@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 from visnav.sim.camera_render import WaterConfig, pixel_rays, render_view
 from visnav.sim.moving import MOVING_TRUTH, MovingBodyConfig, body_rows, view_shares
 from visnav.sim.scenario import scenario_from_dict

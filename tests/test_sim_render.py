@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from stereo_rig.calibration import StereoCalibration
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 from visnav.sim.camera_render import (BLUR_LEVELS_PX, WaterConfig, _attenuation_table, _blur_by_range, _sensor,
                                       _transmission, pixel_rays, render_pair, render_view)
 from visnav.sim.sonar_sim import (SonarSimError, ping360_samples, sample_period_ticks_for_range,

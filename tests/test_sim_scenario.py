@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stereo_rig.config import ConfigError
+from stereo_rig.core.config import ConfigError
 from visnav.sim.scenario import TurbidityConfig, load_scenario, scenario_from_dict
 
 SCENARIOS = sorted((Path(__file__).parents[1] / "configs" / "scenarios").glob("*.toml"))

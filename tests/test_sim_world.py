@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 from visnav.sim.noise import fractal_noise
 from visnav.sim.world import ROCK, SAND, STRUCTURE, WALL, WorldConfig, make_world
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 from visnav.sonar.pose_graph import GraphConfig, OdometryCalibration, PoseGraph, relative
 from visnav.sonar.synthetic import DeadReckoningErrors, dead_reckoning, zigzag_path
 

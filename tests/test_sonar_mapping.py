@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from visnav.cli import main
-from stereo_rig.config import ConfigError
+from stereo_rig.core.config import ConfigError
 from visnav.sonar.map_dive import DEFAULT_CONFIG, beam_yaw_body, load_mapping_config
 from visnav.sonar.mapping import MappingConfig, SonarMapper
 from visnav.sonar.protocol import encode_device_data

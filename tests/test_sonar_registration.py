@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from stereo_rig.config import ConfigError, load_section
+from stereo_rig.core.config import ConfigError, load_section
 from visnav.sonar.registration import RegistrationConfig, RegistrationError, register_scans
 from visnav.sonar.synthetic import tank_segments, wall_image
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stereo_rig.config import ConfigError, read_toml
+from stereo_rig.core.config import ConfigError, read_toml
 from visnav.rotations import euler_matrix
 
 FORMAT = "dive/1"

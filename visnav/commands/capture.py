@@ -6,7 +6,7 @@ from pathlib import Path
 
 from stereo_rig.cameras import OpenCVCamera, VideoFileCamera
 from stereo_rig.capture import CaptureConfig, StereoCapture
-from stereo_rig.config import ConfigError, load_section, read_toml
+from stereo_rig.core.config import ConfigError, load_section, read_toml
 from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
 from visnav.json_out import write_json
 

@@ -8,20 +8,11 @@ import sys
 from pathlib import Path
 
 from recon.dense import METHODS
+from recon.tsdf import VOXEL_M
 from visnav.mapping.config import load_map_config
 from visnav.mapping.run import REFINERS, MapRequest, map_dive
 
 DEVICES = ("cpu", "cuda")
-
-
-def _voxel(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.001 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: a voxel of 0.001 to 1 m")
-    return value
 
 
 def map_command(args) -> int:
@@ -53,7 +44,7 @@ def add_map(parser: argparse.ArgumentParser) -> None:
                         help="output folder: mesh.ply, cloud.ply, cloud.laz, trajectory.tum, map.json")
     parser.add_argument("--trajectory", metavar="TRAJ.tum", help="body poses in the dive's local NED (TUM), e.g. "
                         "from `visnav nav` (default: the dive's aided INS, else visual odometry alone)")
-    parser.add_argument("--voxel-m", type=_voxel, metavar="M", help="voxel size in metres (default: configs/map.toml, 0.01)")
+    parser.add_argument("--voxel-m", type=VOXEL_M.arg_type(float), metavar="M", help="voxel size in metres (default: configs/map.toml, 0.01)")
     parser.add_argument("--method", choices=[m for m in METHODS if m != "quasidense"], default="propagation",
                         help="dense stereo method (default: %(default)s)")
     parser.add_argument("--refine", choices=REFINERS, default="icp",

@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
-from stereo_rig.config import field
+from stereo_rig.core.config import field, positive
 
 log = logging.getLogger("visnav.map")
 
@@ -62,11 +62,11 @@ class ColmapSettings:
     max_image_size_px: int = field(1600, lambda v: v >= 100, ">= 100 px")
     max_features: int = field(4000, lambda v: v >= 100, ">= 100")
     neighbours: int = field(3, lambda v: v >= 1, ">= 1")
-    neighbour_radius_m: float = field(3.0, lambda v: v > 0, "positive")
-    position_sigma_m: float = field(0.1, lambda v: v > 0, "positive")
+    neighbour_radius_m: float = field(3.0, positive)
+    position_sigma_m: float = field(0.1, positive)
     rotation_sigma_deg: float = field(2.0, lambda v: 0 < v <= 30, "in (0, 30] deg")
     ba_iterations: int = field(100, lambda v: v >= 1, ">= 1")
-    ba_loss_scale_px: float = field(1.0, lambda v: v > 0, "positive")
+    ba_loss_scale_px: float = field(1.0, positive)
     min_points_per_pair: int = field(30, lambda v: v >= 6, ">= 6")
 
 

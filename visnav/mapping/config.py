@@ -7,7 +7,7 @@ from pathlib import Path
 from recon.tsdf import TsdfConfig
 from recon.visibility import VisibilityConfig
 from visnav.mapping.colmap_refine import ColmapSettings
-from stereo_rig.config import ConfigError, field, load_section, read_toml
+from stereo_rig.core.config import ConfigError, field, load_section, positive, read_toml
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "map.toml"
 
@@ -18,7 +18,7 @@ class StereoSettings:
     disparity noise is at most target_sigma_px (recon.visibility.window_radius_for; pixels of the full-size
     image, whatever the pyramid level matched at), up to max_window_radius."""
     window_radius: int = field(0, lambda v: 0 <= v <= 7, "0 (auto) to 7 px")
-    target_sigma_px: float = field(0.1, lambda v: v > 0, "positive")
+    target_sigma_px: float = field(0.1, positive)
     min_window_radius: int = field(2, lambda v: 1 <= v <= 7, "1 to 7 px")
     max_window_radius: int = field(4, lambda v: 1 <= v <= 7, "1 to 7 px")
     min_density: float = field(0.05, lambda v: 0 <= v < 1, "in [0, 1)")
@@ -39,7 +39,7 @@ class PoolingSettings:
     max_spread: float = field(0.005, lambda v: v > 0, "positive (share of the depth)")
     # samples this close (in pooled samples) to a depth step of more than edge_jump_voxels are dropped
     edge_radius: int = field(0, lambda v: v >= 0, "non-negative (0: off)")
-    edge_jump_voxels: float = field(8.0, lambda v: v > 0, "positive")
+    edge_jump_voxels: float = field(8.0, positive)
 
 
 @dataclass(frozen=True)
@@ -47,27 +47,27 @@ class RefineSettings:
     """Pose refinement by registration against the model (visnav/mapping/refine.py)."""
     # relative-motion uncertainty of the trajectory between two pairs: a share of the distance travelled and a
     # floor (m), rotation deg per metre travelled and a floor (deg)
-    trajectory_sigma_share: float = field(0.02, lambda v: v > 0, "positive")
-    trajectory_sigma_floor_m: float = field(0.002, lambda v: v > 0, "positive")
-    trajectory_sigma_deg_per_m: float = field(1.0, lambda v: v > 0, "positive")
-    trajectory_sigma_floor_deg: float = field(0.05, lambda v: v > 0, "positive")
+    trajectory_sigma_share: float = field(0.02, positive)
+    trajectory_sigma_floor_m: float = field(0.002, positive)
+    trajectory_sigma_deg_per_m: float = field(1.0, positive)
+    trajectory_sigma_floor_deg: float = field(0.05, positive)
     stride: int = field(2, lambda v: v >= 1, ">= 1")                        # depth samples used: every n-th
     model_voxels: float = field(2.0, lambda v: v >= 1, ">= 1")              # model points: one per n voxels
     min_overlap: float = field(0.2, lambda v: 0 < v <= 1, "in (0, 1]")     # share of a pair's box
     max_model_pairs: int = field(6, lambda v: v >= 1, ">= 1")              # most overlapping pairs in a model
-    icp_max_distance_voxels: float = field(3.0, lambda v: v > 0, "positive")
+    icp_max_distance_voxels: float = field(3.0, positive)
     icp_iterations: int = field(30, lambda v: v >= 1, ">= 1")
     min_fitness: float = field(0.3, lambda v: 0 < v <= 1, "in (0, 1]")
     min_overlap_points: int = field(500, lambda v: v >= 10, ">= 10")
     # registration residual floor (m): the model's own error, so that many points do not claim sub-mm poses
-    sigma_floor_m: float = field(0.003, lambda v: v > 0, "positive")
+    sigma_floor_m: float = field(0.003, positive)
     # correspondences that count as independent in a registration's information (neighbours share windows)
     max_independent_samples: int = field(200, lambda v: v >= 1, ">= 1")
-    loop_huber_k: float = field(1.345, lambda v: v > 0, "positive")
+    loop_huber_k: float = field(1.345, positive)
     loop_levels: int = field(3, lambda v: 1 <= v <= 6, "1 to 6")          # coarse-to-fine levels of a closure
     loop_every: int = field(3, lambda v: v >= 1, ">= 1")                  # closures tried every n-th pair
     loop_min_fitness: float = field(0.1, lambda v: 0 < v <= 1, "in (0, 1]")
-    gate_chi2: float = field(22.46, lambda v: v > 0, "positive")   # chi-square, 6 dof: 22.46 is p = 0.001
+    gate_chi2: float = field(22.46, positive)   # chi-square, 6 dof: 22.46 is p = 0.001
 
 
 @dataclass(frozen=True)

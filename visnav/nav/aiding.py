@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative, positive
 
 
 class Source(str, Enum):
@@ -35,19 +35,18 @@ PRIORITY = (Source.GPS, Source.DVL, Source.VISION)
 MODES = {"auto": {Source.GPS, Source.DVL, Source.VISION}, "dvl": {Source.GPS, Source.DVL},
          "vision": {Source.GPS, Source.VISION}, "none": set()}
 
-_nonneg = (lambda v: v >= 0, "non-negative")
 
 
 @dataclass(frozen=True)
 class AidingConfig:
     """The [aiding] table of configs/nav.toml."""
-    surface_depth_m: float = field(0.5, *_nonneg)
-    dvl_min_altitude_m: float = field(0.3, *_nonneg)     # below: the DVL's blanking range
-    dvl_max_altitude_m: float = field(50.0, lambda v: v > 0, "positive")
-    vision_min_inliers: int = field(20, *_nonneg)
-    timeout_s: float = field(1.0, lambda v: v > 0, "positive")
-    rise_s: float = field(1.0, *_nonneg)
-    fall_s: float = field(0.5, *_nonneg)
+    surface_depth_m: float = field(0.5, non_negative)
+    dvl_min_altitude_m: float = field(0.3, non_negative)     # below: the DVL's blanking range
+    dvl_max_altitude_m: float = field(50.0, positive)
+    vision_min_inliers: int = field(20, non_negative)
+    timeout_s: float = field(1.0, positive)
+    rise_s: float = field(1.0, non_negative)
+    fall_s: float = field(0.5, non_negative)
 
 
 def gps_usable(fix: bool, depth_m: float, config: AidingConfig) -> bool:

@@ -25,31 +25,29 @@ import numpy as np
 from filterpy.kalman import predict as kf_predict, update as kf_update
 from scipy.special import chdtri
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative, positive
 from visnav.nav.strapdown import NavState, Strapdown, exp_so3
 from visnav.rotations import skew
 
 P, V, TH, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 SF, MA, BD, GE = slice(15, 16), slice(16, 19), slice(19, 22), slice(22, 24)
 N_STATES = 24
-_positive = (lambda v: v > 0, "positive")
-_nonneg = (lambda v: v >= 0, "non-negative")
 
 
 @dataclass(frozen=True)
 class ImuNoise:
     """IMU noise model (the [imu] table of configs/nav.toml); densities per square-root hertz."""
-    accel_noise: float = field(0.01, *_positive)          # m/s^2/sqrt(Hz) (velocity random walk)
-    gyro_noise: float = field(0.001, *_positive)            # rad/s/sqrt(Hz) (angle random walk)
-    accel_bias_walk: float = field(1e-4, *_positive)       # m/s^3/sqrt(Hz)
-    gyro_bias_walk: float = field(2e-6, *_positive)        # rad/s^2/sqrt(Hz)
-    initial_accel_bias: float = field(0.1, *_positive)    # m/s^2, 1 sigma
-    initial_gyro_bias: float = field(0.01, *_positive)    # rad/s, 1 sigma
-    initial_position_m: float = field(0.1, *_positive)     # 1 sigma per axis
-    initial_velocity_m_s: float = field(0.05, *_positive)
-    initial_tilt_rad: float = field(0.01, *_positive)      # roll, pitch
-    initial_yaw_rad: float = field(0.05, *_positive)
-    covariance_period_s: float = field(0.02, *_positive)   # covariance propagation step
+    accel_noise: float = field(0.01, positive)          # m/s^2/sqrt(Hz) (velocity random walk)
+    gyro_noise: float = field(0.001, positive)            # rad/s/sqrt(Hz) (angle random walk)
+    accel_bias_walk: float = field(1e-4, positive)       # m/s^3/sqrt(Hz)
+    gyro_bias_walk: float = field(2e-6, positive)        # rad/s^2/sqrt(Hz)
+    initial_accel_bias: float = field(0.1, positive)    # m/s^2, 1 sigma
+    initial_gyro_bias: float = field(0.01, positive)    # rad/s, 1 sigma
+    initial_position_m: float = field(0.1, positive)     # 1 sigma per axis
+    initial_velocity_m_s: float = field(0.05, positive)
+    initial_tilt_rad: float = field(0.01, positive)      # roll, pitch
+    initial_yaw_rad: float = field(0.05, positive)
+    covariance_period_s: float = field(0.02, positive)   # covariance propagation step
 
 
 @dataclass(frozen=True)
@@ -61,10 +59,10 @@ class DvlErrors:
     prior by default, i.e. off: on the simulated dives estimating them (1 %, 1/1/2 deg) made the position worse
     (synthetic transect 0.07-0.12 % -> 0.5-0.7 % of the distance) and the bias state alone kept the covariance
     honest even on the degraded tank (docs/navigation.md). Set them for a DVL whose calibration is in doubt."""
-    scale_sigma: float = field(0.0, *_nonneg)                        # relative
+    scale_sigma: float = field(0.0, non_negative)                        # relative
     misalignment_sigma_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)   # roll, pitch, yaw of the mount
-    bias_sigma_m_s: float = field(0.001, *_positive)                 # stationary std per axis
-    bias_correlation_s: float = field(60.0, *_positive)
+    bias_sigma_m_s: float = field(0.001, positive)                 # stationary std per axis
+    bias_correlation_s: float = field(60.0, positive)
 
 
 @dataclass

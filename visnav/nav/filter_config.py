@@ -5,12 +5,10 @@ from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
 from typing import NamedTuple
 
-from stereo_rig.config import ConfigError, field, load_section, read_toml
+from stereo_rig.core.config import ConfigError, field, load_section, non_negative, positive, read_toml
 from visnav.nav.aiding import AidingConfig
 from visnav.nav.eskf import DvlErrors, ImuNoise
 
-_positive = (lambda v: v > 0, "positive")
-_nonneg = (lambda v: v >= 0, "non-negative")
 DEFAULT_PATH = Path(__file__).resolve().parents[2] / "configs" / "nav.toml"
 ESTIMATED_FIX = 6       # GGA quality of a dead-reckoned position: not a fix
 
@@ -26,41 +24,41 @@ class GpsFixModel(NamedTuple):
 @dataclass(frozen=True)
 class FilterConfig:
     """Everything the run needs besides the streams."""
-    output_rate_hz: float = field(10.0, *_nonneg)          # 0: one line per IMU sample
+    output_rate_hz: float = field(10.0, non_negative)          # 0: one line per IMU sample
     gate_probability: float = field(0.999, lambda v: 0.5 < v < 1, "in (0.5, 1)")
-    max_consecutive_rejections: int = field(10, *_nonneg)  # then the next one is fused anyway (0: never)
-    init_window_s: float = field(1.0, *_positive)          # mean specific force for roll and pitch
-    alignment_s: float = field(5.0, *_nonneg)              # still this long at the start: gyro bias (0: off)
-    unknown_velocity_m_s: float = field(0.5, *_positive)   # initial velocity sigma when no aid gives it
+    max_consecutive_rejections: int = field(10, non_negative)  # then the next one is fused anyway (0: never)
+    init_window_s: float = field(1.0, positive)          # mean specific force for roll and pitch
+    alignment_s: float = field(5.0, non_negative)              # still this long at the start: gyro bias (0: off)
+    unknown_velocity_m_s: float = field(0.5, positive)   # initial velocity sigma when no aid gives it
     # horizontal start position sigma when GPS fixes come later in the dive but none at its start: where the
     # start lies among them is not known (without any fix the start defines the horizontal frame)
-    unknown_position_m: float = field(1000.0, *_positive)
-    depth_sigma_m: float = field(0.05, *_positive)
-    dvl_sigma_m_s: float = field(0.03, *_positive)         # when a report carries no covariance
-    dvl_sigma_floor_m_s: float = field(0.003, *_nonneg)    # added to a report's own covariance (white part)
-    vision_sigma_floor_m_s: float = field(0.003, *_positive)
+    unknown_position_m: float = field(1000.0, positive)
+    depth_sigma_m: float = field(0.05, positive)
+    dvl_sigma_m_s: float = field(0.03, positive)         # when a report carries no covariance
+    dvl_sigma_floor_m_s: float = field(0.003, non_negative)    # added to a report's own covariance (white part)
+    vision_sigma_floor_m_s: float = field(0.003, positive)
     use_mag: bool = True
-    mag_sigma_rad: float = field(0.03, *_positive)
+    mag_sigma_rad: float = field(0.03, positive)
     mag_declination_deg: float = 0.0
     # the field's inclination (deg, down positive; from a world magnetic model for the site): with it the field's
     # direction is fused (3 components), without it (NaN) only the tilt-compensated heading
     mag_inclination_deg: float = field(float("nan"), lambda v: not abs(v) > 90, "in [-90, 90] or nan")
-    mag_direction_sigma: float = field(0.01, *_positive)   # per component of the unit field vector
+    mag_direction_sigma: float = field(0.01, positive)   # per component of the unit field vector
     mag_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)   # hard-iron offset, magnetometer units
     # GPS fixes by their GGA quality (1 autonomous, also RMC and unknown qualities; 2 DGPS/SBAS; 5 RTK float;
     # 4 RTK fixed; 6, dead reckoning, is not used): correlated part (the filter's GPS error state) and white part
     # of the error, m, both times the fix's HDOP (1 without)
-    gps_sigma_m: float = field(2.0, *_positive)            # autonomous: correlated
-    gps_white_sigma_m: float = field(0.2, *_positive)      # autonomous: white (noise, rounding)
-    gps_dgps_sigma_m: float = field(0.5, *_nonneg)
-    gps_dgps_white_sigma_m: float = field(0.1, *_positive)
-    gps_rtk_float_sigma_m: float = field(0.2, *_nonneg)
-    gps_rtk_float_white_sigma_m: float = field(0.05, *_positive)
-    gps_rtk_fixed_sigma_m: float = field(0.0, *_nonneg)
-    gps_rtk_fixed_white_sigma_m: float = field(0.02, *_positive)
-    gps_correlation_s: float = field(30.0, *_positive)     # correlation time of the correlated parts
-    gps_interval_s: float = field(0.0, *_nonneg)           # fuse at most one fix per interval (0: every fix)
-    gravity_m_s2: float = field(0.0, *_nonneg)             # 0: normal gravity at the origin (9.80665 without one)
+    gps_sigma_m: float = field(2.0, positive)            # autonomous: correlated
+    gps_white_sigma_m: float = field(0.2, positive)      # autonomous: white (noise, rounding)
+    gps_dgps_sigma_m: float = field(0.5, non_negative)
+    gps_dgps_white_sigma_m: float = field(0.1, positive)
+    gps_rtk_float_sigma_m: float = field(0.2, non_negative)
+    gps_rtk_float_white_sigma_m: float = field(0.05, positive)
+    gps_rtk_fixed_sigma_m: float = field(0.0, non_negative)
+    gps_rtk_fixed_white_sigma_m: float = field(0.02, positive)
+    gps_correlation_s: float = field(30.0, positive)     # correlation time of the correlated parts
+    gps_interval_s: float = field(0.0, non_negative)           # fuse at most one fix per interval (0: every fix)
+    gravity_m_s2: float = field(0.0, non_negative)             # 0: normal gravity at the origin (9.80665 without one)
     earth_rate: bool = True                                # compensate the Earth rate when a latitude is known
     imu: ImuNoise = dc_field(default_factory=ImuNoise)
     dvl: DvlErrors = dc_field(default_factory=DvlErrors)

@@ -14,7 +14,7 @@ from typing import Callable, Literal
 import cv2
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field
 
 
 @dataclass(frozen=True)

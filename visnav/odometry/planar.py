@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field
 from visnav.odometry.features import Detector, FeatureConfig, Features, match_descriptors, track_points
 from visnav.odometry.quality import quality_score
 from visnav.odometry.rigid import RigidError, ransac_rigid

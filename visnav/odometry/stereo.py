@@ -19,7 +19,7 @@ from dataclasses import dataclass, field as dc_field, replace
 import numpy as np
 
 from recon.correlation import WindowStats
-from stereo_rig.config import field
+from stereo_rig.core.config import field
 from visnav.odometry.camera import StereoCamera
 from visnav.odometry.features import Detector, FeatureConfig, Features, match_descriptors, track_points
 from visnav.odometry.quality import quality_score

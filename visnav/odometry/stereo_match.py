@@ -16,7 +16,7 @@ import numba as nb
 import numpy as np
 
 from recon.correlation import WindowStats, zncc
-from stereo_rig.config import field
+from stereo_rig.core.config import field
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ import cv2
 import numba as nb
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative, positive
 from visnav.sim.moving import COLUMNS as BODY_COLUMNS
 from visnav.sim.raycast import HIT_BODY, HIT_NONE, HIT_STRUCTURE, HIT_TERRAIN, cast_one, ellipsoid_hit
 from visnav.sim.noise import FAST
@@ -47,7 +47,7 @@ class WaterConfig:
     render is given no body pose."""
     attenuation_rgb_per_m: tuple[float, ...] = field((0.40, 0.10, 0.16), _rgb, "[r, g, b], non-negative 1/m")
     backscatter_rgb: tuple[float, ...] = field((0.10, 0.45, 0.50), _rgb, "[r, g, b], non-negative")
-    backscatter_strength: float = field(0.12, lambda v: v >= 0, "non-negative")
+    backscatter_strength: float = field(0.12, non_negative)
     daylight: float = field(0.8, lambda v: v >= 0, "irradiance at the surface, non-negative")
     lamp_positions_m: tuple[tuple[float, ...], ...] = field(
         ((0.25, -0.25, 0.15), (0.25, 0.25, 0.15)), lambda rows: all(len(r) == 3 for r in rows),
@@ -56,15 +56,15 @@ class WaterConfig:
     lamp_power: float = field(2.5, lambda v: v >= 0, "irradiance at 1 m on the axis, non-negative")
     lamp_beam_exponent: float = field(2.0, lambda v: v >= 0, "cos^k fall-off off the axis, non-negative")
     blur_px_per_m: float = field(0.3, lambda v: v >= 0, "Gaussian sigma in px per metre of range")
-    max_range_m: float = field(30.0, lambda v: v > 0, "positive")
+    max_range_m: float = field(30.0, positive)
     full_scale_exposure_s: float = field(0.015, lambda v: v > 0, "exposure at which radiance 1 saturates, positive")
     full_well_e: float = field(8000.0, lambda v: v > 0, "electrons at full scale (shot noise), positive")
     read_noise: float = field(0.003, lambda v: v >= 0, "read noise, fraction of full scale, non-negative")
     gamma: float = field(2.2, lambda v: 1 <= v <= 3, "1 to 3")
     # what turbidity 1 adds: attenuation (1/m per channel), backscatter and blur factors
     turbid_attenuation_rgb_per_m: tuple[float, ...] = field((1.0, 1.1, 1.1), _rgb, "[r, g, b], non-negative 1/m")
-    turbid_backscatter_gain: float = field(6.0, lambda v: v >= 0, "non-negative")
-    turbid_blur_gain: float = field(4.0, lambda v: v >= 0, "non-negative")
+    turbid_backscatter_gain: float = field(6.0, non_negative)
+    turbid_blur_gain: float = field(4.0, non_negative)
 
     def at_turbidity(self, turbidity: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(beta_rgb 1/m, backscatter B_inf per unit illumination (rgb), blur px per m) at `turbidity`."""

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stereo_rig.config import ConfigError, field
+from stereo_rig.core.config import ConfigError, field
 
 MOVING_TRUTH = "truth/moving.csv"
 COLUMNS = 20   # a body row: centre (3), R_world_body row-major (9), radii (3), albedo rgb (3), contrast, seed

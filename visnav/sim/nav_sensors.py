@@ -30,7 +30,7 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from stereo_rig.config import ConfigError, field, non_negative, positive
+from stereo_rig.core.config import ConfigError, field, non_negative, positive
 from visnav.dive import Mount, rpy_to_matrix
 from visnav.sim.vehicle import VehiclePath, VehicleState
 

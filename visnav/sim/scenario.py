@@ -1,4 +1,4 @@
-"""A simulation scenario (`configs/scenarios/*.toml`): typed sections read with `stereo_rig.config`.
+"""A simulation scenario (`configs/scenarios/*.toml`): typed sections read with `stereo_rig.core.config`.
 
 Sections: [dive] (name, start time, sound speed, seed, origin), [world] (`world.WorldConfig`), [water]
 (`camera_render.WaterConfig`), [trajectory] (`vehicle.TrajectoryConfig`), [turbidity] (segments of low
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
-from stereo_rig.config import ConfigError, field, load_section, positive, read_toml
+from stereo_rig.core.config import ConfigError, field, load_section, positive, read_toml
 from visnav.dive import rpy_to_matrix
 from visnav.sim.camera_render import WaterConfig
 from visnav.sim.moving import MovingBodyConfig, check_bodies

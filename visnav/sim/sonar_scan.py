@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from stereo_rig.config import ConfigError, field
+from stereo_rig.core.config import ConfigError, field
 from visnav.sim.nav_sensors import Mounted, sensor_points
 from visnav.sim.sonar_sim import ping360_samples, sample_period_ticks_for_range, transmit_duration_us_for_range
 from visnav.sim.vehicle import VehiclePath

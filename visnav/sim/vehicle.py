@@ -18,7 +18,7 @@ import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter1d
 
-from stereo_rig.config import field, non_negative, positive
+from stereo_rig.core.config import field, non_negative, positive
 from visnav.rotations import euler_matrix
 
 GRID_S = 0.05  # sample spacing of the path before the splines, s

@@ -18,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 
-from stereo_rig.config import ConfigError, field, positive
+from stereo_rig.core.config import ConfigError, field, non_negative, positive
 from visnav.sim.noise import fractal_noise, noise_grid
 from visnav.sim.raycast import cast_rays, heights, tile_maps
 from visnav.sim.texture import MUD, ROCK, SAND, STRUCTURE, WALL, albedo, texture_params  # materials re-exported
@@ -49,9 +49,9 @@ class WorldConfig:
     depth_m: float = field(10.0, lambda v: 0.5 <= v <= 6000, "floor depth (seabed: mean), 0.5 to 6000 m")
     grid_spacing_m: float = field(0.05, lambda v: 0.005 <= v <= 2.0, "0.005 to 2 m")
     # seabed relief
-    undulation_m: float = field(0.4, lambda v: v >= 0, "non-negative")
+    undulation_m: float = field(0.4, non_negative)
     undulation_scale_m: float = field(10.0, positive, "positive")
-    ripple_height_m: float = field(0.03, lambda v: v >= 0, "non-negative")
+    ripple_height_m: float = field(0.03, non_negative)
     ripple_wavelength_m: float = field(0.6, positive, "positive")
     ripple_heading_deg: float = 30.0
     rocks_per_100m2: float = field(4.0, lambda v: 0 <= v <= 500, "0 to 500")

@@ -24,7 +24,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from stereo_rig.config import load_section, read_toml
+from stereo_rig.core.config import load_section, read_toml
 from visnav.dive import SONAR, Dive, Mount
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.sonar.scan_formation import SonarMap

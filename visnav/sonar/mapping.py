@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, non_negative, positive
 from visnav.sonar.pose_graph import GraphConfig, PoseGraph, relative
 from visnav.sonar.registration import RegistrationConfig, register_scans
 from visnav.sonar.scan_formation import ScanConfig, ScanLines, SonarMap, render_map
@@ -36,10 +36,10 @@ class MappingConfig:
     lines_per_node: int = field(1, lambda v: 1 <= v <= 100, "1 to 100")
     type_a_per_turn: int = field(1, lambda v: 1 <= v <= 8, "1 to 8 closures per full turn")
     type_b: bool = True
-    r_lc_m: float = field(0.5, lambda v: v > 0, "positive")
+    r_lc_m: float = field(0.5, positive)
     # A registration whose translation peak z-score is lower than this is not offered to the graph.
-    min_peak: float = field(25.0, lambda v: v >= 0, "non-negative")
-    map_cell_m: float = field(0.02, lambda v: v > 0, "positive")
+    min_peak: float = field(25.0, non_negative)
+    map_cell_m: float = field(0.02, positive)
     scan: ScanConfig = dc_field(default_factory=ScanConfig)
     registration: RegistrationConfig = dc_field(default_factory=RegistrationConfig)
     graph: GraphConfig = dc_field(default_factory=GraphConfig)

@@ -18,7 +18,7 @@ from typing import Literal
 import gtsam
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field, positive
 
 
 @dataclass(frozen=True)
@@ -26,18 +26,18 @@ class GraphConfig:
     """Noise of the odometry factors, robust kernel of the closures, gating, solver ([map.graph])."""
     # Odometry standard deviations: a random walk in time (per square root of the factor's duration, so
     # independent of how many nodes there are) plus a share of the motion of that factor.
-    odometry_xy_m_per_sqrt_s: float = field(0.02, lambda v: v > 0, "positive")
+    odometry_xy_m_per_sqrt_s: float = field(0.02, positive)
     odometry_xy_per_m: float = field(0.02, lambda v: v >= 0, "non-negative (m per m travelled)")
-    odometry_yaw_deg_per_sqrt_s: float = field(0.5, lambda v: v > 0, "positive")
+    odometry_yaw_deg_per_sqrt_s: float = field(0.5, positive)
     odometry_yaw_per_deg: float = field(0.01, lambda v: v >= 0, "non-negative (deg per deg turned)")
-    prior_xy_m: float = field(0.01, lambda v: v > 0, "positive")
-    prior_yaw_deg: float = field(0.5, lambda v: v > 0, "positive")
+    prior_xy_m: float = field(0.01, positive)
+    prior_yaw_deg: float = field(0.5, positive)
     robust: Literal["huber", "cauchy", "none"] = "huber"
     robust_k: float = field(1.345, lambda v: v > 0, "positive (whitened residual units)")
     # Scale applied to each registration's peak-shape covariance before it enters the graph.
-    closure_cov_scale: float = field(0.2, lambda v: v > 0, "positive")
+    closure_cov_scale: float = field(0.2, positive)
     max_yaw_disagreement_deg: float = field(10.0, lambda v: 0 < v <= 180, "in (0, 180]")
-    max_translation_disagreement_m: float = field(0.5, lambda v: v > 0, "positive")
+    max_translation_disagreement_m: float = field(0.5, positive)
     # Online calibration of the dead reckoning from the accepted type A closures: a yaw-rate bias (gyro)
     # and a complex velocity factor (DVL scale and yaw misalignment), applied to the odometry factors of
     # the nodes that follow. Forgetting factor per closure; calibration starts after `calibration_min` closures.
@@ -49,8 +49,8 @@ class GraphConfig:
     recalibrate_past: bool = True
     max_scale_error: float = field(0.2, lambda v: 0 < v < 1, "in (0, 1)")
     max_misalignment_deg: float = field(10.0, lambda v: 0 < v <= 45, "in (0, 45]")
-    max_yaw_rate_bias_deg_s: float = field(1.0, lambda v: v > 0, "positive")
-    relinearize_threshold: float = field(0.001, lambda v: v > 0, "positive")
+    max_yaw_rate_bias_deg_s: float = field(1.0, positive)
+    relinearize_threshold: float = field(0.001, positive)
     extra_iterations: int = field(2, lambda v: 0 <= v <= 20, "0 to 20 solver passes after a closure")
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field
 
 
 class RegistrationError(ValueError):
@@ -54,7 +54,7 @@ class RegistrationConfig:
     def validate(self, where: str = "") -> None:
         """Raise ConfigError if the spectral band is empty."""
         if self.radius_min_frac >= self.radius_max_frac:
-            from stereo_rig.config import ConfigError
+            from stereo_rig.core.config import ConfigError
             raise ConfigError(f"{where}: radius_min_frac must be below radius_max_frac")
 
 

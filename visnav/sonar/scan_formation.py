@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereo_rig.config import field
+from stereo_rig.core.config import field
 
 
 @dataclass(frozen=True)

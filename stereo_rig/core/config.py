@@ -7,7 +7,9 @@ not a silently ignored setting.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import math
 import tomllib
 import typing
 from pathlib import Path
@@ -90,16 +92,61 @@ def load_section(cls, values: dict | None, where: str = ""):
     return obj
 
 
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The bounds of a number (a config field, a command-line value, a function argument).
+
+    Calling it tests a value (the `check` of `field`); `check` raises an error naming the value;
+    `arg_type` makes an argparse `type=` from it. Open ends exclude the bound itself.
+    """
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def __call__(self, value) -> bool:
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return bool(above and below)
+
+    def __str__(self) -> str:
+        if (self.lo, self.hi, self.hi_open) == (0, math.inf, False):
+            return "positive" if self.lo_open else "non-negative"
+        if self.hi == math.inf:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.lo == -math.inf:
+            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        return f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+
+    def check(self, value, where: str, error: type[Exception] = ConfigError):
+        """`value` if within the bounds, else `error` saying that `where` must be within them."""
+        if not self(value):
+            raise error(f"{where} must be {self}, got {value}")
+        return value
+
+    def arg_type(self, kind: type = float):
+        """An argparse `type=`: the text as `kind` (int or float) within the bounds."""
+        def parse(text: str):
+            try:
+                value = kind(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+            if not self(value):
+                raise argparse.ArgumentTypeError(f"{text!r} is not {self}")
+            return value
+        return parse
+
+
+positive = Range(0, lo_open=True)
+non_negative = Range(0)
+fraction = Range(0, 1, hi_open=True)
+
+
 def field(default, check=None, why: str = ""):
-    """A dataclass field with a default and an optional range check used by `load_section`."""
-    return dataclasses.field(default=default, metadata={"check": check, "why": why} if check else {})
+    """A dataclass field with a default and an optional range check used by `load_section`.
 
-
-def positive(value) -> bool:
-    """Range check for `field`: value > 0."""
-    return value > 0
-
-
-def non_negative(value) -> bool:
-    """Range check for `field`: value >= 0."""
-    return value >= 0
+    `check` is a predicate, a `Range` most often; `why` says what it wants (a Range says it itself).
+    """
+    if check is None:
+        return dataclasses.field(default=default)
+    return dataclasses.field(default=default, metadata={"check": check, "why": why or str(check)})

@@ -1,0 +1,49 @@
+"""The shared bounds of config fields, command-line values and function arguments."""
+import argparse
+from dataclasses import dataclass
+
+import pytest
+
+from stereo_rig.core.config import ConfigError, Range, field, fraction, load_section, non_negative, positive
+from stereo_rig.rig_design import RigDesignError, max_baseline_mm
+
+
+def test_range_bounds_and_wording():
+    assert positive(1e-9) and not positive(0) and not positive(float("nan"))
+    assert non_negative(0) and not non_negative(-1e-9)
+    assert fraction(0) and not fraction(1)
+    assert str(positive) == "positive" and str(non_negative) == "non-negative"
+    assert str(Range(1)) == ">= 1" and str(Range(0, 1, lo_open=True)) == "in (0, 1]"
+
+
+@dataclass(frozen=True)
+class _Section:
+    speed_m_s: float = field(1.0, positive)
+    share: float = field(0.5, Range(0, 1), "a share")
+
+
+def test_field_check_names_the_key_and_the_bounds():
+    assert load_section(_Section, {"speed_m_s": 2}).speed_m_s == 2.0
+    with pytest.raises(ConfigError, match=r"f.toml.speed_m_s: 0 is out of range \(positive\)"):
+        load_section(_Section, {"speed_m_s": 0}, "f.toml")
+    with pytest.raises(ConfigError, match=r"share: 2 is out of range \(a share\)"):
+        load_section(_Section, {"share": 2})
+
+
+def test_check_raises_the_callers_error():
+    with pytest.raises(RigDesignError, match="gsd_mm must be positive, got 0"):
+        max_baseline_mm(0.0, 1000)
+    with pytest.raises(RigDesignError, match=r"overlap must be in \[0, 1\), got 1"):
+        max_baseline_mm(1.0, 1000, overlap=1.0)
+    assert Range(0, 10).check(3, "x") == 3
+    with pytest.raises(ConfigError, match=r"x must be in \[0, 10\], got 11"):
+        Range(0, 10).check(11, "x")
+
+
+def test_arg_type_parses_and_bounds():
+    parse = Range(1).arg_type(int)
+    assert parse("3") == 3
+    with pytest.raises(argparse.ArgumentTypeError, match="not an integer"):
+        parse("x")
+    with pytest.raises(argparse.ArgumentTypeError, match="not >= 1"):
+        parse("0")
