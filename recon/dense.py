@@ -14,12 +14,13 @@ import numpy as np
 
 from recon.propagation import PropagationConfig, match_propagation
 from stereo_rig.core.config import ConfigError, field, load_section, non_negative, positive, read_toml
+from stereo_rig.core.errors import VisnavError
 
 METHODS = ("propagation", "sgbm", "quasidense")
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "stereo.toml"
 
 
-class DisparityRangeError(ValueError):
+class DisparityRangeError(VisnavError):
     """A disparity search range that does not fit the images."""
 
 

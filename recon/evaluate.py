@@ -21,9 +21,10 @@ from recon.cloud import disparity_cloud
 from recon.dense import StereoConfig, compute_disparity
 from recon.images import read_pair
 from stereo_rig.calibration import load_calibration
+from stereo_rig.core.errors import VisnavError
 
 
-class SceneError(ValueError):
+class SceneError(VisnavError):
     """A scene folder whose scene.json or ground truth cannot be used."""
 
 

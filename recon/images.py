@@ -7,8 +7,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 
-class ImageError(ValueError):
+
+class ImageError(VisnavError):
     """An image, or a pair of images, that the stereo pipeline cannot use."""
 
 

@@ -49,6 +49,8 @@ import numpy as np
 import scipy.fft as sfft
 from scipy import ndimage
 
+from stereo_rig.core.errors import VisnavError
+
 MIN_POINTS = 50
 LAYERS = (0.2, 0.8)                     # spherical layers, radii as shares of Nyquist (size / 2 bins)
 MAX_ELEVATION_DEG = 60.0                # rings of the yaw descriptor
@@ -58,7 +60,7 @@ POLISH_STEPS_DEG = (0.5, 0.2)
 WORKERS = -1                            # FFT threads: all cores
 
 
-class SpectralRegistrationError(ValueError):
+class SpectralRegistrationError(VisnavError):
     """Inputs that cannot be registered (shape, too few points, no overlap, bad settings)."""
 
 

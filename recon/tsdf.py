@@ -18,6 +18,7 @@ import numpy as np
 
 from recon.depth import DepthMap
 from stereo_rig.core.config import Range, field, non_negative, positive
+from stereo_rig.core.errors import VisnavError
 
 VOXEL_M = Range(0.001, 1.0)    # the voxel sizes the fusion accepts, metres
 
@@ -41,7 +42,7 @@ class TsdfConfig:
 BYTES_PER_VOXEL = 4 + 2 + 3 * 2
 
 
-class TsdfError(ValueError):
+class TsdfError(VisnavError):
     """A depth map or pose that cannot be integrated."""
 
 

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
+from stereo_rig.core.errors import VisnavError
 
 SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
 SOLVE = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 200, 1e-10)
@@ -35,7 +36,7 @@ MODELS = {
 }
 
 
-class CalibrateError(ValueError):
+class CalibrateError(VisnavError):
     """Images from which no calibration can be made; the message says which and why."""
 
 

@@ -13,8 +13,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 
-class CalibrationError(ValueError):
+
+class CalibrationError(VisnavError):
     """A calibration that cannot be read or does not fit; the message names the file."""
 
 

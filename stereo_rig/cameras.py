@@ -13,10 +13,11 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.trigger import Trigger
 
 
-class CameraError(OSError):
+class CameraError(VisnavError, OSError):
     """A camera that cannot be opened or stopped delivering frames; the message names it."""
 
 

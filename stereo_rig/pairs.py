@@ -14,10 +14,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
+
 FRAMES_HEADER = "index,t_left_s,t_right_s,exposure_s"
 
 
-class PairsError(ValueError):
+class PairsError(VisnavError):
     """A stereo folder that cannot be read: the message names the file and line."""
 
 

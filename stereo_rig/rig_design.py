@@ -14,11 +14,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 
 from stereo_rig.core.config import fraction, positive
+from stereo_rig.core.errors import VisnavError
 
 WATER_REFRACTIVE_INDEX = 1.34    # sea water, visible light: flat-port magnification of the focal length
 
 
-class RigDesignError(ValueError):
+class RigDesignError(VisnavError):
     """A rig design input that is out of range; the message names the parameter."""
 
 

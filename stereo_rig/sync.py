@@ -29,6 +29,7 @@ from scipy.interpolate import CubicSpline
 from scipy.optimize import minimize_scalar
 
 from stereo_rig.core.config import positive
+from stereo_rig.core.errors import VisnavError
 
 MAX_WIDTH_PX = 640              # videos are analysed at most this wide (motion signals are sub-pixel anyway)
 CANDIDATES = 12                 # integer lags refined: the best-correlating local maxima ...
@@ -43,7 +44,7 @@ STILL = 1e-3                    # px or grey levels per frame: signals varying l
 JACKKNIFE_BLOCKS = 8            # stretches of time left out in turn to get the uncertainty
 
 
-class SyncError(ValueError):
+class SyncError(VisnavError):
     """A video or image set from which no offset can be measured; the message names the file."""
 
 

@@ -15,8 +15,10 @@ import threading
 import time
 from dataclasses import dataclass
 
+from stereo_rig.core.errors import VisnavError
 
-class TriggerError(OSError):
+
+class TriggerError(VisnavError, OSError):
     """A trigger board that does not answer, or answers nonsense for too long."""
 
 

@@ -1,8 +1,8 @@
 """The `visnav` command line: sub-commands with --help and an example each.
 
 Only the module of the command being run is imported, so a light command (on the vehicle) does not
-pay for the heavy libraries of others. Known errors -- the ValueError subclasses that the project's
-own packages raise for bad input, and OSError -- are one line on stderr and exit code 1.
+pay for the heavy libraries of others. Known errors -- the project's VisnavError (stereo_rig/core/errors.py)
+and OSError -- are one line on stderr and exit code 1.
 """
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import importlib
 import sys
 import warnings
 
-PACKAGES = ("stereo_rig", "recon", "visnav")
+from stereo_rig.core.errors import VisnavError
+
 # name: (module holding its parser in PARSERS, one-line summary)
 COMMANDS = {
     "stereo": ("visnav.commands.stereo", "dense stereo of a pair: disparity map and metric, coloured point cloud"),
@@ -62,9 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, OSError) as exc:
-        if isinstance(exc, ValueError) and type(exc).__module__.split(".")[0] not in PACKAGES:
-            raise
+    except (VisnavError, OSError) as exc:
         print(f"visnav {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

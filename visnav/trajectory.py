@@ -12,8 +12,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from stereo_rig.core.errors import VisnavError
 
-class TrajectoryError(ValueError):
+
+class TrajectoryError(VisnavError):
     """A trajectory file that cannot be read: the message names the file and line."""
 
 

@@ -17,10 +17,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 from visnav.odometry.rigid import arun
 
 
-class MetricsError(ValueError):
+class MetricsError(VisnavError):
     """Trajectories that cannot be compared (different lengths, too short)."""
 
 

@@ -14,8 +14,10 @@ import tomllib
 import typing
 from pathlib import Path
 
+from stereo_rig.core.errors import VisnavError
 
-class ConfigError(ValueError):
+
+class ConfigError(VisnavError):
     """A configuration file or value that cannot be used; the message names the key."""
 
 

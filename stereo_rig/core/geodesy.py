@@ -9,11 +9,13 @@ import math
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
+
 WGS84_A_M = 6378137.0
 WGS84_E2 = 6.69437999014e-3
 
 
-class GeodesyError(ValueError):
+class GeodesyError(VisnavError):
     """A latitude, longitude or offset out of range or not finite: the message names which."""
 
 

@@ -22,6 +22,7 @@ from recon.cloud import Cloud, write_ply
 from recon.dense import METHODS, default_max_disparity, load_stereo_config
 from recon.images import read_pair
 from stereo_rig.calibration import load_calibration
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.pairs import PairReader, image_name
 from visnav import dive as dive_paths
 from visnav.cli import main as visnav
@@ -90,7 +91,7 @@ def run_stage(name: str, argv: list[str]) -> None:
         raise DemoError(f"the {name} stage failed (visnav {' '.join(argv)})")
 
 
-class DemoError(ValueError):
+class DemoError(VisnavError):
     """A demo stage that did not complete."""
 
 

@@ -15,6 +15,7 @@ import dataclasses
 import math
 from functools import reduce
 
+from stereo_rig.core.errors import VisnavError
 from visnav.devices.stream_stats import StreamStats, read_lines
 
 
@@ -41,7 +42,7 @@ class GpsLog:
     stats: StreamStats
 
 
-class NmeaError(ValueError):
+class NmeaError(VisnavError):
     """A sentence that cannot be used (the reason is the first word of the message)."""
 
 

@@ -10,10 +10,12 @@ import collections
 import dataclasses
 import re
 
+from stereo_rig.core.errors import VisnavError
+
 _LINE_END = re.compile(rb"\r\n|\r|\n")
 
 
-class DeviceDataError(ValueError):
+class DeviceDataError(VisnavError):
     """A device file or stream that cannot be read at all (missing header, wrong columns, no data)."""
 
 

@@ -41,6 +41,7 @@ import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
 from stereo_rig.core.config import field, positive
+from stereo_rig.core.errors import VisnavError
 
 log = logging.getLogger("visnav.map")
 
@@ -52,7 +53,7 @@ OUTLIER_PX = 4.0        # observations further off after BA are dropped from the
 STATUS_REGISTERED, STATUS_NO_FEATURES, STATUS_FEW_MATCHES = "registered", "no features", "too few matches"
 
 
-class ColmapError(ValueError):
+class ColmapError(VisnavError):
     """COLMAP refinement that cannot run: pycolmap missing, or inputs that do not fit together."""
 
 

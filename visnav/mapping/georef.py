@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import ned_to_geodetic, to_utm, utm_crs
 
@@ -16,7 +17,7 @@ SCALE_M = 0.001
 NORMAL_DIMS = ("NormalX", "NormalY", "NormalZ")   # extra bytes, float32: grid east, grid north, up
 
 
-class GeorefError(ValueError):
+class GeorefError(VisnavError):
     """Points, colours, normals or origin that cannot be exported: the message names which."""
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import from_utm, geodetic_to_ned, ned_to_geodetic, to_utm, utm_crs
 from visnav.trajectory import Trajectory
@@ -27,7 +28,7 @@ MIN_SPREAD_M = 0.1   # below this the vehicle has not moved enough to fix the so
 PREVIEW_MAX_PX = 1500
 
 
-class LayersError(ValueError):
+class LayersError(VisnavError):
     """Inputs that cannot make the layers: the message names which and why."""
 
 

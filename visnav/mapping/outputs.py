@@ -7,12 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path, write_text_atomic
 from visnav.json_out import json_safe
 from visnav.trajectory import Trajectory, write_tum
 
 
-class MapOutputError(OSError):
+class MapOutputError(VisnavError, OSError):
     """An output file that could not be written."""
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from recon.dense import load_stereo_config
 from stereo_rig.calibration import load_calibration
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.pairs import PairReader
 from visnav import dive as dive_files
 from visnav.dive import Dive
@@ -29,7 +30,7 @@ log = logging.getLogger("visnav.map")
 REFINERS = ("icp", "colmap", "none")
 
 
-class MapInputError(ValueError):
+class MapInputError(VisnavError):
     """A dive that cannot be mapped: no stereo, no calibration, no usable pose."""
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from stereo_rig.core.errors import VisnavError
 from visnav.nav import updates
 from visnav.nav.aiding import AidingPolicy, Source, dvl_usable, gps_usable, vision_usable
 from visnav.nav.eskf import BG, GE, P, V, ErrorStateKF, UpdateRecord
@@ -27,7 +28,7 @@ from visnav.nav.updates import IDENTITY, Lever
 _DVL, _VISION, _GPS, _DEPTH, _MAG = range(5)
 
 
-class NavInputError(ValueError):
+class NavInputError(VisnavError):
     """Streams that cannot be navigated (no IMU samples, times not increasing)."""
 
 

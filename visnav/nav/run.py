@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import NavInputError, NavResult, navigate
 from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
@@ -69,7 +70,7 @@ def dvl_stream(log, sigma_m_s: float, floor_m_s: float) -> VelocityStream:
     return _velocity_stream(log.t_s, log.velocity_m_s, np.array(covs).reshape(-1, 3, 3), log.valid, log.altitude_m)
 
 
-class VelocityFileError(ValueError):
+class VelocityFileError(VisnavError):
     """A vision-velocity CSV that cannot be used (missing columns, no rows)."""
 
 

@@ -12,12 +12,14 @@ from typing import Callable
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
+
 
 BATCH = 50                 # RANSAC hypotheses scored together
 CONFIDENCE = 0.999         # RANSAC stops when an all-inlier sample was drawn with this probability
 
 
-class RigidError(ValueError):
+class RigidError(VisnavError):
     """Point sets that cannot define a rigid motion (too few, mismatched shapes)."""
 
 

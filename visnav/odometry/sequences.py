@@ -13,12 +13,13 @@ import cv2
 import numpy as np
 
 from stereo_rig.calibration import StereoCalibration, load_calibration
+from stereo_rig.core.errors import VisnavError
 from visnav.odometry.camera import StereoCamera
 
 KITTI_PERIOD_S = 0.1      # the KITTI odometry sequences are recorded at 10 Hz (used when times.txt is absent)
 
 
-class SequenceError(ValueError):
+class SequenceError(VisnavError):
     """A sequence folder that cannot be used as a whole (missing parts, too few frames)."""
 
 

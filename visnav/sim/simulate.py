@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.calibration import write_calibration_yaml
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.pairs import PairWriter
 from visnav import dive as dive_paths
 from visnav.dive import DiveInfo, write_dive_info
@@ -33,7 +34,7 @@ from visnav.trajectory import Trajectory, write_tum
 STREAMS = ("trajectory", "imu", "dvl", "depth", "gps", "mag", "sonar", "stereo")
 
 
-class SimulationError(ValueError):
+class SimulationError(VisnavError):
     """A simulation that cannot be written (for example into a folder holding other files)."""
 
 

@@ -23,6 +23,7 @@ import math
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from stereo_rig.core.errors import VisnavError
 from visnav.sim.world import MUD, ROCK, SAND, STRUCTURE, WALL
 
 TICK_S = 25e-9                  # one sample-period tick
@@ -35,7 +36,7 @@ REFLECTIVITY = np.zeros(5)  # acoustic reflectivity by world material
 REFLECTIVITY[[SAND, ROCK, MUD, STRUCTURE, WALL]] = 0.35, 0.9, 0.12, 1.0, 1.0
 
 
-class SonarSimError(ValueError):
+class SonarSimError(VisnavError):
     """Ping360 settings the device cannot take; the message names the setting."""
 
 

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
 from visnav.sonar.protocol import GRAD_PER_TURN, SOUND_SPEED_M_S, DeviceData
 
 
-class FanError(ValueError):
+class FanError(VisnavError):
     """Nothing to draw."""
 
 

@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass
 from typing import Iterator, Protocol, TextIO
 
+from stereo_rig.core.errors import VisnavError
 from visnav.sonar.protocol import (DEVICE_DATA, SOUND_SPEED_M_S, DeviceData, Frame, ParseIssue, ProtocolError,
                                    StreamParser, auto_transmit_duration_us, decode_device_data, encode_motor_off,
                                    encode_transducer, sample_period_ticks_for_range)
@@ -21,7 +22,7 @@ MIN_SAMPLE_PERIOD_TICKS, MAX_SAMPLE_PERIOD_TICKS = 80, 40000     # firmware limi
 MAX_SAMPLES = 1200
 
 
-class SonarSettingsError(ValueError):
+class SonarSettingsError(VisnavError):
     """Scan settings the Ping360 cannot run."""
 
 

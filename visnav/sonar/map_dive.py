@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.core.config import load_section, read_toml
+from stereo_rig.core.errors import VisnavError
 from visnav.dive import SONAR, Dive, Mount
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.sonar.scan_formation import SonarMap
@@ -37,7 +38,7 @@ MAP_FRAME = ("world NED seen from above: rows run north to south, columns west t
              "metres_per_pixel; values are mean echo strength above the threshold (0..1), NaN unseen")
 
 
-class SonarMapError(ValueError):
+class SonarMapError(VisnavError):
     """A dive that cannot be mapped (no sonar log, no scan line inside the navigation)."""
 
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
+
 START = b"BR"
 HEADER_SIZE = 8
 CHECKSUM_SIZE = 2
@@ -43,7 +45,7 @@ FIXED_PAYLOAD = {TRANSDUCER: _TRANSDUCER.size, AUTO_TRANSMIT: _AUTO_TRANSMIT.siz
 VARIABLE_PAYLOAD = {DEVICE_DATA: (_DEVICE_DATA.size, 12), AUTO_DEVICE_DATA: (_AUTO_DEVICE_DATA.size, 18)}
 
 
-class ProtocolError(ValueError):
+class ProtocolError(VisnavError):
     """A frame or message that breaks the protocol; `kind` names the fault, `offset` is its byte offset."""
 
     def __init__(self, kind: str, message: str, offset: int = 0):

@@ -23,9 +23,10 @@ import numpy as np
 from scipy import ndimage
 
 from stereo_rig.core.config import field
+from stereo_rig.core.errors import VisnavError
 
 
-class RegistrationError(ValueError):
+class RegistrationError(VisnavError):
     """Scans that cannot be registered (not square, different shapes)."""
 
 

@@ -16,6 +16,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
+from stereo_rig.core.errors import VisnavError
 from visnav.sonar.protocol import (VARIABLE_PAYLOAD, DeviceData, Frame, ParseIssue, ProtocolError, SkipLedger,
                                    count_kinds, decode_device_data, decode_frame)
 
@@ -34,7 +35,7 @@ _RECORD_START = re.compile(rb"\x00\x00\x00\x18" + rb"\x00[0-9]\x00[0-9]\x00:\x00
                            rb"\x00[0-5]\x00[0-9]\x00\.\x00[0-9]\x00[0-9]\x00[0-9]")
 
 
-class ViewerLogError(ValueError):
+class ViewerLogError(VisnavError):
     """A file that is not a readable Ping Viewer log (its header is missing or damaged)."""
 
 
