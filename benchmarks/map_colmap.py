@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from stereo_rig.calibration import load_calibration                   # noqa: E402
+from stereo_rig.core.jsonio import write_json  # noqa: E402
 from stereo_rig.pairs import image_name, read_frames                  # noqa: E402
 from visnav.dive import Dive                                          # noqa: E402
 from visnav.mapping.colmap_refine import ColmapSettings, refine_with_colmap  # noqa: E402
@@ -134,10 +135,9 @@ def main() -> int:
         print(json.dumps({"scenario": r["scenario"], "registered": f"{r['registered']}/{r['pairs']}",
                           "prior": r["prior"], "refined": r["refined"],
                           "time_per_pair_s": r["colmap"]["time_per_pair_s"]}))
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"prior": f"scale {SCALE} about the first pose, heading drift to {DRIFT_DEG} deg, "
-                                              f"noise {NOISE_M} m and {NOISE_DEG} deg, seed {SEED}",
-                                     "cpus": os.cpu_count(), "results": results}, indent=2) + "\n")
+    write_json({"prior": f"scale {SCALE} about the first pose, heading drift to {DRIFT_DEG} deg, "
+                         f"noise {NOISE_M} m and {NOISE_DEG} deg, seed {SEED}",
+                "cpus": os.cpu_count(), "results": results}, args.json)
     return 0
 
 

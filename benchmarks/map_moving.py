@@ -44,6 +44,7 @@ from recon.depth import DepthMap, depth_from_disparity, pool_depth, pooling_fact
 from recon.register import organized_normals, register_to_cloud  # noqa: E402
 from recon.spectral_registration import spectral_register, view_weights  # noqa: E402
 from stereo_rig.calibration import load_calibration  # noqa: E402
+from stereo_rig.core.jsonio import write_json  # noqa: E402
 from stereo_rig.pairs import PairReader  # noqa: E402
 from visnav.dive import CALIBRATION, TRUTH, Dive  # noqa: E402
 from visnav.mapping.poses import T_body_rectified  # noqa: E402
@@ -273,13 +274,12 @@ def main() -> int:
         result = evaluate(dive, coverage, seed=100 + coverage)
         print(json.dumps({k: v for k, v in result.items() if k != "per_pair"}), flush=True)
         results.append(result)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({
+    write_json({
         "benchmark": "map_moving", "image_size": list(size_wh), "pairs_per_dive": args.pairs,
         "perturbation": "camera frame: 1-3 deg about a random axis, 3-10 cm in a random direction",
         "icp_schedule_m": list(ICP_SCHEDULE_M), "icp_iterations_per_stage": ICP_ITERATIONS,
         "failure": f"> {FAIL_DEG} deg or > {FAIL_MM} mm", "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
-        "seconds": round(time.perf_counter() - started, 1), "results": results}, indent=2) + "\n")
+        "seconds": round(time.perf_counter() - started, 1), "results": results}, args.json)
     return 0
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -30,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from stereo_rig.core.jsonio import write_json                          # noqa: E402
 from visnav.mapping.config import load_map_config                     # noqa: E402
 from visnav.odometry.rigid import arun                                 # noqa: E402
 from visnav.mapping.run import MapRequest, map_dive                   # noqa: E402
@@ -285,8 +285,7 @@ def main() -> int:
                                       "mib_per_m2": map_doc["fusion"]["memory_bytes"] / 2 ** 20 / area}
         print(f"memory at 2 cm, {name}: {result['memory_2cm'][name]}")
     result["machine"] = {"cpu_count": os.cpu_count()}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    write_json(result, args.json, indent=1)
     print(f"wrote {args.json}")
     return 0
 

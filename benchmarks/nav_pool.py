@@ -12,7 +12,6 @@ reference_path_from_source_ins.jpg). The magnetometer is off: the pool's steel m
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.jsonio import write_json
 from visnav.nav.evaluate import path_length_m
 from visnav.nav.filter_config import load_filter_config
 from visnav.nav.run import run_nav
@@ -90,8 +90,7 @@ def main(argv=None) -> int:
                            "with the other work on it"}
     doc["targets"] = {"runs_through": len(result.t_s) > 0.9 * duration * 10, "closed_loop": ours["closure_ratio"] < 0.1,
                       "rate_ge_50x_cpu": doc["rate"]["end_to_end_cpu"] >= TARGET_RATE}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    write_json(doc, args.json, indent=1)
     rate = doc["rate"]
     print(f"pool run: {duration:.1f} s, path {ours['path_length_m']:.1f} m, start-end {ours['start_end_m']:.2f} m "
           f"(closure {100 * ours['closure_ratio']:.1f} %; DVL+gyro dead reckoning "

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import subprocess
 import sys
@@ -33,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.jsonio import write_json
 from visnav.nav.evaluate import evaluate, submerged_end_s
 from visnav.nav.filter_config import FilterConfig, load_filter_config
 from visnav.nav.navigate import navigate
@@ -203,8 +203,7 @@ def main(argv=None) -> int:
             declared = dataclasses.replace(config, dvl=dataclasses.replace(
                 config.dvl, bias_sigma_m_s=DEGRADED_TANK_DVL_BIAS_M_S))
             doc["tank_degraded_declared_bias"] = tank(degraded, declared)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    write_json(doc, args.json, indent=1)
     sims = [(name, doc[name]) for name in ("transect_sim", "transect_sim_consumer_gps") if name in doc]
     for name, r in [(f"transect {r['seed']}", r) for r in doc["transect_synthetic"]] + sims:
         v, b = r["vision_aided"], r["inertial_through_gap"]

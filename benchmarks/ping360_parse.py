@@ -9,7 +9,6 @@ copy of the synthetic stream (flipped bytes, lying lengths, garbage), how many i
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import struct
 import sys
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from brping.pingmessage import PingParser
 
+from stereo_rig.core.jsonio import write_json
 from visnav.sonar.protocol import (DEVICE_DATA, StreamParser, decode_device_data, encode_device_data,
                                    parse_bytes)
 from visnav.sonar.viewer_log import read_viewer_log
@@ -117,8 +117,7 @@ def main(argv=None) -> int:
                        "recovered_vendor": len(got_vendor), "issues_ours": len(issues)}
     print(f"damaged stream: {len(intact)} intact of {len(offsets)}; ours recovers {len(got_ours)} "
           f"(and locates {len(issues)} issues by byte offset), vendor {len(got_vendor)}")
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    write_json(doc, args.json)
     print(f"wrote {args.json}")
     return 0
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from stereo_rig.calibration import StereoCalibration
 from stereo_rig.core.config import load_section
+from stereo_rig.core.jsonio import write_json
 from visnav.sim.camera_render import WaterConfig, render_pair
 from visnav.sim.sonar_sim import ping360_samples, sample_period_ticks_for_range
 from visnav.sim.world import WorldConfig, make_world
@@ -121,8 +122,7 @@ def main() -> None:
               "load_average_1min": os.getloadavg()[0], "repeats": args.repeats,
               **stereo_case(args.repeats), **sonar_case(args.repeats),
               **({} if args.no_first_run else first_run_case())}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(result, args.json)
     print(json.dumps(result, indent=2))
 
 

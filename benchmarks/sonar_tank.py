@@ -16,7 +16,6 @@ paper (../shared/papers/sonar-synthetic-scan-formation-ping360.txt, Table I) has
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import subprocess
 import sys
@@ -30,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from stereo_rig.core.jsonio import write_json  # noqa: E402
 from visnav.dive import TRUTH, Dive, Mount  # noqa: E402
 from visnav.sonar.map_dive import load_mapping_config, planar, read_lines, run_mapping  # noqa: E402
 from visnav.trajectory import read_tum  # noqa: E402
@@ -155,8 +155,7 @@ def main() -> int:
               f"{runs[source + '/ssf']['seconds_per_scan_line'] * 1e3:.2f} ms per line against "
               f"{acquisition_s * 1e3:.1f} ms acquisition, "
               f"{runs[source + '/ssf']['seconds_per_registration'] * 1e3:.1f} ms per registration")
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(result, args.json)
     print(f"wrote {args.json}")
     return 0
 

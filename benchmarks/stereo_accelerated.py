@@ -36,7 +36,7 @@ from recon.evaluate import read_ground_truth, read_scene, scene_max_disparity  #
 from recon.harris import detect_harris                                  # noqa: E402
 from recon.propagation import PropagationConfig, match_propagation      # noqa: E402
 from recon.seed_matching import match_seeds                             # noqa: E402
-from visnav.json_out import write_json                                  # noqa: E402
+from stereo_rig.core.jsonio import write_json                           # noqa: E402
 
 
 def synthetic_pair(h: int = 480, w: int = 640) -> tuple[np.ndarray, np.ndarray, int]:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from recon.dense import METHODS, load_stereo_config
 from visnav.commands.stereo import bench
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT.parent / "shared" / "data" / "stereo" / "middlebury"

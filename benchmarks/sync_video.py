@@ -9,7 +9,6 @@ sub-frame refinement. Target: every error <= 1 ms, confidence >= 0.9.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import tempfile
 import time
@@ -18,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereo_rig.core.jsonio import write_json
 from stereo_rig.sync import estimate_offset, lag_correlation, motion_signals, read_video
 from stereo_rig.sync_sim import MovingRig, textured_scene
 
@@ -69,8 +69,7 @@ def main(argv=None) -> int:
     doc = {"benchmark": "sync_video", "fps": MovingRig().fps, "frames": args.frames, "machine": platform.machine(),
            "baseline": "integer-lag cross-correlation of the same signals, no sub-frame refinement",
            "summary": summary, "rows": rows}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    write_json(doc, args.json)
     print(f"worst error {worst:.3f} ms (target 1 ms), mean {mean:.3f} ms vs baseline {base:.2f} ms "
           f"({summary['baseline_over_ours']:.0f}x better), min confidence {summary['min_confidence']:.2f}")
     return 0 if summary["meets_target"] else 1

@@ -27,6 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from stereo_rig.core.jsonio import write_json  # noqa: E402
 from visnav.odometry.features import match_descriptors              # noqa: E402
 from visnav.odometry.pipeline import run_odometry                    # noqa: E402
 from visnav.odometry.sequences import read_kitti                     # noqa: E402
@@ -186,10 +187,9 @@ def main() -> int:
     seqs = args.sequences or sorted((ROOT.parent / "shared" / "data" / "vo").glob("kitti_seq_*"))
     variants = [v for v in args.variants.split(",") if v]
     results = [r for s in seqs for r in evaluate(s, variants)]
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"machine": f"{platform.processor() or platform.machine()}, "
-                                                f"{__import__('os').cpu_count()} cores",
-                                     "results": results}, indent=2) + "\n")
+    write_json({"machine": f"{platform.processor() or platform.machine()}, "
+                           f"{__import__('os').cpu_count()} cores",
+                "results": results}, args.json)
     return 0
 
 

@@ -24,6 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from stereo_rig.core.jsonio import write_json  # noqa: E402
 from visnav.dive import Dive                                          # noqa: E402
 from visnav.odometry.pipeline import run_odometry                     # noqa: E402
 from visnav.odometry.planar import open_planar                        # noqa: E402
@@ -160,9 +161,8 @@ def main() -> int:
         results += [evaluate(dive, mode, altitude_m) for mode in ("stereo", "planar")]
     for r in results:
         print(json.dumps({k: v for k, v in r.items() if k != "per_pair"}))
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"scenario": f"demo.toml, altitudes {list(ALTITUDES_M)} m, 2 Hz pairs, silt cloud "
-                                     f"{CLOUD} ramp {RAMP_S} s", "results": results}, indent=2) + "\n")
+    write_json({"scenario": f"demo.toml, altitudes {list(ALTITUDES_M)} m, 2 Hz pairs, silt cloud "
+                f"{CLOUD} ramp {RAMP_S} s", "results": results}, args.json)
     return 0
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from stereo_rig.calibrate import Board, calibrate_stereo, pair_files, parse_board
 from stereo_rig.calibration import write_calibration_yaml
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 
 
 def calibrate_command(args: argparse.Namespace) -> int:

@@ -8,7 +8,7 @@ from stereo_rig.cameras import OpenCVCamera, VideoFileCamera
 from stereo_rig.capture import CaptureConfig, StereoCapture
 from stereo_rig.core.config import ConfigError, load_section, read_toml
 from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "capture.toml"
 

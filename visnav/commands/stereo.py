@@ -18,7 +18,7 @@ from recon.dense import METHODS, check_disparity_range, compute_disparity, defau
 from recon.evaluate import evaluate_scene, read_scene
 from recon.images import ImageError, StereoPair, read_pair
 from stereo_rig.calibration import CalibrationError, StereoCalibration, load_calibration, write_calibration_yaml
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 
 # Looked for beside the left image and up to two folders above it (KITTI sequence, dive folder, StereoPi set).
 CALIBRATION_NAMES = ("calibration.yaml", "calib.txt", "calib_reference")

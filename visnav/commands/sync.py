@@ -16,7 +16,7 @@ import numpy as np
 
 from stereo_rig.sync import (SyncError, estimate_offset, flash_offset, moving_target_offset, read_video,
                              stereo_residuals, sync_acceptance)
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 
 CONTRACT_KEYS = ("offset_s", "offset_frames", "uncertainty_s", "confidence")
 

@@ -2,13 +2,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from visnav.json_out import write_json
-
 import numpy as np
+
+from stereo_rig.core.jsonio import json_text, write_json
 
 
 def load_pair(est_path: Path, ref_path: Path, fmt: str) -> tuple[np.ndarray, np.ndarray]:
@@ -41,7 +40,7 @@ def traj_command(args) -> int:
           f"ATE {errors.ate_rmse_m:.3f} m, RPE({errors.rpe_delta_frames}) {errors.rpe_trans_rmse_m:.3f} m "
           f"{errors.rpe_rot_rmse_deg:.3f} deg", file=sys.stderr if args.json is None else sys.stdout)
     if args.json is None:
-        print(json.dumps(result, indent=2))
+        print(json_text(result), end="")
     return 0
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path, write_text_atomic
-from visnav.json_out import json_safe
+from stereo_rig.core.jsonio import json_safe
 from visnav.trajectory import Trajectory, write_tum
 
 

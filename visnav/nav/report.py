@@ -4,11 +4,11 @@ over time, with the true error when known) and aiding.png (the active source ove
 matplotlib is imported here only."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.jsonio import write_json
 from visnav.nav.evaluate import evaluate, position_errors
 from visnav.nav.navigate import NavResult
 
@@ -37,7 +37,7 @@ def write_report(folder, result: NavResult, nav_input, align_start: bool | None 
         truth = (traj.t_s, traj.position_m)
         align = nav_input.streams.gps is None if align_start is None else align_start
         report["against_truth"] = {"start_aligned": bool(align), **evaluate(result, *truth, align_start=align)}
-    (folder / "report.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    write_json(report, folder / "report.json", indent=1)
     _plots(folder, result, truth, report.get("against_truth", {}).get("start_aligned", False))
     return report
 
