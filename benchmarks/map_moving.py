@@ -53,7 +53,7 @@ from visnav.sim.scenario import scenario_from_dict  # noqa: E402
 from visnav.sim.simulate import Progress, rng_for, simulate  # noqa: E402
 from visnav.sim.vehicle import plan_path  # noqa: E402
 from visnav.sim.world import make_world  # noqa: E402
-from visnav.trajectory import read_tum  # noqa: E402
+from stereo_rig.core.trajectory import read_tum  # noqa: E402
 
 CAPTURE_S = 24.0                     # first pair, s since the dive start (steady speed on the line)
 RATE_HZ = 2.0

@@ -35,7 +35,7 @@ from visnav.odometry.rigid import arun                                 # noqa: E
 from visnav.mapping.run import MapRequest, map_dive                   # noqa: E402
 from visnav.sim.scenario import load_scenario, scenario_from_dict     # noqa: E402
 from visnav.sim.simulate import Progress, simulate                    # noqa: E402
-from visnav.trajectory import Trajectory, read_tum, write_tum         # noqa: E402
+from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum         # noqa: E402
 
 SURVEY = ROOT / "configs" / "scenarios" / "survey.toml"
 

@@ -96,7 +96,7 @@ def gps_start_error_m(nav_input, truth) -> float | None:
 
 def dive_pair(folder: Path, nav_input, config: FilterConfig) -> dict:
     """auto and dvl modes on the streams of a simulated dive folder with truth."""
-    from visnav.trajectory import read_tum
+    from stereo_rig.core.trajectory import read_tum
 
     truth = read_tum(nav_input.truth_path)
     res = {m: navigate(nav_input.streams, nav_input.mounts, config, m, nav_input.latitude_deg) for m in ("auto", "dvl")}
@@ -115,7 +115,7 @@ def consumer_gps_dive(dive: Path, scenario_path: Path, out: Path) -> Path:
     from visnav.sim.simulate import Progress, rng_for, write_gps
     from visnav.sim.vehicle import plan_path
     from visnav.sim.world import make_world
-    from visnav.trajectory import read_tum
+    from stereo_rig.core.trajectory import read_tum
 
     s = load_scenario(scenario_path)
     s = dataclasses.replace(s, gps=GpsConfig(position_m=s.gps.position_m, rotation_rpy_deg=s.gps.rotation_rpy_deg))
@@ -154,7 +154,7 @@ def tank(folder: Path | None, config: FilterConfig) -> dict:
             run.truth_t_s, run.truth_p_n, "synthetic tank (visnav.nav.synthetic.tank_motion)"
     else:
         from visnav.nav.run import load_input
-        from visnav.trajectory import read_tum
+        from stereo_rig.core.trajectory import read_tum
         nav_input = load_input(folder, config)
         res = navigate(nav_input.streams, nav_input.mounts, config, "auto", nav_input.latitude_deg)
         truth = read_tum(nav_input.truth_path)

@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 from stereo_rig.core.jsonio import write_json  # noqa: E402
 from visnav.dive import TRUTH, Dive, Mount  # noqa: E402
 from visnav.sonar.map_dive import load_mapping_config, planar, read_lines, run_mapping  # noqa: E402
-from visnav.trajectory import read_tum  # noqa: E402
+from stereo_rig.core.trajectory import read_tum  # noqa: E402
 
 SCENARIO = ROOT / "configs" / "scenarios" / "tank.toml"
 
@@ -57,7 +57,7 @@ def navigate(dive: Path, out: Path):
 def anchored(nav, truth):
     """`nav` moved rigidly so that its first pose is the truth's at that time: the INS starts in its own
     local frame (origin at the start), a dead reckoning is compared given its start."""
-    from visnav.trajectory import Trajectory
+    from stereo_rig.core.trajectory import Trajectory
     T = truth.at(nav.t_s[0]).poses()[0] @ np.linalg.inv(nav.poses()[0])
     return Trajectory.from_poses(nav.t_s, T @ nav.poses())
 
@@ -69,7 +69,7 @@ def raw_dead_reckoning(dive_dir: Path, truth):
     from scipy.spatial.transform import Rotation
     from visnav.nav.filter_config import FilterConfig
     from visnav.nav.run import load_input
-    from visnav.trajectory import Trajectory
+    from stereo_rig.core.trajectory import Trajectory
     streams = load_input(dive_dir, FilterConfig()).streams
     imu, dvl = streams.imu, streams.dvl
     t = imu.t_s[(imu.t_s >= max(truth.t_s[0], dvl.t_s[0])) & (imu.t_s <= min(truth.t_s[-1], dvl.t_s[-1]))]

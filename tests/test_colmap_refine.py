@@ -19,7 +19,7 @@ from visnav.mapping.colmap_refine import (ANCHOR_AXIS_RATIO, ANCHOR_REPEATS, Col
 from visnav.mapping.poses import T_body_rectified
 from visnav.sim.scenario import scenario_from_dict
 from visnav.sim.simulate import Progress, simulate
-from visnav.trajectory import read_tum
+from stereo_rig.core.trajectory import read_tum
 from visnav.trajectory_metrics import align_se3
 
 SCENE = {   # six pairs at 2 Hz along one line, 1.5 m over a textured seabed, 240x180 px

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from visnav.cli import main as visnav
-from visnav.trajectory import Trajectory, read_tum, write_tum
+from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum
 
 SCENARIO = """
 [dive]

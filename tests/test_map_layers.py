@@ -9,7 +9,7 @@ import rasterio
 from stereo_rig.core.geodesy import from_utm, geodetic_to_ned
 from visnav.mapping.layers import (SOURCE_NONE, SOURCE_SONAR, SOURCE_STEREO, LayersError, Rigid2D, SonarGrid,
                                    build_layers, register_sonar, write_layers)
-from visnav.trajectory import Trajectory
+from stereo_rig.core.trajectory import Trajectory
 
 ORIGIN = (43.69, 7.29)
 CELL = 0.5

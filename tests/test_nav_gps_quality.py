@@ -15,7 +15,7 @@ from visnav.nav.synthetic import Motion, SensorGrade, matched_config, simulate, 
 from stereo_rig.core.geodesy import geodetic_to_ned, ned_to_geodetic
 from visnav.sim import nav_files
 from visnav.sim.nav_sensors import GpsConfig
-from visnav.trajectory import read_tum
+from stereo_rig.core.trajectory import read_tum
 
 ORIGIN = (43.69, 7.29)
 

@@ -10,7 +10,7 @@ from visnav.cli import main
 from visnav.nav.eskf import N_STATES
 from visnav.nav.evaluate import path_length_m
 from visnav.nav.synthetic import Motion, SensorGrade, simulate, transect_motion, write_dive
-from visnav.trajectory import read_tum
+from stereo_rig.core.trajectory import read_tum
 
 POOL = "nav/sonia_pool_2016-03-05_square"
 

@@ -11,10 +11,10 @@ from visnav.sonar.map_dive import DEFAULT_CONFIG, beam_yaw_body, load_mapping_co
 from visnav.sonar.mapping import MappingConfig, SonarMapper
 from visnav.sonar.protocol import encode_device_data
 from visnav.sonar.scan_formation import ScanConfig, ScanLines, box_resample
-from visnav.sonar.synthetic import (DeadReckoningErrors, dead_reckoning, interpolate_poses, planar_trajectory,
+from visnav.sonar.synthetic import (DeadReckoningErrors, dead_reckoning, planar_trajectory,
                                     scan_lines, tank_segments, write_sonar_dive, zigzag_path)
 from visnav.sonar.viewer_log import ViewerLogWriter
-from visnav.trajectory import read_tum, write_tum
+from stereo_rig.core.trajectory import interpolate_rows, read_tum, write_tum
 
 START_S = 1767225600.0
 
@@ -98,7 +98,7 @@ def run_mapper(lines, method):
 def test_ssf_reduces_the_dead_reckoning_error(tank_run):
     t, truth, dr, lines = tank_run
     result = run_mapper(lines, "ssf")
-    gt = interpolate_poses(lines.t_s, lines.truth, result.t_s)
+    gt = interpolate_rows(lines.t_s, lines.truth, result.t_s)
     err = np.hypot(*(result.poses[:, :2] - gt[:, :2]).T).mean()
     err_dr = np.hypot(*(result.dr_poses[:, :2] - gt[:, :2]).T).mean()
     assert err_dr > 0.1
@@ -112,7 +112,7 @@ def test_ssf_reduces_the_dead_reckoning_error(tank_run):
 def test_conventional_scan_slam_runs_on_the_same_lines(tank_run):
     *_, lines = tank_run
     result = run_mapper(lines, "conventional")
-    gt = interpolate_poses(lines.t_s, lines.truth, result.t_s)
+    gt = interpolate_rows(lines.t_s, lines.truth, result.t_s)
     err_dr = np.hypot(*(result.dr_poses[:, :2] - gt[:, :2]).T).mean()
     assert np.hypot(*(result.poses[:, :2] - gt[:, :2]).T).mean() < err_dr
 

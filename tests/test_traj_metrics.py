@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from visnav.cli import main
-from visnav.trajectory import Trajectory, write_kitti_poses, write_tum
+from stereo_rig.core.trajectory import Trajectory, write_kitti_poses, write_tum
 from visnav.trajectory_metrics import MetricsError, compare
 
 

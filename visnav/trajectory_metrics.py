@@ -1,4 +1,4 @@
-"""Trajectory error metrics (pure maths on pose arrays; files are read by `visnav.trajectory`).
+"""Trajectory error metrics (pure maths on pose arrays; files are read by `stereo_rig.core.trajectory`).
 
 Both trajectories are N x 4 x 4 poses T_world_frame of the same instants. Before
 comparing, they are expressed relative to their first pose ('first': what odometry

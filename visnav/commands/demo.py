@@ -31,7 +31,7 @@ from visnav.dive import Dive
 from visnav.sim.scenario import load_scenario
 from visnav.sim.simulate import Progress, simulate
 from visnav.odometry.rigid import arun
-from visnav.trajectory import read_tum
+from stereo_rig.core.trajectory import read_tum
 
 DEMO_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / "demo.toml"
 

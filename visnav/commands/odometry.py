@@ -29,7 +29,7 @@ def _progress(n: int, every_s: float = 5.0):
 def odometry_command(args) -> int:
     from visnav.odometry.pipeline import run_odometry
     from visnav.odometry.velocity import write_velocities
-    from visnav.trajectory import write_kitti_poses
+    from stereo_rig.core.trajectory import write_kitti_poses
     sequence = Path(args.sequence)
     if args.mode == "planar":
         if args.format != "dive":

@@ -13,7 +13,7 @@ from stereo_rig.core.jsonio import json_text, write_json
 def load_pair(est_path: Path, ref_path: Path, fmt: str) -> tuple[np.ndarray, np.ndarray]:
     """(est, ref) N x 4 x 4 poses of the same instants: KITTI files pose by pose (same count), TUM files by
     interpolating the reference at the estimate's times (those outside the reference are left out)."""
-    from visnav.trajectory import TrajectoryError, read_kitti_poses, read_tum
+    from stereo_rig.core.trajectory import TrajectoryError, read_kitti_poses, read_tum
     if fmt == "kitti":
         est, ref = read_kitti_poses(est_path), read_kitti_poses(ref_path)
         if len(est) != len(ref):
@@ -21,11 +21,8 @@ def load_pair(est_path: Path, ref_path: Path, fmt: str) -> tuple[np.ndarray, np.
                                   f"pair pose by pose)")
         return est, ref
     est, ref = read_tum(est_path), read_tum(ref_path)
-    inside = (est.t_s >= ref.t_s[0]) & (est.t_s <= ref.t_s[-1])
-    if inside.sum() < 2:
-        raise TrajectoryError(f"{est_path}: fewer than 2 poses inside the time span of {ref_path} "
-                              f"({ref.t_s[0]:.3f}..{ref.t_s[-1]:.3f} s)")
-    return est.poses()[inside], ref.at(est.t_s[inside]).poses()
+    inside, ref_at_est = ref.associate(est.t_s, f"{est_path} against {ref_path}")
+    return est.poses()[inside], ref_at_est.poses()
 
 
 def traj_command(args) -> int:

@@ -18,7 +18,7 @@ import numpy as np
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import from_utm, geodetic_to_ned, ned_to_geodetic, to_utm, utm_crs
-from visnav.trajectory import Trajectory
+from stereo_rig.core.trajectory import Trajectory
 
 SOURCE_NONE, SOURCE_STEREO, SOURCE_SONAR = 0, 1, 2
 SOURCE_CODES = {SOURCE_NONE: "none", SOURCE_STEREO: "stereo", SOURCE_SONAR: "sonar only"}

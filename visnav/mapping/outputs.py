@@ -10,7 +10,7 @@ import numpy as np
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path, write_text_atomic
 from stereo_rig.core.jsonio import json_safe
-from visnav.trajectory import Trajectory, write_tum
+from stereo_rig.core.trajectory import Trajectory, write_tum
 
 
 class MapOutputError(VisnavError, OSError):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from visnav.trajectory import Trajectory
+from stereo_rig.core.trajectory import Trajectory
 
 
 def T_body_rectified(T_body_left: np.ndarray, R1: np.ndarray) -> np.ndarray:

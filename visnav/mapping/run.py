@@ -24,7 +24,7 @@ from visnav.mapping.frames import PairDepth, frame_results
 from visnav.mapping.outputs import (low_visibility_spans, write_cloud, write_map_json, write_mesh,
                                     write_trajectory)
 from visnav.mapping.poses import T_body_rectified, camera_pose, corrected_trajectory, covered
-from visnav.trajectory import Trajectory, read_tum
+from stereo_rig.core.trajectory import Trajectory, read_tum
 
 log = logging.getLogger("visnav.map")
 REFINERS = ("icp", "colmap", "none")

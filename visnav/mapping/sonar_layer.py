@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from visnav.dive import SONAR, Dive, Mount
 from visnav.mapping.layers import Rigid2D, SonarGrid, register_sonar
-from visnav.trajectory import Trajectory
+from stereo_rig.core.trajectory import Trajectory
 
 
 @dataclass(frozen=True)

@@ -8,12 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from stereo_rig.core.trajectory import associate
 from visnav.nav.navigate import NavResult
-
-
-def truth_at(t_s: np.ndarray, truth_t_s: np.ndarray, truth_p_n: np.ndarray) -> np.ndarray:
-    """Truth positions (N,3) at times t_s, linear interpolation."""
-    return np.stack([np.interp(t_s, truth_t_s, truth_p_n[:, k]) for k in range(3)], 1)
 
 
 def path_length_m(p_n: np.ndarray) -> float:
@@ -23,8 +19,8 @@ def path_length_m(p_n: np.ndarray) -> float:
 
 def position_errors(result: NavResult, truth_t_s, truth_p_n, align_start: bool = False) -> np.ndarray:
     """Estimate minus truth (N,3), m, at the result's times inside the truth's span."""
-    inside = (result.t_s >= truth_t_s[0]) & (result.t_s <= truth_t_s[-1])
-    err = result.p_n[inside] - truth_at(result.t_s[inside], truth_t_s, truth_p_n)
+    inside, truth_p = associate(result.t_s, truth_t_s, truth_p_n)
+    err = result.p_n[inside] - truth_p
     if align_start:
         err[:, :2] -= err[0, :2]
     return err

@@ -32,7 +32,7 @@ def write_report(folder, result: NavResult, nav_input, align_start: bool | None 
     report = summary(result, nav_input)
     truth = None
     if nav_input.truth_path is not None:
-        from visnav.trajectory import read_tum
+        from stereo_rig.core.trajectory import read_tum
         traj = read_tum(nav_input.truth_path)
         truth = (traj.t_s, traj.position_m)
         align = nav_input.streams.gps is None if align_start is None else align_start

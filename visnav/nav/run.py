@@ -232,7 +232,7 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
 
 def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
     """TRAJ.tum, TRAJ.cov.csv and TRAJ.nav.json; returns their paths."""
-    from visnav.trajectory import Trajectory, write_tum
+    from stereo_rig.core.trajectory import Trajectory, write_tum
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

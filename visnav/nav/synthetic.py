@@ -205,7 +205,7 @@ def write_dive(run: SyntheticRun, folder, name: str = "synthetic", vision_csv: s
 
     from visnav.devices.dvl_a50 import velocity_message
     from visnav.dive import DiveInfo, Mount, write_dive_info
-    from visnav.trajectory import Trajectory, write_tum
+    from stereo_rig.core.trajectory import Trajectory, write_tum
 
     folder = Path(folder)
     (folder / "nav").mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,7 @@ from visnav.sim.scenario import ScenarioConfig
 from visnav.sim.sonar_scan import log_date, simulate_sonar
 from visnav.sim.vehicle import VehiclePath, plan_path
 from visnav.sim.world import World, make_world
-from visnav.trajectory import Trajectory, write_tum
+from stereo_rig.core.trajectory import Trajectory, write_tum
 
 STREAMS = ("trajectory", "imu", "dvl", "depth", "gps", "mag", "sonar", "stereo")
 

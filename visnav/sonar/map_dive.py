@@ -29,7 +29,7 @@ from stereo_rig.core.errors import VisnavError
 from visnav.dive import SONAR, Dive, Mount
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from visnav.sonar.scan_formation import SonarMap
-from visnav.trajectory import Trajectory, read_tum, write_tum
+from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sonar.toml"
 GRAD_TO_RAD = 2 * math.pi / 400

@@ -11,6 +11,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+
+from stereo_rig.core.trajectory import Trajectory, interpolate_rows
 
 
 def rectangle(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
@@ -155,27 +158,20 @@ class ScanLineSet:
     range_m: float
 
 
-def interpolate_poses(t_s: np.ndarray, pose: np.ndarray, t_query: np.ndarray) -> np.ndarray:
-    """Poses (x, y, unwrapped yaw) linearly interpolated at t_query."""
-    return np.stack([np.interp(t_query, t_s, pose[:, k]) for k in range(3)], axis=1)
-
-
 def scan_lines(t_s: np.ndarray, truth: np.ndarray, dr: np.ndarray, segments: np.ndarray, rng: np.random.Generator,
                line_period_s: float = 0.025, step_grad: int = 1, n_samples: int = 200, range_m: float = 4.0,
                noise: float = 0.05) -> ScanLineSet:
     """A continuously rotating sonar at the body origin (one step of `step_grad` every line) along the path."""
     t = np.arange(t_s[0], t_s[-1], line_period_s)
-    gt, d = interpolate_poses(t_s, truth, t), interpolate_poses(t_s, dr, t)
+    gt, d = interpolate_rows(t_s, truth, t), interpolate_rows(t_s, dr, t)   # x, y, unwrapped yaw
     beam = np.radians((np.arange(len(t)) * step_grad % 400) * 0.9)
     samples = np.stack([scan_line(gt[i, :2], gt[i, 2] + beam[i], segments, n_samples, range_m, rng, noise=noise)
                         for i in range(len(t))])
     return ScanLineSet(t, gt, d, beam, samples, range_m)
 
 
-def planar_trajectory(t_s: np.ndarray, pose: np.ndarray, depth_m: float = 1.0):
-    """A visnav.trajectory.Trajectory of planar poses (x, y, yaw) at constant depth, level."""
-    from scipy.spatial.transform import Rotation
-    from visnav.trajectory import Trajectory
+def planar_trajectory(t_s: np.ndarray, pose: np.ndarray, depth_m: float = 1.0) -> Trajectory:
+    """The Trajectory of planar poses (x, y, yaw) at constant depth, level."""
     quat = Rotation.from_euler("z", pose[:, 2:3]).as_quat()
     return Trajectory(t_s, np.column_stack([pose[:, :2], np.full(len(t_s), depth_m)]), quat)
 

@@ -1,7 +1,10 @@
-"""Trajectories and their files: TUM (`t tx ty tz qx qy qz qw`) and KITTI (3x4 row-major pose per line).
+"""Trajectories, their time association and their files: TUM (`t tx ty tz qx qy qz qw`) and KITTI (3x4
+row-major pose per line).
 
 A trajectory holds the pose of a moving frame (body or camera) in a world frame: position_m is its origin in
-the world, quat_xyzw rotates its axes into the world's (T_world_frame).
+the world, quat_xyzw rotates its axes into the world's (T_world_frame). Comparing two time series (an
+estimate with the truth, a sonar track with a map's) goes through `associate`: the times of one inside the
+other's span, and the other's values interpolated there.
 """
 from __future__ import annotations
 
@@ -13,10 +16,30 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.files import atomic_path
 
 
 class TrajectoryError(VisnavError):
     """A trajectory file that cannot be read: the message names the file and line."""
+
+
+def interpolate_rows(t_s, values, t_query) -> np.ndarray:
+    """Rows of `values` (N, k) sampled at increasing times `t_s` (N,), linearly interpolated at `t_query`
+    (M,): (M, k); outside the span the end rows hold (np.interp)."""
+    values = np.asarray(values, dtype=float)
+    return np.stack([np.interp(t_query, t_s, values[:, k]) for k in range(values.shape[1])], axis=1)
+
+
+def associate(t_s, ref_t_s, ref_values) -> tuple[np.ndarray, np.ndarray]:
+    """(inside, rows): which of the times `t_s` (N,) fall inside the span of the reference times `ref_t_s`
+    (bool, N), and the reference's `ref_values` (n, k) linearly interpolated at those times (inside.sum(), k)."""
+    t_s, ref_t_s = np.asarray(t_s, dtype=float), np.asarray(ref_t_s, dtype=float)
+    inside = _within(t_s, ref_t_s)
+    return inside, interpolate_rows(ref_t_s, ref_values, t_s[inside])
+
+
+def _within(t_s: np.ndarray, ref_t_s: np.ndarray) -> np.ndarray:
+    return (t_s >= ref_t_s[0]) & (t_s <= ref_t_s[-1])
 
 
 @dataclass
@@ -59,8 +82,17 @@ class Trajectory:
         if len(self) < 2 or t.min() < self.t_s[0] or t.max() > self.t_s[-1]:
             raise TrajectoryError(f"times {t.min():.3f}..{t.max():.3f} s fall outside the trajectory "
                                   f"({self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s)")
-        position = np.stack([np.interp(t, self.t_s, self.position_m[:, k]) for k in range(3)], axis=1)
-        return Trajectory(t, position, Slerp(self.t_s, self.rotations)(t).as_quat())
+        return Trajectory(t, interpolate_rows(self.t_s, self.position_m, t), Slerp(self.t_s, self.rotations)(t).as_quat())
+
+    def associate(self, t_s, what: str = "times") -> tuple[np.ndarray, "Trajectory"]:
+        """(inside, poses): which of the times `t_s` (N,) fall inside this trajectory's span (bool, N), and
+        the poses there (`at`). Fewer than 2 such times is a TrajectoryError naming `what`."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        inside = _within(t, self.t_s)
+        if inside.sum() < 2:
+            raise TrajectoryError(f"{what}: fewer than 2 poses inside the time span of the trajectory "
+                                  f"({self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s)")
+        return inside, self.at(t[inside])
 
 
 def _load_rows(path: Path, columns: int) -> np.ndarray:
@@ -100,10 +132,10 @@ def read_tum(path: str | os.PathLike) -> Trajectory:
 
 
 def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:
-    """Write `traj` as TUM text (times with microsecond precision)."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, np.column_stack([traj.t_s, traj.position_m, traj.quat_xyzw]),
-               fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
+    """Write `traj` as TUM text (times with microsecond precision), atomically."""
+    with atomic_path(path) as temp:
+        np.savetxt(temp, np.column_stack([traj.t_s, traj.position_m, traj.quat_xyzw]),
+                   fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
 
 
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
@@ -115,7 +147,7 @@ def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
 
 
 def write_kitti_poses(path: str | os.PathLike, poses) -> None:
-    """Write (N,4,4) or (N,3,4) poses as KITTI text."""
+    """Write (N,4,4) or (N,3,4) poses as KITTI text, atomically."""
     poses = np.asarray(poses, dtype=float)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, poses[:, :3, :].reshape(len(poses), 12), fmt="%.9e")
+    with atomic_path(path) as temp:
+        np.savetxt(temp, poses[:, :3, :].reshape(len(poses), 12), fmt="%.9e")

@@ -1,0 +1,43 @@
+"""The one time association: times of one series inside another's span, the other's values there."""
+import numpy as np
+import pytest
+
+from stereo_rig.core.trajectory import Trajectory, TrajectoryError, associate, interpolate_rows, read_tum, write_tum
+
+
+def test_interpolate_rows_is_linear_and_holds_the_ends():
+    rows = interpolate_rows([0.0, 2.0], [[0.0, 10.0], [2.0, 30.0]], [-1.0, 1.0, 5.0])
+    np.testing.assert_allclose(rows, [[0.0, 10.0], [1.0, 20.0], [2.0, 30.0]])
+
+
+def test_associate_keeps_the_times_inside_the_span():
+    inside, rows = associate([-0.5, 0.0, 0.5, 1.0, 1.5], [0.0, 1.0], [[0.0], [4.0]])
+    assert inside.tolist() == [False, True, True, True, False]
+    np.testing.assert_allclose(rows[:, 0], [0.0, 2.0, 4.0])
+
+
+def _turning():
+    t = np.array([0.0, 1.0, 2.0])
+    yaw = np.radians([0.0, 90.0, 180.0])
+    quat = np.column_stack([np.zeros(3), np.zeros(3), np.sin(yaw / 2), np.cos(yaw / 2)])
+    return Trajectory(t, [[0, 0, 0], [1, 0, 0], [1, 1, 0]], quat)
+
+
+def test_trajectory_associate_interpolates_position_and_attitude():
+    inside, at = _turning().associate([-1.0, 0.5, 1.5, 3.0])
+    assert inside.tolist() == [False, True, True, False]
+    np.testing.assert_allclose(at.position_m, [[0.5, 0, 0], [1, 0.5, 0]])
+    np.testing.assert_allclose(at.rotations.as_euler("xyz", degrees=True)[:, 2], [45.0, 135.0])
+
+
+def test_trajectory_associate_needs_two_common_times():
+    with pytest.raises(TrajectoryError, match=r"est.txt: fewer than 2 poses inside the time span"):
+        _turning().associate([1.5, 5.0], "est.txt")
+
+
+def test_tum_round_trip_is_written_atomically(tmp_path):
+    path = tmp_path / "t" / "traj.txt"
+    write_tum(path, _turning())
+    assert [p.name for p in path.parent.iterdir()] == ["traj.txt"]
+    back = read_tum(path)
+    np.testing.assert_allclose(back.position_m, _turning().position_m, atol=1e-6)
