@@ -1,2 +1,3 @@
-"""The shared core every package may import: files written atomically (and, as the house grows, typed
-configuration, errors, trajectories, geodesy and strict JSON)."""
+"""The shared core every package may import: typed configuration and bounds (config), the error base
+(errors), the Trajectory type and its time association (trajectory), strict JSON (jsonio), atomic file
+writes (files), geodesy and logging (log)."""

@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 
 from stereo_rig.calibrate import Board, calibrate_stereo, pair_files, parse_board
 from stereo_rig.calibration import write_calibration_yaml
 from stereo_rig.core.jsonio import write_json
+
+log = logging.getLogger(__name__)
 
 
 def calibrate_command(args: argparse.Namespace) -> int:
@@ -17,7 +19,7 @@ def calibrate_command(args: argparse.Namespace) -> int:
                   marker=args.charuco_marker or 0.0, dictionary=args.dictionary)
     calib, report = calibrate_stereo(pair_files(args.left, args.right), board, args.medium)
     for warning in report.warnings:
-        print(f"visnav calibrate: warning: {warning}", file=sys.stderr)
+        log.warning(warning)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_calibration_yaml(calib, args.out)
     summary = report.to_dict()

@@ -140,7 +140,7 @@ def demo_command(args) -> int:
     started = time.perf_counter()
     out = Path(args.out)
     scenario = load_scenario(args.scenario)
-    summary = simulate(scenario, out / "dive", overwrite=True, progress=Progress(enabled=not args.quiet))
+    summary = simulate(scenario, out / "dive", overwrite=True, progress=Progress())
     print(f"simulated {summary.line()}")
     rows = stereo_stage(out / "dive", out / "stereo", args.pairs, args.method, load_stereo_config(args.config))
     for r in rows:
@@ -180,7 +180,6 @@ def add_demo(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="stereo settings TOML (default: configs/stereo.toml)")
     parser.add_argument("--scenario", default=str(DEMO_SCENARIO), metavar="FILE",
                         help="scenario to simulate (default: configs/scenarios/demo.toml)")
-    parser.add_argument("--quiet", action="store_true", help="no simulation progress on stderr")
     parser.set_defaults(run=demo_command)
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import sys
 from pathlib import Path
 
 from recon.dense import METHODS
@@ -13,11 +12,11 @@ from visnav.mapping.config import load_map_config
 from visnav.mapping.run import REFINERS, MapRequest, map_dive
 
 DEVICES = ("cpu", "cuda")
+log = logging.getLogger(__name__)
 
 
 def map_command(args) -> int:
     """`visnav map`: see the sub-command's help."""
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="visnav map: %(message)s")
     config = load_map_config(args.config)
     if args.voxel_m is not None:
         config = dataclasses.replace(config, fusion=dataclasses.replace(config.fusion, voxel_m=args.voxel_m))
@@ -26,10 +25,9 @@ def map_command(args) -> int:
     doc = map_dive(request, config)
     spans = ", ".join(f"{a - doc['frames'][0]['t_s']:.1f}-{b - doc['frames'][0]['t_s']:.1f} s"
                       for a, b in doc["low_visibility"]) or "none"
-    print(f"visnav map: {doc['pairs_fused']} of {doc['pairs']} pairs fused ({doc['pairs_skipped']} skipped), "
-          f"{doc['vertices']} vertices, {doc['points']} points at {1000 * doc['voxel_m']:g} mm voxels; "
-          f"low visibility {spans}; poses from {doc['trajectory_source']}; {doc['seconds']:.1f} s -> {args.out}",
-          file=sys.stderr)
+    log.info(f"{doc['pairs_fused']} of {doc['pairs']} pairs fused ({doc['pairs_skipped']} skipped), "
+             f"{doc['vertices']} vertices, {doc['points']} points at {1000 * doc['voxel_m']:g} mm voxels; "
+             f"low visibility {spans}; poses from {doc['trajectory_source']}; {doc['seconds']:.1f} s -> {args.out}")
     return 0
 
 
@@ -53,7 +51,6 @@ def add_map(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", choices=DEVICES, default="cpu", help="where dense matching runs (default: %(default)s)")
     parser.add_argument("--workers", type=int, default=2, metavar="N", help="pairs matched at once (default: %(default)s)")
     parser.add_argument("--config", metavar="FILE", help="map settings TOML (default: configs/map.toml)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="progress and notes on stderr")
     parser.set_defaults(run=map_command)
 
 

@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 
 MODES = ("auto", "dvl", "vision", "none")
+log = logging.getLogger(__name__)
 
 
 def nav_command(args) -> int:
@@ -23,10 +24,9 @@ def nav_command(args) -> int:
     cov, js = side_paths(Path(args.out))
     switches = " -> ".join(s for _, s in result.timeline)
     rejected = sum(result.rejected.values())
-    print(f"visnav nav: {len(result.t_s)} poses over {result.t_s[-1] - result.t_s[0]:.1f} s "
-          f"({result.realtime_factor:.0f}x real time), aiding {switches}, {rejected} updates rejected; "
-          f"wrote {args.out}, {cov.name}, {js.name}" + (f", report in {args.report}" if args.report else ""),
-          file=sys.stderr)
+    log.info(f"{len(result.t_s)} poses over {result.t_s[-1] - result.t_s[0]:.1f} s "
+             f"({result.realtime_factor:.0f}x real time), aiding {switches}, {rejected} updates rejected; "
+             f"wrote {args.out}, {cov.name}, {js.name}" + (f", report in {args.report}" if args.report else ""))
     return 0
 
 

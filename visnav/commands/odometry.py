@@ -2,19 +2,17 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 import time
 from pathlib import Path
 
 from visnav.odometry.sequences import SequenceError
 
-
-def note(message: str) -> None:
-    print(f"visnav odometry: {message}", file=sys.stderr)
+log = logging.getLogger(__name__)
 
 
 def _progress(n: int, every_s: float = 5.0):
-    """A progress callback printing to stderr at most every `every_s` seconds."""
+    """A progress callback logging at most every `every_s` seconds."""
     start = last = time.perf_counter()
 
     def show(i: int) -> None:
@@ -22,7 +20,7 @@ def _progress(n: int, every_s: float = 5.0):
         now = time.perf_counter()
         if now - last >= every_s:
             last = now
-            note(f"frame {i + 1}/{n} ({(i + 1) / (now - start):.1f} frames/s)")
+            log.info(f"frame {i + 1}/{n} ({(i + 1) / (now - start):.1f} frames/s)")
     return show
 
 
@@ -47,21 +45,21 @@ def odometry_command(args) -> int:
             offset.append(m.disparity_offset)
         return m
     start = time.perf_counter()
-    result = run_odometry(n, t_s, prepare, measured, report=note, progress=_progress(n))
+    result = run_odometry(n, t_s, prepare, measured, report=log.info, progress=_progress(n))
     seconds = time.perf_counter() - start
     write_kitti_poses(args.out, result.poses)
     if args.velocities:
         write_velocities(args.velocities, result.rows)
     valid = sum(r.valid for r in result.rows)
-    note(f"{n} frames in {seconds:.1f} s ({(n - 1) / seconds:.1f} pairs/s); {valid}/{len(result.rows)} motions "
-         f"measured, {len(result.predicted)} poses predicted at constant velocity, {len(result.skipped)} frames skipped; "
-         f"poses -> {args.out}" + (f", velocities -> {args.velocities}" if args.velocities else ""))
+    log.info(f"{n} frames in {seconds:.1f} s ({(n - 1) / seconds:.1f} pairs/s); {valid}/{len(result.rows)} motions "
+             f"measured, {len(result.predicted)} poses predicted at constant velocity, {len(result.skipped)} frames "
+             f"skipped; poses -> {args.out}" + (f", velocities -> {args.velocities}" if args.velocities else ""))
     if offset:
-        note(f"disparity offset of the stereo pair: {offset[-1].value_px:+.3f} +- {offset[-1].sigma_px:.3f} px, "
-             f"estimated from the motion in {len(offset)} pairs (docs/odometry.md)")
+        log.info(f"disparity offset of the stereo pair: {offset[-1].value_px:+.3f} +- {offset[-1].sigma_px:.3f} px, "
+                 f"estimated from the motion in {len(offset)} pairs (docs/odometry.md)")
     elif args.mode == "stereo":
-        note("disparity offset of the stereo pair not estimated: no pair's scene spanned enough depth "
-             "(docs/odometry.md)")
+        log.info("disparity offset of the stereo pair not estimated: no pair's scene spanned enough depth "
+                 "(docs/odometry.md)")
     return 0
 
 

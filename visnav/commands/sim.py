@@ -14,7 +14,7 @@ def sim_command(args) -> int:
         scenario = scenario.with_seed(args.seed)
     if args.no_errors:
         scenario = scenario.without_errors()
-    summary = simulate(scenario, args.out, overwrite=args.overwrite, progress=Progress(enabled=not args.quiet))
+    summary = simulate(scenario, args.out, overwrite=args.overwrite, progress=Progress())
     print(summary.line())
     return 0
 
@@ -30,7 +30,6 @@ def add_sim(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-errors", action="store_true",
                         help="ideal sensors: every noise, bias, scale factor and misalignment set to zero")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dive folder at --out")
-    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     parser.set_defaults(run=sim_command)
 
 

@@ -9,15 +9,17 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import logging
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from stereo_rig.core.jsonio import write_json
 from stereo_rig.sync import (SyncError, estimate_offset, flash_offset, moving_target_offset, read_video,
                              stereo_residuals, sync_acceptance)
-from stereo_rig.core.jsonio import write_json
 
+log = logging.getLogger(__name__)
 CONTRACT_KEYS = ("offset_s", "offset_frames", "uncertainty_s", "confidence")
 
 
@@ -86,7 +88,7 @@ def images_command(args: argparse.Namespace) -> int:
                 print(f"{Path(lf).name}: offset {r.offset_s * 1000:.2f} +- {r.uncertainty_s * 1000:.2f} ms")
             except SyncError as exc:
                 failed.append(f"{lf}: {exc}")
-                print(f"visnav: warning: {lf}: {exc}")
+                log.warning(f"{lf}: {exc}")
         offsets = [p["offset_s"] for p in per_pair]
         out = {"pairs": per_pair, "failed": failed,
                "offset_s": float(np.median(offsets)) if offsets else None,

@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 
 import numpy as np
 
 from stereo_rig.core.jsonio import json_text, write_json
+
+log = logging.getLogger(__name__)
 
 
 def load_pair(est_path: Path, ref_path: Path, fmt: str) -> tuple[np.ndarray, np.ndarray]:
@@ -32,10 +34,10 @@ def traj_command(args) -> int:
     result = {"estimate": str(args.est), "reference": str(args.ref), "format": args.format, **errors.as_dict()}
     if args.json:
         write_json(result, args.json)
-    print(f"{errors.poses} poses over {errors.path_length_m:.2f} m: end {errors.end_error_percent:.2f} % "
-          f"({errors.end_error_m:.3f} m), rotation {errors.rotation_drift_deg_per_m:.4f} deg/m, "
-          f"ATE {errors.ate_rmse_m:.3f} m, RPE({errors.rpe_delta_frames}) {errors.rpe_trans_rmse_m:.3f} m "
-          f"{errors.rpe_rot_rmse_deg:.3f} deg", file=sys.stderr if args.json is None else sys.stdout)
+    log.info(f"{errors.poses} poses over {errors.path_length_m:.2f} m: end {errors.end_error_percent:.2f} % "
+             f"({errors.end_error_m:.3f} m), rotation {errors.rotation_drift_deg_per_m:.4f} deg/m, "
+             f"ATE {errors.ate_rmse_m:.3f} m, RPE({errors.rpe_delta_frames}) {errors.rpe_trans_rmse_m:.3f} m "
+             f"{errors.rpe_rot_rmse_deg:.3f} deg")
     if args.json is None:
         print(json_text(result), end="")
     return 0

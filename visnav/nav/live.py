@@ -15,8 +15,8 @@ growth), as the BlueOS DVL extension feeds ArduSub; a heartbeat each second; and
 from __future__ import annotations
 
 import heapq
+import logging
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -27,6 +27,8 @@ from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import Navigator, NavInputError, NavResult, start_navigator
 from visnav.nav.streams import ImuStream, Streams
 from visnav.nav.updates import Lever
+
+log = logging.getLogger(__name__)
 
 
 def _host_port(text: str, what: str) -> tuple[str, int]:
@@ -187,6 +189,6 @@ def run_live(args, config: FilterConfig) -> int:
     skips = {name: p.stats.summary() for name, p in parsers.items()}
     empty = ImuStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
     write_outputs(args.out, result, NavInput(Streams(empty, skips=skips), mounts))
-    print(f"visnav nav --live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
-          f"{' -> '.join(s for _, s in result.timeline)}; wrote {args.out}", file=sys.stderr)
+    log.info(f"live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
+             f"{' -> '.join(s for _, s in result.timeline)}; wrote {args.out}")
     return 0

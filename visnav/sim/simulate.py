@@ -6,8 +6,8 @@ sensor does not change the others' noise). Progress goes to stderr.
 """
 from __future__ import annotations
 
+import logging
 import shutil
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from stereo_rig.calibration import write_calibration_yaml
 from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.trajectory import Trajectory, write_tum
 from stereo_rig.pairs import PairWriter
 from visnav import dive as dive_paths
 from visnav.dive import DiveInfo, write_dive_info
@@ -29,8 +30,8 @@ from visnav.sim.scenario import ScenarioConfig
 from visnav.sim.sonar_scan import log_date, simulate_sonar
 from visnav.sim.vehicle import VehiclePath, plan_path
 from visnav.sim.world import World, make_world
-from stereo_rig.core.trajectory import Trajectory, write_tum
 
+log = logging.getLogger(__name__)
 STREAMS = ("trajectory", "imu", "dvl", "depth", "gps", "mag", "sonar", "stereo")
 
 
@@ -52,14 +53,15 @@ class SimSummary:
 
 
 class Progress:
-    """Short progress lines on stderr: a stream's start and every tenth of it."""
+    """Short progress records (INFO, so they follow the log level): a stream's start and every tenth of it;
+    `enabled=False` silences them whatever the level."""
 
-    def __init__(self, stream=None, enabled: bool = True):
-        self.stream, self.enabled, self._last = stream, enabled, {}
+    def __init__(self, enabled: bool = True):
+        self.enabled, self._last = enabled, {}
 
     def say(self, text: str) -> None:
         if self.enabled:
-            print(f"visnav sim: {text}", file=self.stream or sys.stderr, flush=True)
+            log.info(text)
 
     def step(self, name: str, done: int, total: int) -> None:
         tenth = 10 * done // max(total, 1)
