@@ -29,11 +29,11 @@ sys.path.insert(0, str(ROOT))
 
 from stereo_rig.calibration import load_calibration                   # noqa: E402
 from stereo_rig.core.jsonio import write_json  # noqa: E402
+from stereo_rig.core.trajectory import read_tum                                 # noqa: E402
 from stereo_rig.pairs import image_name, read_frames                  # noqa: E402
 from visnav.dive import Dive                                          # noqa: E402
 from visnav.mapping.colmap_refine import ColmapSettings, refine_with_colmap  # noqa: E402
 from visnav.mapping.poses import T_body_rectified                     # noqa: E402
-from stereo_rig.core.trajectory import read_tum                                 # noqa: E402
 
 SCALE, DRIFT_DEG, NOISE_M, NOISE_DEG, SEED = 1.02, 1.5, 0.005, 0.1, 4
 

@@ -45,6 +45,7 @@ from recon.register import organized_normals, register_to_cloud  # noqa: E402
 from recon.spectral_registration import spectral_register, view_weights  # noqa: E402
 from stereo_rig.calibration import load_calibration  # noqa: E402
 from stereo_rig.core.jsonio import write_json  # noqa: E402
+from stereo_rig.core.trajectory import read_tum  # noqa: E402
 from stereo_rig.pairs import PairReader  # noqa: E402
 from visnav.dive import CALIBRATION, TRUTH, Dive  # noqa: E402
 from visnav.mapping.poses import T_body_rectified  # noqa: E402
@@ -53,7 +54,6 @@ from visnav.sim.scenario import scenario_from_dict  # noqa: E402
 from visnav.sim.simulate import Progress, rng_for, simulate  # noqa: E402
 from visnav.sim.vehicle import plan_path  # noqa: E402
 from visnav.sim.world import make_world  # noqa: E402
-from stereo_rig.core.trajectory import read_tum  # noqa: E402
 
 CAPTURE_S = 24.0                     # first pair, s since the dive start (steady speed on the line)
 RATE_HZ = 2.0

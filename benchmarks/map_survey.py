@@ -30,12 +30,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from stereo_rig.core.jsonio import write_json                          # noqa: E402
+from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum         # noqa: E402
 from visnav.mapping.config import load_map_config                     # noqa: E402
-from visnav.odometry.rigid import arun                                 # noqa: E402
 from visnav.mapping.run import MapRequest, map_dive                   # noqa: E402
+from visnav.odometry.rigid import arun                                 # noqa: E402
 from visnav.sim.scenario import load_scenario, scenario_from_dict     # noqa: E402
 from visnav.sim.simulate import Progress, simulate                    # noqa: E402
-from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum         # noqa: E402
 
 SURVEY = ROOT / "configs" / "scenarios" / "survey.toml"
 

@@ -30,9 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stereo_rig.core.jsonio import write_json  # noqa: E402
+from stereo_rig.core.trajectory import read_tum  # noqa: E402
 from visnav.dive import TRUTH, Dive, Mount  # noqa: E402
 from visnav.sonar.map_dive import load_mapping_config, planar, read_lines, run_mapping  # noqa: E402
-from stereo_rig.core.trajectory import read_tum  # noqa: E402
 
 SCENARIO = ROOT / "configs" / "scenarios" / "tank.toml"
 

@@ -12,8 +12,8 @@ import sys
 from pathlib import Path
 
 from recon.dense import METHODS, load_stereo_config
-from visnav.commands.stereo import bench
 from stereo_rig.core.jsonio import write_json
+from visnav.commands.stereo import bench
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT.parent / "shared" / "data" / "stereo" / "middlebury"

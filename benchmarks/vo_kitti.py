@@ -28,12 +28,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from stereo_rig.core.jsonio import write_json  # noqa: E402
+from stereo_rig.core.trajectory import read_kitti_poses                        # noqa: E402
 from visnav.odometry.features import match_descriptors              # noqa: E402
+from visnav.odometry.features import FeatureConfig                   # noqa: E402
 from visnav.odometry.pipeline import run_odometry                    # noqa: E402
 from visnav.odometry.sequences import read_kitti                     # noqa: E402
-from visnav.odometry.features import FeatureConfig                   # noqa: E402
 from visnav.odometry.stereo import FULL_SIZE_SIFT, StereoOdometry, StereoOdometryConfig, fast_config  # noqa: E402
-from stereo_rig.core.trajectory import read_kitti_poses                        # noqa: E402
 from visnav.trajectory_metrics import compare                        # noqa: E402
 
 VARIANTS = {"all": (1, False), "step2": (2, False), "step3": (3, False), "step5": (5, False), "reversed": (1, True)}

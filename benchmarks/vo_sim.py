@@ -25,12 +25,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from stereo_rig.core.jsonio import write_json  # noqa: E402
+from stereo_rig.core.trajectory import read_tum                                 # noqa: E402
 from visnav.dive import Dive                                          # noqa: E402
 from visnav.odometry.pipeline import run_odometry                     # noqa: E402
 from visnav.odometry.planar import open_planar                        # noqa: E402
 from visnav.odometry.stereo import open_stereo                        # noqa: E402
 from visnav.odometry.velocity import twist                            # noqa: E402
-from stereo_rig.core.trajectory import read_tum                                 # noqa: E402
 
 CLOUD = [36.0, 41.0, 0.92]        # s since the dive start, turbidity
 RAMP_S = 4.0

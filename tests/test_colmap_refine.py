@@ -16,10 +16,10 @@ from visnav.dive import Dive
 from visnav.mapping import colmap_refine
 from visnav.mapping.colmap_refine import (ANCHOR_AXIS_RATIO, ANCHOR_REPEATS, ColmapError, ColmapSettings,
                                           anchor_focal_px, anchors, colmap_pose, refine_with_colmap, world_pose)
+from stereo_rig.core.trajectory import read_tum
 from visnav.mapping.poses import T_body_rectified
 from visnav.sim.scenario import scenario_from_dict
 from visnav.sim.simulate import Progress, simulate
-from stereo_rig.core.trajectory import read_tum
 from visnav.trajectory_metrics import align_se3
 
 SCENE = {   # six pairs at 2 Hz along one line, 1.5 m over a textured seabed, 240x180 px

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from stereo_rig.pairs import PairReader, PairWriter, PairsError, read_frames
 from stereo_rig.core.config import ConfigError
+from stereo_rig.pairs import PairReader, PairWriter, PairsError, read_frames
 from visnav.dive import Dive, DiveInfo, Mount, read_dive_info, rpy_to_matrix, write_dive_info
 from stereo_rig.core.trajectory import (Trajectory, TrajectoryError, read_kitti_poses, read_tum, write_kitti_poses,
                                write_tum)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from visnav.cli import main as visnav
 from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum
+from visnav.cli import main as visnav
 
 SCENARIO = """
 [dive]

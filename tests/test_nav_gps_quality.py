@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 from stereo_rig.core.config import ConfigError, load_section
+from stereo_rig.core.geodesy import geodetic_to_ned, ned_to_geodetic
+from stereo_rig.core.trajectory import read_tum
 from visnav.cli import main
 from visnav.devices.nmea import gga_sentence, nmea_checksum, parse_sentence, read_gps_nmea
 from visnav.nav.filter_config import load_filter_config
 from visnav.nav.navigate import navigate
 from visnav.nav.streams import GpsStream
 from visnav.nav.synthetic import Motion, SensorGrade, matched_config, simulate, write_dive
-from stereo_rig.core.geodesy import geodetic_to_ned, ned_to_geodetic
 from visnav.sim import nav_files
 from visnav.sim.nav_sensors import GpsConfig
-from stereo_rig.core.trajectory import read_tum
 
 ORIGIN = (43.69, 7.29)
 

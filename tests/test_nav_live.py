@@ -6,11 +6,11 @@ import time
 
 import numpy as np
 
+from stereo_rig.core.trajectory import read_tum
 from visnav.cli import main
 from visnav.devices.dvl_a50 import velocity_message
 from visnav.devices.emulators import TcpEmulator, UdpEmulator, a50_json_items, imu_items
 from visnav.devices.mavlink_out import MavlinkListener
-from stereo_rig.core.trajectory import read_tum
 
 SPEED_M_S = 0.4          # the vehicle moves north at constant speed, level, heading north
 

@@ -6,11 +6,11 @@ import shutil
 import numpy as np
 import pytest
 
+from stereo_rig.core.trajectory import read_tum
 from visnav.cli import main
 from visnav.nav.eskf import N_STATES
 from visnav.nav.evaluate import path_length_m
 from visnav.nav.synthetic import Motion, SensorGrade, simulate, transect_motion, write_dive
-from stereo_rig.core.trajectory import read_tum
 
 POOL = "nav/sonia_pool_2016-03-05_square"
 

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from stereo_rig.core.trajectory import read_tum
 from stereo_rig.pairs import PairReader
 from visnav.cli import main
 from visnav.devices.depth import read_depth_csv
@@ -23,7 +24,6 @@ from visnav.sim.simulate import Progress, rng_for, simulate
 from visnav.sim.vehicle import plan_path
 from visnav.sim.world import make_world
 from visnav.sonar.viewer_log import ScanLineReader
-from stereo_rig.core.trajectory import read_tum
 
 SPEED_M_S, ALTITUDE_M, FLOOR_M, CAMERA_Z_M, FOCAL_PX, BASELINE_M, RATE_HZ = 0.5, 1.5, 4.0, 0.2, 120.0, 0.12, 2.0
 SMALL = {

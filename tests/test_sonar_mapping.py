@@ -5,16 +5,16 @@ import math
 import numpy as np
 import pytest
 
-from visnav.cli import main
 from stereo_rig.core.config import ConfigError
+from visnav.cli import main
 from visnav.sonar.map_dive import DEFAULT_CONFIG, beam_yaw_body, load_mapping_config
 from visnav.sonar.mapping import MappingConfig, SonarMapper
 from visnav.sonar.protocol import encode_device_data
 from visnav.sonar.scan_formation import ScanConfig, ScanLines, box_resample
 from visnav.sonar.synthetic import (DeadReckoningErrors, dead_reckoning, planar_trajectory,
                                     scan_lines, tank_segments, write_sonar_dive, zigzag_path)
-from visnav.sonar.viewer_log import ViewerLogWriter
 from stereo_rig.core.trajectory import interpolate_rows, read_tum, write_tum
+from visnav.sonar.viewer_log import ViewerLogWriter
 
 START_S = 1767225600.0
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from visnav.cli import main
 from stereo_rig.core.trajectory import Trajectory, write_kitti_poses, write_tum
+from visnav.cli import main
 from visnav.trajectory_metrics import MetricsError, compare
 
 

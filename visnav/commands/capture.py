@@ -7,8 +7,8 @@ from pathlib import Path
 from stereo_rig.cameras import OpenCVCamera, VideoFileCamera
 from stereo_rig.capture import CaptureConfig, StereoCapture
 from stereo_rig.core.config import ConfigError, load_section, read_toml
-from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
 from stereo_rig.core.jsonio import write_json
+from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "capture.toml"
 

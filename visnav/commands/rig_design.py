@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from stereo_rig.rig_design import WATER_REFRACTIVE_INDEX, Camera, design_rig
 from stereo_rig.core.jsonio import write_json
+from stereo_rig.rig_design import WATER_REFRACTIVE_INDEX, Camera, design_rig
 
 
 def rig_design_command(args: argparse.Namespace) -> int:

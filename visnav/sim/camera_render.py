@@ -27,8 +27,8 @@ import numpy as np
 
 from stereo_rig.core.config import field, non_negative, positive
 from visnav.sim.moving import COLUMNS as BODY_COLUMNS
-from visnav.sim.raycast import HIT_BODY, HIT_NONE, HIT_STRUCTURE, HIT_TERRAIN, cast_one, ellipsoid_hit
 from visnav.sim.noise import FAST
+from visnav.sim.raycast import HIT_BODY, HIT_NONE, HIT_STRUCTURE, HIT_TERRAIN, cast_one, ellipsoid_hit
 from visnav.sim.texture import STRUCTURE, WALL, albedo_at, body_albedo_at, terrain_material
 from visnav.sim.threads import run_rows
 
