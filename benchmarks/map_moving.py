@@ -46,13 +46,14 @@ from recon.spectral_registration import spectral_register, view_weights  # noqa:
 from stereo_rig.calibration import load_calibration  # noqa: E402
 from stereo_rig.dive.info import CALIBRATION, TRUTH, Dive  # noqa: E402
 from stereo_rig.dive.pairs import PairReader  # noqa: E402
+from stereo_rig.core.jsonio import write_json  # noqa: E402
+from stereo_rig.core.trajectory import read_tum  # noqa: E402
 from visnav.mapping.poses import T_body_rectified  # noqa: E402
 from visnav.sim.moving import MOVING_TRUTH  # noqa: E402
 from visnav.sim.scenario import scenario_from_dict  # noqa: E402
 from visnav.sim.simulate import Progress, rng_for, simulate  # noqa: E402
 from visnav.sim.vehicle import plan_path  # noqa: E402
 from visnav.sim.world import make_world  # noqa: E402
-from visnav.trajectory import read_tum  # noqa: E402
 
 CAPTURE_S = 24.0                     # first pair, s since the dive start (steady speed on the line)
 RATE_HZ = 2.0
@@ -273,13 +274,12 @@ def main() -> int:
         result = evaluate(dive, coverage, seed=100 + coverage)
         print(json.dumps({k: v for k, v in result.items() if k != "per_pair"}), flush=True)
         results.append(result)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({
+    write_json({
         "benchmark": "map_moving", "image_size": list(size_wh), "pairs_per_dive": args.pairs,
         "perturbation": "camera frame: 1-3 deg about a random axis, 3-10 cm in a random direction",
         "icp_schedule_m": list(ICP_SCHEDULE_M), "icp_iterations_per_stage": ICP_ITERATIONS,
         "failure": f"> {FAIL_DEG} deg or > {FAIL_MM} mm", "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
-        "seconds": round(time.perf_counter() - started, 1), "results": results}, indent=2) + "\n")
+        "seconds": round(time.perf_counter() - started, 1), "results": results}, args.json)
     return 0
 
 

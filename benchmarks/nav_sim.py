@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import subprocess
 import sys
@@ -33,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.jsonio import write_json
 from visnav.nav.evaluate import evaluate, submerged_end_s
 from visnav.nav.filter_config import FilterConfig, load_filter_config
 from visnav.nav.navigate import navigate
@@ -96,7 +96,7 @@ def gps_start_error_m(nav_input, truth) -> float | None:
 
 def dive_pair(folder: Path, nav_input, config: FilterConfig) -> dict:
     """auto and dvl modes on the streams of a simulated dive folder with truth."""
-    from visnav.trajectory import read_tum
+    from stereo_rig.core.trajectory import read_tum
 
     truth = read_tum(nav_input.truth_path)
     res = {m: navigate(nav_input.streams, nav_input.mounts, config, m, nav_input.latitude_deg) for m in ("auto", "dvl")}
@@ -115,7 +115,7 @@ def consumer_gps_dive(dive: Path, scenario_path: Path, out: Path) -> Path:
     from visnav.sim.simulate import Progress, rng_for, write_gps
     from visnav.sim.vehicle import plan_path
     from visnav.sim.world import make_world
-    from visnav.trajectory import read_tum
+    from stereo_rig.core.trajectory import read_tum
 
     s = load_scenario(scenario_path)
     s = dataclasses.replace(s, gps=GpsConfig(position_m=s.gps.position_m, rotation_rpy_deg=s.gps.rotation_rpy_deg))
@@ -154,7 +154,7 @@ def tank(folder: Path | None, config: FilterConfig) -> dict:
             run.truth_t_s, run.truth_p_n, "synthetic tank (visnav.nav.synthetic.tank_motion)"
     else:
         from visnav.nav.run import load_input
-        from visnav.trajectory import read_tum
+        from stereo_rig.core.trajectory import read_tum
         nav_input = load_input(folder, config)
         res = navigate(nav_input.streams, nav_input.mounts, config, "auto", nav_input.latitude_deg)
         truth = read_tum(nav_input.truth_path)
@@ -203,8 +203,7 @@ def main(argv=None) -> int:
             declared = dataclasses.replace(config, dvl=dataclasses.replace(
                 config.dvl, bias_sigma_m_s=DEGRADED_TANK_DVL_BIAS_M_S))
             doc["tank_degraded_declared_bias"] = tank(degraded, declared)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    write_json(doc, args.json, indent=1)
     sims = [(name, doc[name]) for name in ("transect_sim", "transect_sim_consumer_gps") if name in doc]
     for name, r in [(f"transect {r['seed']}", r) for r in doc["transect_synthetic"]] + sims:
         v, b = r["vision_aided"], r["inertial_through_gap"]

@@ -16,7 +16,6 @@ paper (../shared/papers/sonar-synthetic-scan-formation-ping360.txt, Table I) has
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import subprocess
 import sys
@@ -31,8 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stereo_rig.dive.info import TRUTH, Dive, Mount  # noqa: E402
+from stereo_rig.core.jsonio import write_json  # noqa: E402
+from stereo_rig.core.trajectory import read_tum  # noqa: E402
 from visnav.sonar.map_dive import load_mapping_config, planar, read_lines, run_mapping  # noqa: E402
-from visnav.trajectory import read_tum  # noqa: E402
 
 SCENARIO = ROOT / "configs" / "scenarios" / "tank.toml"
 
@@ -57,7 +57,7 @@ def navigate(dive: Path, out: Path):
 def anchored(nav, truth):
     """`nav` moved rigidly so that its first pose is the truth's at that time: the INS starts in its own
     local frame (origin at the start), a dead reckoning is compared given its start."""
-    from visnav.trajectory import Trajectory
+    from stereo_rig.core.trajectory import Trajectory
     T = truth.at(nav.t_s[0]).poses()[0] @ np.linalg.inv(nav.poses()[0])
     return Trajectory.from_poses(nav.t_s, T @ nav.poses())
 
@@ -69,7 +69,7 @@ def raw_dead_reckoning(dive_dir: Path, truth):
     from scipy.spatial.transform import Rotation
     from visnav.nav.filter_config import FilterConfig
     from visnav.nav.run import load_input
-    from visnav.trajectory import Trajectory
+    from stereo_rig.core.trajectory import Trajectory
     streams = load_input(dive_dir, FilterConfig()).streams
     imu, dvl = streams.imu, streams.dvl
     t = imu.t_s[(imu.t_s >= max(truth.t_s[0], dvl.t_s[0])) & (imu.t_s <= min(truth.t_s[-1], dvl.t_s[-1]))]
@@ -155,8 +155,7 @@ def main() -> int:
               f"{runs[source + '/ssf']['seconds_per_scan_line'] * 1e3:.2f} ms per line against "
               f"{acquisition_s * 1e3:.1f} ms acquisition, "
               f"{runs[source + '/ssf']['seconds_per_registration'] * 1e3:.1f} ms per registration")
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(result, args.json)
     print(f"wrote {args.json}")
     return 0
 

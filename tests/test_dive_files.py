@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from stereo_rig.config import ConfigError
+from stereo_rig.core.config import ConfigError
 from stereo_rig.dive.info import Dive, DiveInfo, Mount, read_dive_info, rpy_to_matrix, write_dive_info
 from stereo_rig.dive.pairs import PairReader, PairWriter, PairsError, read_frames
-from visnav.trajectory import (Trajectory, TrajectoryError, read_kitti_poses, read_tum, write_kitti_poses,
-                               write_tum)
+from stereo_rig.core.trajectory import (Trajectory, TrajectoryError, read_kitti_poses, read_tum, write_kitti_poses,
+                                        write_tum)
 
 
 def image(value):

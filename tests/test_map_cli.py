@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from stereo_rig.dive.events import read_events
+from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum
 from visnav.cli import main as visnav
-from visnav.trajectory import Trajectory, read_tum, write_tum
 
 SCENARIO = """
 [dive]

@@ -16,6 +16,7 @@ from stereo_rig.dive.imu import read_imu_csv
 from stereo_rig.dive.info import read_dive_info
 from stereo_rig.dive.mag import read_mag_csv
 from stereo_rig.dive.pairs import PairReader
+from stereo_rig.core.trajectory import read_tum
 from visnav.cli import main
 from visnav.sim.nav_sensors import simulate_dvl, simulate_imu
 from visnav.sim.scenario import scenario_from_dict
@@ -23,7 +24,6 @@ from visnav.sim.simulate import Progress, rng_for, simulate
 from visnav.sim.vehicle import plan_path
 from visnav.sim.world import make_world
 from visnav.sonar.viewer_log import ScanLineReader
-from visnav.trajectory import read_tum
 
 SPEED_M_S, ALTITUDE_M, FLOOR_M, CAMERA_Z_M, FOCAL_PX, BASELINE_M, RATE_HZ = 0.5, 1.5, 4.0, 0.2, 120.0, 0.12, 2.0
 SMALL = {

@@ -5,11 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from stereo_rig.core.files import atomic_path
+from stereo_rig.core.errors import VisnavError
 
 HEADER = "t_s,event,detail"
 
 
-class EventsError(ValueError):
+class EventsError(VisnavError):
     """An events file that cannot be read: the message names the file and line."""
 
 

@@ -18,6 +18,7 @@ from functools import reduce
 
 from stereo_rig.core.files import atomic_path
 from stereo_rig.dive.stream_stats import StreamStats, read_lines
+from stereo_rig.core.errors import VisnavError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +44,7 @@ class GpsLog:
     stats: StreamStats
 
 
-class NmeaError(ValueError):
+class NmeaError(VisnavError):
     """A sentence that cannot be used (the reason is the first word of the message)."""
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.core.files import atomic_path
+from stereo_rig.core.errors import VisnavError
 
 COLUMNS = ("t_s", "vx", "vy", "vz", "wx", "wy", "wz",
            "var_vx", "var_vy", "var_vz", "var_wx", "var_wy", "var_wz",
@@ -48,7 +49,7 @@ class VisionVelocities:
     inliers: np.ndarray
 
 
-class VelocityFileError(ValueError):
+class VelocityFileError(VisnavError):
     """A vision-velocity CSV that cannot be used (missing columns, no rows)."""
 
 

@@ -24,8 +24,9 @@ from visnav.pipeline.settings import load_process_settings
 from stereo_rig.core.config_files import configs_dir
 from visnav.sim.scenario import load_scenario
 from visnav.sim.simulate import Progress, simulate
-from visnav.trajectory import read_tum
-from visnav.json_out import write_json
+from stereo_rig.core.trajectory import read_tum
+from stereo_rig.core.jsonio import write_json
+from stereo_rig.core.errors import VisnavError
 
 DEMO_SCENARIO = configs_dir() / "scenarios" / "demo.toml"
 
@@ -66,7 +67,7 @@ def horizontal_error_m(estimate: Path, truth: Path) -> dict:
     return {"mean_m": float(error.mean()), "final_m": float(error[-1]), "poses": int(inside.sum())}
 
 
-class DemoError(ValueError):
+class DemoError(VisnavError):
     """A demo stage that did not complete."""
 
 
@@ -97,8 +98,7 @@ def demo_command(args) -> int:
     """`visnav demo`: see the sub-command's help."""
     started = time.perf_counter()
     out = Path(args.out)
-    summary = simulate(load_scenario(args.scenario), out / "dive", overwrite=True,
-                       progress=Progress(enabled=not args.quiet))
+    summary = simulate(load_scenario(args.scenario), out / "dive", overwrite=True, progress=Progress())
     print(f"simulated {summary.line()}")
     settings = load_process_settings()
     settings = dataclasses.replace(settings, stereo=dataclasses.replace(settings.stereo, example_pairs=args.pairs,
@@ -145,7 +145,6 @@ def add_demo(parser: argparse.ArgumentParser) -> None:
                         help="matching method of the stereo stage (default: %(default)s)")
     parser.add_argument("--scenario", default=str(DEMO_SCENARIO), metavar="FILE",
                         help="scenario to simulate (default: configs/scenarios/demo.toml)")
-    parser.add_argument("--quiet", action="store_true", help="no simulation progress on stderr")
     parser.set_defaults(run=demo_command)
 
 

@@ -164,7 +164,7 @@ def map_command(args: argparse.Namespace) -> int:
 
     from stereo_rig.dive.info import IMU, Dive
     from visnav.sonar.map_dive import load_mapping_config, map_sonar, write_sonar
-    from visnav.trajectory import read_tum
+    from stereo_rig.core.trajectory import read_tum
 
     dive, out = Dive(args.dive), Path(args.out)
     cfg = load_mapping_config(args.config)

@@ -11,7 +11,7 @@ from recon.dense import METHODS, default_max_disparity, load_stereo_config
 from recon.evaluate import bench, read_scene
 from recon.images import ImageError, StereoPair, read_pair
 from recon.stereo_pair import find_calibration, load_rig, run_stereo
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 
 log = logging.getLogger(__name__)
 

@@ -2,19 +2,20 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
+import logging
 from pathlib import Path
 
-from visnav.json_out import write_json
-
 import numpy as np
+
+from stereo_rig.core.jsonio import json_text, write_json
+
+log = logging.getLogger(__name__)
 
 
 def load_pair(est_path: Path, ref_path: Path, fmt: str) -> tuple[np.ndarray, np.ndarray]:
     """(est, ref) N x 4 x 4 poses of the same instants: KITTI files pose by pose (same count), TUM files by
     interpolating the reference at the estimate's times (those outside the reference are left out)."""
-    from visnav.trajectory import TrajectoryError, read_kitti_poses, read_tum
+    from stereo_rig.core.trajectory import TrajectoryError, read_kitti_poses, read_tum
     if fmt == "kitti":
         est, ref = read_kitti_poses(est_path), read_kitti_poses(ref_path)
         if len(est) != len(ref):
@@ -22,11 +23,8 @@ def load_pair(est_path: Path, ref_path: Path, fmt: str) -> tuple[np.ndarray, np.
                                   f"pair pose by pose)")
         return est, ref
     est, ref = read_tum(est_path), read_tum(ref_path)
-    inside = (est.t_s >= ref.t_s[0]) & (est.t_s <= ref.t_s[-1])
-    if inside.sum() < 2:
-        raise TrajectoryError(f"{est_path}: fewer than 2 poses inside the time span of {ref_path} "
-                              f"({ref.t_s[0]:.3f}..{ref.t_s[-1]:.3f} s)")
-    return est.poses()[inside], ref.at(est.t_s[inside]).poses()
+    inside, ref_at_est = ref.associate(est.t_s, f"{est_path} against {ref_path}")
+    return est.poses()[inside], ref_at_est.poses()
 
 
 def traj_command(args) -> int:
@@ -36,12 +34,12 @@ def traj_command(args) -> int:
     result = {"estimate": str(args.est), "reference": str(args.ref), "format": args.format, **errors.as_dict()}
     if args.json:
         write_json(result, args.json)
-    print(f"{errors.poses} poses over {errors.path_length_m:.2f} m: end {errors.end_error_percent:.2f} % "
-          f"({errors.end_error_m:.3f} m), rotation {errors.rotation_drift_deg_per_m:.4f} deg/m, "
-          f"ATE {errors.ate_rmse_m:.3f} m, RPE({errors.rpe_delta_frames}) {errors.rpe_trans_rmse_m:.3f} m "
-          f"{errors.rpe_rot_rmse_deg:.3f} deg", file=sys.stderr if args.json is None else sys.stdout)
+    log.info(f"{errors.poses} poses over {errors.path_length_m:.2f} m: end {errors.end_error_percent:.2f} % "
+             f"({errors.end_error_m:.3f} m), rotation {errors.rotation_drift_deg_per_m:.4f} deg/m, "
+             f"ATE {errors.ate_rmse_m:.3f} m, RPE({errors.rpe_delta_frames}) {errors.rpe_trans_rmse_m:.3f} m "
+             f"{errors.rpe_rot_rmse_deg:.3f} deg")
     if args.json is None:
-        print(json.dumps(result, indent=2))
+        print(json_text(result), end="")
     return 0
 
 

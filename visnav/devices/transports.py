@@ -17,16 +17,17 @@ import re
 import socket
 import time
 from typing import Iterator
+from stereo_rig.core.errors import VisnavError
 
 BAUDRATE = 115200
 _NETWORK_SPEC = re.compile(r"(tcp|udp):(?://)?([^/]+):(\d+)")
 
 
-class LinkError(ValueError):
+class LinkError(VisnavError):
     """A link spec that names no link; the message shows the forms it can take."""
 
 
-class LinkClosed(OSError):
+class LinkClosed(VisnavError, OSError):
     """The peer closed the link, or the port went away."""
 
 

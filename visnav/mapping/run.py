@@ -17,19 +17,20 @@ from stereo_rig.calibration import load_calibration
 from stereo_rig.dive import info as dive_files
 from stereo_rig.dive.info import Dive
 from stereo_rig.dive.pairs import PairReader
+from stereo_rig.core.errors import VisnavError
 from visnav.mapping.build import FusedMap, fuse_frames
 from visnav.mapping.config import MapConfig
 from visnav.mapping.frames import PairDepth, frame_results
 from visnav.mapping.outputs import (low_visibility_spans, write_cloud, write_map_json, write_mesh,
                                     write_trajectory)
 from visnav.mapping.poses import T_body_rectified, camera_pose, corrected_trajectory, covered
-from visnav.trajectory import Trajectory, read_tum
+from stereo_rig.core.trajectory import Trajectory, read_tum
 
 log = logging.getLogger("visnav.map")
 REFINERS = ("icp", "colmap", "none")
 
 
-class MapInputError(ValueError):
+class MapInputError(VisnavError):
     """A dive that cannot be mapped: no stereo, no calibration, no usable pose."""
 
 

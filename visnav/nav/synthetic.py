@@ -210,7 +210,7 @@ def write_dive(run: SyntheticRun, folder, name: str = "synthetic", vision_csv: s
     from stereo_rig.dive.info import DiveInfo, Mount, write_dive_info
     from stereo_rig.dive.mag import write_mag_csv
     from stereo_rig.dive.velocities import VelocityRow, write_velocities
-    from visnav.trajectory import Trajectory, write_tum
+    from stereo_rig.core.trajectory import Trajectory, write_tum
 
     folder = Path(folder)
     s = run.streams

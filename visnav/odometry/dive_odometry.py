@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from visnav.odometry.pipeline import OdometryResult, run_odometry
-from visnav.trajectory import Trajectory
+from stereo_rig.core.trajectory import Trajectory
 
 
 @dataclass(frozen=True)

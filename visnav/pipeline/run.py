@@ -26,10 +26,11 @@ from pathlib import Path
 from typing import Iterator
 
 from stereo_rig.dive.info import Dive
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 from visnav.pipeline import cache
 from visnav.pipeline.settings import ProcessSettings
 from visnav.pipeline.stages import STAGES, DiveRun, Stage, StageConfigs
+from stereo_rig.core.errors import VisnavError
 
 log = logging.getLogger(__name__)
 MANIFEST = "outputs.json"
@@ -41,7 +42,7 @@ PACKAGES = ("underwater-visnav", "numpy", "scipy", "opencv-contrib-python-headle
 PROJECT_PACKAGES = ("stereo_rig", "recon", "visnav")
 
 
-class ProcessError(ValueError):
+class ProcessError(VisnavError):
     """An output folder that cannot be used for this dive (another dive's, locked, not ours)."""
 
 
@@ -89,11 +90,6 @@ class _Warnings(logging.Handler):
         self.messages.append(record.getMessage())
 
 
-def _known_error(exc: Exception) -> bool:
-    """An error of bad or missing input (the project's ValueErrors, OSError), not a bug."""
-    return isinstance(exc, OSError) or type(exc).__module__.split(".")[0] in PROJECT_PACKAGES
-
-
 def run_stage(stage: Stage, run: DiveRun, stamps: dict[str, dict]) -> dict:
     """Run, reuse or skip one stage; returns its record for the manifest (and fills run.done and stamps)."""
     reason = stage.skip(run)
@@ -128,9 +124,7 @@ def _execute(stage: Stage, run: DiveRun, folder: Path, key: str, inputs: dict) -
     logging.getLogger().addHandler(warnings)
     try:
         summary = stage.run(run, folder)
-    except Exception as exc:
-        if not _known_error(exc):
-            raise
+    except (VisnavError, OSError) as exc:
         log.error(f"{stage.name}: failed: {exc}")
         run.failures[stage.name] = str(exc)
         return None
@@ -211,20 +205,21 @@ def _locked(out: Path) -> Iterator[None]:
 
 @contextmanager
 def _log_file(path: Path) -> Iterator[None]:
-    """What is logged also goes to `path`, with times: the project's debug messages included, the libraries'
-    from INFO up. The console keeps its own level (its handler's)."""
-    handler = logging.FileHandler(path, mode="a")
-    handler.addFilter(lambda r: r.levelno >= logging.INFO or r.name.split(".")[0] in PROJECT_PACKAGES)
+    """What the three packages log, debug messages included, also goes to `path`, with times; stderr keeps its
+    own level (its handler's)."""
+    handler = logging.FileHandler(path, mode="a", encoding="utf-8")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    root = logging.getLogger()
-    level = root.level
-    root.addHandler(handler)
-    root.setLevel(min(level, logging.DEBUG) if level else logging.DEBUG)
+    loggers = [logging.getLogger(name) for name in PROJECT_PACKAGES]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.addHandler(handler)
+        logger.setLevel(logging.DEBUG)
     try:
         yield
     finally:
-        root.removeHandler(handler)
-        root.setLevel(level)
+        for logger, level in zip(loggers, levels):
+            logger.removeHandler(handler)
+            logger.setLevel(level)
         handler.close()
 
 

@@ -5,7 +5,7 @@ from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 from typing import Literal
 
-from stereo_rig.config import field, load_section, positive, read_toml
+from stereo_rig.core.config import field, load_section, positive, read_toml
 from stereo_rig.core.config_files import configs_dir
 
 DEFAULT_CONFIG = configs_dir() / "process.toml"

@@ -24,14 +24,15 @@ import numpy as np
 
 from stereo_rig.dive import info as files
 from stereo_rig.dive.info import Dive
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 from visnav.pipeline.settings import ProcessSettings
+from stereo_rig.core.errors import VisnavError
 
 log = logging.getLogger(__name__)
 Progress = Callable[[str, "int | None"], Callable[[int], None]]   # (label, total) -> update(count done)
 
 
-class StageError(ValueError):
+class StageError(VisnavError):
     """A stage that cannot run on what the dive and the earlier stages gave it."""
 
 
@@ -163,7 +164,7 @@ def odometry(run: DiveRun, out: Path) -> dict:
     from visnav.mapping.poses import T_body_rectified
     from visnav.odometry.dive_odometry import body_trajectory, dive_odometry
     from stereo_rig.dive.velocities import write_velocities
-    from visnav.trajectory import write_kitti_poses, write_tum
+    from stereo_rig.core.trajectory import write_kitti_poses, write_tum
 
     from stereo_rig.dive.pairs import read_frames
 
@@ -212,7 +213,7 @@ def sonar(run: DiveRun, out: Path) -> dict:
     """The sonar map along the nav stage's trajectory (held still without one): map.npy, map.png, map.json,
     trajectory.tum, registrations.csv."""
     from visnav.sonar.map_dive import map_sonar, write_sonar
-    from visnav.trajectory import read_tum
+    from stereo_rig.core.trajectory import read_tum
 
     traj_path = run.product("nav", "trajectory.tum")
     update = run.progress("sonar scan lines", None)

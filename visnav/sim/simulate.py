@@ -6,8 +6,8 @@ sensor does not change the others' noise). Progress goes to stderr.
 """
 from __future__ import annotations
 
+import logging
 import shutil
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +24,8 @@ from stereo_rig.dive.imu import write_imu_csv
 from stereo_rig.dive.info import DiveInfo, write_dive_info
 from stereo_rig.dive.mag import write_mag_csv
 from stereo_rig.dive.pairs import PairWriter
+from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.trajectory import Trajectory, write_tum
 from visnav.sim import nav_files
 from visnav.sim import moving
 from visnav.sim.camera_render import pixel_rays, render_view
@@ -33,12 +35,12 @@ from visnav.sim.scenario import ScenarioConfig
 from visnav.sim.sonar_scan import log_date, simulate_sonar
 from visnav.sim.vehicle import VehiclePath, plan_path
 from visnav.sim.world import World, make_world
-from visnav.trajectory import Trajectory, write_tum
 
+log = logging.getLogger(__name__)
 STREAMS = ("trajectory", "imu", "dvl", "depth", "gps", "mag", "sonar", "stereo")
 
 
-class SimulationError(ValueError):
+class SimulationError(VisnavError):
     """A simulation that cannot be written (for example into a folder holding other files)."""
 
 
@@ -56,14 +58,15 @@ class SimSummary:
 
 
 class Progress:
-    """Short progress lines on stderr: a stream's start and every tenth of it."""
+    """Short progress records (INFO, so they follow the log level): a stream's start and every tenth of it;
+    `enabled=False` silences them whatever the level."""
 
-    def __init__(self, stream=None, enabled: bool = True):
-        self.stream, self.enabled, self._last = stream, enabled, {}
+    def __init__(self, enabled: bool = True):
+        self.enabled, self._last = enabled, {}
 
     def say(self, text: str) -> None:
         if self.enabled:
-            print(f"visnav sim: {text}", file=self.stream or sys.stderr, flush=True)
+            log.info(text)
 
     def step(self, name: str, done: int, total: int) -> None:
         tenth = 10 * done // max(total, 1)

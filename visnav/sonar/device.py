@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from stereo_rig.core.errors import VisnavError
 
 TICK_S = 25e-9                                  # one sample-period tick
 GRAD_PER_TURN = 400
@@ -23,7 +24,7 @@ GAIN_SETTINGS = (0, 1, 2)                       # low, normal, high
 _TICK_TOLERANCE = 1e-6                          # ticks: 88.0 computed as 87.9999999 is still 88
 
 
-class SonarSettingsError(ValueError):
+class SonarSettingsError(VisnavError):
     """Ping360 settings the device cannot run; the message names the setting and its limits."""
 
 

@@ -9,9 +9,10 @@ import numpy as np
 
 from visnav.sonar.device import GRAD_PER_TURN, SOUND_SPEED_M_S
 from visnav.sonar.protocol import DeviceData
+from stereo_rig.core.errors import VisnavError
 
 
-class FanError(ValueError):
+class FanError(VisnavError):
     """Nothing to draw."""
 
 

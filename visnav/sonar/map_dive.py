@@ -20,15 +20,16 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from stereo_rig.config import load_section, read_toml
+from stereo_rig.core.config import load_section, read_toml
 from stereo_rig.core.config_files import configs_dir
 from stereo_rig.core.files import atomic_path
 from stereo_rig.dive.info import SONAR, Dive, Mount
 from visnav.sonar.device import grad_to_rad
+from stereo_rig.core.errors import VisnavError
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
 from visnav.sonar.scan_formation import SonarMap
-from visnav.trajectory import Trajectory, write_tum
+from stereo_rig.core.trajectory import Trajectory, write_tum
 
 DEFAULT_CONFIG = configs_dir() / "sonar.toml"
 MAP_FRAME = ("world NED seen from above: rows run north to south, columns west to east; pixel (row, col) "
@@ -36,7 +37,7 @@ MAP_FRAME = ("world NED seen from above: rows run north to south, columns west t
              "metres_per_pixel; values are mean echo strength above the threshold (0..1), NaN unseen")
 
 
-class SonarMapError(ValueError):
+class SonarMapError(VisnavError):
     """A dive that cannot be mapped (no sonar log, no scan line inside the navigation)."""
 
 
