@@ -9,7 +9,7 @@ from visnav.cli import main
 ROOT = Path(__file__).resolve().parents[1]
 # Exception classes that are not errors a user sees, with the reason
 NOT_KNOWN_ERRORS = {
-    "visnav.devices.dvl_a50._Bad": "control flow inside the A50 parser: an item to skip, counted, never raised out",
+    "stereo_rig.dive.dvl.BadLine": "control flow inside the A50 parser: an item to skip, counted, never raised out",
 }
 
 
