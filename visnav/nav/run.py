@@ -16,7 +16,6 @@ processing time).
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +25,9 @@ import numpy as np
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import NavInputError, NavResult, navigate
 from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
+from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import geodetic_to_ned
+from stereo_rig.core.jsonio import write_json
 from visnav.nav.updates import Lever
 
 STATE_NAMES = ("pn", "pe", "pd", "vn", "ve", "vd", "roll", "pitch", "yaw",
@@ -196,12 +197,12 @@ def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> li
     out.parent.mkdir(parents=True, exist_ok=True)
     write_tum(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw))
     cov_path, json_path = side_paths(out)
-    with cov_path.open("w", newline="") as f:
+    with atomic_path(cov_path) as temp, temp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t_s"] + [f"sd_{n}" for n in STATE_NAMES] + ["cov_pn_pe", "cov_pn_pd", "cov_pe_pd"])
         for t, sd, c in zip(result.t_s, result.sigma, result.cov_p):
             w.writerow([f"{t:.6f}"] + [f"{x:.6g}" for x in sd] + [f"{c[0, 1]:.6g}", f"{c[0, 2]:.6g}", f"{c[1, 2]:.6g}"])
-    json_path.write_text(json.dumps(summary(result, nav_input), indent=1, default=float) + "\n")
+    write_json(summary(result, nav_input), json_path, indent=1)
     return [out, cov_path, json_path]
 
 
