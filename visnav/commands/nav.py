@@ -29,8 +29,11 @@ def nav_command(args) -> int:
 
     config = load_filter_config(args.config)
     if args.live:
-        from visnav.nav.live import run_live
-        return run_live(args, config)
+        from visnav.nav.live import LiveOptions, run_live
+        run_live(LiveOptions(Path(args.out), args.aiding, args.dvl_tcp, args.dvl_serial, args.imu_udp, args.imu_serial,
+                             args.imu_baud, args.mavlink, Path(args.mounts) if args.mounts else None, args.idle_s,
+                             args.duration), config)
+        return 0
     if args.dive is None:
         args.parser.error("DIVE_DIR is needed (or --live)")
     from visnav.nav.run import run_nav, side_paths

@@ -18,6 +18,7 @@ import heapq
 import logging
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -128,8 +129,25 @@ class LiveNavigator:
         return None if self.nav is None or not self.nav.out else self.nav.result()
 
 
-def _sources(args):
-    """(name, link, parser) for each live device named on the command line."""
+@dataclass(frozen=True)
+class LiveOptions:
+    """What `visnav nav --live` reads and sends: the devices (host:port or serial port, None when absent),
+    MAVLink's URL, the dive whose dive.toml gives the mounts, when to stop, the aiding mode and the output."""
+    out: Path
+    aiding: str = "auto"
+    dvl_tcp: str | None = None
+    dvl_serial: str | None = None
+    imu_udp: str | None = None
+    imu_serial: str | None = None
+    imu_baud: int = 115200
+    mavlink: str | None = None
+    mounts: Path | None = None
+    idle_s: float = 5.0
+    duration_s: float | None = None
+
+
+def _sources(args: LiveOptions):
+    """(name, link, parser) for each live device named in the options."""
     from stereo_rig.dive.dvl import JsonStreamParser
     from stereo_rig.dive.imu import imu_stream
     from visnav.devices import dvl_a50
@@ -154,8 +172,8 @@ def _sources(args):
     return out
 
 
-def run_live(args, config: FilterConfig) -> int:
-    """The live loop of `visnav nav --live`; writes --out when it ends."""
+def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
+    """The live loop of `visnav nav --live`; writes args.out when it ends and returns the result."""
     from visnav.devices.transports import LiveMux
     from visnav.nav.run import NavInput, write_outputs
 
@@ -178,7 +196,7 @@ def run_live(args, config: FilterConfig) -> int:
     try:
         for name, item in mux.items(idle_s=args.idle_s):
             live.add(name, item)
-            if args.duration is not None and time.monotonic() - started > args.duration:
+            if args.duration_s is not None and time.monotonic() - started > args.duration_s:
                 break
     finally:
         mux.close()
@@ -192,4 +210,4 @@ def run_live(args, config: FilterConfig) -> int:
     write_outputs(args.out, result, NavInput(Streams(empty, skips=skips), mounts))
     log.info(f"live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
              f"{' -> '.join(s for _, s in result.timeline)}; wrote {args.out}")
-    return 0
+    return result
