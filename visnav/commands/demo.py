@@ -61,9 +61,9 @@ def stereo_scores(dive_dir: Path, out: Path) -> list[dict]:
 
 def horizontal_error_m(estimate: Path, truth: Path) -> dict:
     """Mean and final horizontal distance (m) between a TUM trajectory and the truth at the estimate's times."""
-    est, ref = read_tum(estimate), read_tum(truth)
-    inside = (est.t_s >= ref.t_s[0]) & (est.t_s <= ref.t_s[-1])
-    error = np.linalg.norm(est.position_m[inside, :2] - ref.at(est.t_s[inside]).position_m[:, :2], axis=1)
+    est = read_tum(estimate)
+    inside, at = read_tum(truth).associate(est.t_s, str(estimate))
+    error = np.linalg.norm(est.position_m[inside, :2] - at.position_m[:, :2], axis=1)
     return {"mean_m": float(error.mean()), "final_m": float(error[-1]), "poses": int(inside.sum())}
 
 
