@@ -11,10 +11,13 @@ would otherwise allocate voxel blocks and make floaters, and cuts the integratio
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numba as nb
 import cv2
 import numpy as np
+
+from stereo_rig.core.files import atomic_path
 
 
 @dataclass(frozen=True)
@@ -31,6 +34,18 @@ class DepthMap:
         K = self.K
         xyz = np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
         return xyz, self.colour[v, u].astype(np.float64) / 255.0
+
+    def save(self, path: str | Path) -> Path:
+        """Write to `path` (.npz, uncompressed: depth_m, colour, K), atomically; returns the path."""
+        with atomic_path(path) as temp:
+            np.savez(temp, depth_m=self.depth_m, colour=self.colour, K=self.K)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "DepthMap":
+        """A depth map written by `save`."""
+        with np.load(path) as f:
+            return cls(f["depth_m"], f["colour"], f["K"])
 
 
 def depth_from_disparity(disparity: np.ndarray, Q: np.ndarray, max_depth_m: float) -> np.ndarray:

@@ -37,6 +37,7 @@ class TsdfConfig:
 
 
 BYTES_PER_VOXEL = 4 + 2 + 3 * 2
+TOUCH_STRIDE = 4        # VoxelBlockGrid allocates blocks from every 4th pixel of each row and column
 
 
 class TsdfError(ValueError):
@@ -77,7 +78,7 @@ class TsdfVolume:
     def integrate(self, depth: DepthMap, T_world_cam: np.ndarray) -> int:
         """Fuse one depth map seen from `T_world_cam`; returns the number of voxel blocks it touched."""
         T = check_pose(T_world_cam)
-        if not (depth.depth_m > 0).any():
+        if not (depth.depth_m[::TOUCH_STRIDE, ::TOUCH_STRIDE] > 0).any():    # Open3D refuses a map that touches no block
             return 0
         cfg, geometry = self.config, self._o3d.t.geometry
         image = geometry.Image(self._tensor(depth.depth_m.astype(np.float32)))
@@ -102,9 +103,16 @@ class TsdfVolume:
     def block_count(self) -> int:
         return int(self._grid.hashmap().size())
 
-    def memory_bytes(self) -> int:
-        """Bytes held by the allocated voxel blocks (a float32 distance, a uint16 weight, 3 uint16 colours)."""
-        return self.block_count * self.config.block_resolution ** 3 * BYTES_PER_VOXEL
+    def memory_bytes(self, blocks: int | None = None) -> int:
+        """Bytes held by the allocated voxel blocks, or by `blocks` of them (a float32 distance, a uint16
+        weight, 3 uint16 colours a voxel)."""
+        return (self.block_count if blocks is None else blocks) * self.config.block_resolution ** 3 * BYTES_PER_VOXEL
+
+    def block_origins_m(self) -> np.ndarray:
+        """(n, 3) world coordinates (m) of the allocated blocks' lowest corners."""
+        hashmap = self._grid.hashmap()
+        keys = hashmap.key_tensor()[hashmap.active_buf_indices()].numpy()
+        return keys.astype(np.float64) * self.config.block_resolution * self.config.voxel_m
 
     def extract_mesh(self):
         """The zero-level surface of voxels with weight >= min_weight, as an Open3D legacy TriangleMesh (world

@@ -149,3 +149,40 @@ def test_registration_recovers_an_offset_and_reports_its_information():
     error = reg.correction @ guess @ np.linalg.inv(true_pose)
     assert np.linalg.norm(error[:3, 3]) < 0.003
     assert np.all(np.linalg.eigvalsh(reg.information) > 0)
+
+
+def test_tiled_fusion_matches_the_untiled_one(tmp_path):
+    """Ten views of the relief along a line, fused whole and in 0.5 m tiles: the same surface, no seams."""
+    import open3d as o3d
+    from recon.tiles import Tile, TileJob, footprint_xy, fuse_tile, merge_tiles, tiles_touched
+
+    config = TsdfConfig(voxel_m=0.01)
+    poses = [pose((0.08 * k, 0.03 * k, 0.0), 2.0 * k) for k in range(10)]
+    depths = [relief_depth(T) for T in poses]
+    whole = TsdfVolume(config)
+    for depth, T in zip(depths, poses):
+        whole.integrate(depth, T)
+    reference = whole.extract_mesh()
+    files = [depth.save(tmp_path / f"{k:06d}.npz") for k, depth in enumerate(depths)]
+    bounds = [np.stack([d.points()[0].min(0), d.points()[0].max(0)]) for d in depths]
+    margin = 3 * config.trunc_voxels * config.voxel_m
+    touched = tiles_touched([footprint_xy(b, T) for b, T in zip(bounds, poses)], 0.5, margin)
+    assert len(touched) >= 9
+    pieces = [fuse_tile(TileJob(Tile(ix, iy, 0.5, margin), config, tuple(files[k] for k in keys),
+                                np.array([poses[k] for k in keys]))) for (ix, iy), keys in touched.items()]
+    mesh, cloud = merge_tiles(pieces)
+    V, W = np.asarray(mesh.vertices), np.asarray(reference.vertices)
+    assert len(np.unique(V, axis=0)) == len(V)                       # no duplicates along the borders
+    assert abs(len(V) - len(W)) <= 0.002 * len(W) and abs(len(mesh.triangles) - len(reference.triangles)) <= 0.002 * len(reference.triangles)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(reference))
+    distance = scene.compute_distance(o3d.core.Tensor(V.astype(np.float32))).numpy()
+    assert np.percentile(distance, 99.9) < 0.1 * config.voxel_m
+    edges = np.sort(np.vstack([np.asarray(mesh.triangles)[:, [a, b]] for a, b in ((0, 1), (1, 2), (2, 0))]), axis=1)
+    _, uses = np.unique(edges, axis=0, return_counts=True)
+    ref_edges = np.sort(np.vstack([np.asarray(reference.triangles)[:, [a, b]] for a, b in ((0, 1), (1, 2), (2, 0))]), axis=1)
+    _, ref_uses = np.unique(ref_edges, axis=0, return_counts=True)
+    assert (uses == 1).sum() <= (ref_uses == 1).sum() * 1.01 + 10    # no open seams: boundary edges as in the whole
+    assert len(cloud.points) == pytest.approx(len(whole.extract_cloud().points), rel=0.002)
+    assert mesh.has_vertex_normals() and mesh.has_vertex_colors() and cloud.has_normals()
+    assert sum(p.blocks for p in pieces) == pytest.approx(whole.block_count, rel=0.01)   # blocks counted once

@@ -24,6 +24,16 @@ def _voxel(text: str) -> float:
     return value
 
 
+def _workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: at least one worker")
+    return value
+
+
 def map_command(args) -> int:
     """`visnav map`: see the sub-command's help."""
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="visnav map: %(message)s")
@@ -31,7 +41,7 @@ def map_command(args) -> int:
     if args.voxel_m is not None:
         config = dataclasses.replace(config, fusion=dataclasses.replace(config.fusion, voxel_m=args.voxel_m))
     request = MapRequest(Path(args.dive), Path(args.out), Path(args.trajectory) if args.trajectory else None,
-                         args.method, args.refine, args.device, args.workers)
+                         args.method, args.refine, args.device, args.workers, args.scheduler)
     doc = map_dive(request, config)
     spans = ", ".join(f"{a - doc['frames'][0]['t_s']:.1f}-{b - doc['frames'][0]['t_s']:.1f} s"
                       for a, b in doc["low_visibility"]) or "none"
@@ -45,9 +55,11 @@ def map_command(args) -> int:
 def add_map(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav map`."""
     parser.epilog = ("example:\n  visnav map out/demo/dive --out out/demo/map\n"
-                     "  visnav map DIVE --trajectory DIVE/truth/trajectory.tum --voxel-m 0.02 --refine none --out out/map")
+                     "  visnav map DIVE --trajectory DIVE/truth/trajectory.tum --voxel-m 0.02 --refine none --out out/map\n"
+                     "  visnav map DIVE --out out/map --scheduler tcp://10.0.0.5:8786")
     parser.usage = ("visnav map DIVE_DIR --out DIR [--trajectory TRAJ.tum] [--voxel-m 0.01] "
-                    "[--method propagation|sgbm] [--refine icp|colmap|none] [--device cpu|cuda]")
+                    "[--method propagation|sgbm] [--refine icp|colmap|none] [--device cpu|cuda] [--workers N] "
+                    "[--scheduler ADDRESS]")
     parser.add_argument("dive", metavar="DIVE_DIR", help="a dive folder with stereo pairs and calibration.yaml")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder: mesh.ply, cloud.ply, cloud.laz, trajectory.tum, map.json")
@@ -60,7 +72,10 @@ def add_map(parser: argparse.ArgumentParser) -> None:
                         help="pose refinement: registration against the model in a pose graph (icp), offline "
                              "bundle adjustment (colmap) or none (default: %(default)s)")
     parser.add_argument("--device", choices=DEVICES, default="cpu", help="where dense matching runs (default: %(default)s)")
-    parser.add_argument("--workers", type=int, default=2, metavar="N", help="pairs matched at once (default: %(default)s)")
+    parser.add_argument("--workers", type=_workers, default=2, metavar="N",
+                        help="worker processes on this machine for the pairs and the tiles (default: %(default)s)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="run the pairs and the tiles on the Dask cluster "
+                        "whose scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of local processes")
     parser.add_argument("--config", metavar="FILE", help="map settings TOML (default: configs/map.toml)")
     parser.add_argument("-v", "--verbose", action="store_true", help="progress and notes on stderr")
     parser.set_defaults(run=map_command)

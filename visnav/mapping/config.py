@@ -71,6 +71,19 @@ class RefineSettings:
 
 
 @dataclass(frozen=True)
+class TileSettings:
+    """Fusion in square tiles of the seabed (recon/tiles.py): the side (m) and the overlap of neighbouring
+    tiles in truncation bands (at least 2; the default 6 leaves each tile a margin of the band plus a block
+    at the default 4-voxel band and 8-voxel blocks)."""
+    size_m: float = field(2.0, lambda v: 0.1 <= v <= 1000, "metres in [0.1, 1000]")
+    overlap_bands: float = field(6.0, lambda v: v >= 2, ">= 2 (twice the truncation band at least)")
+
+    def margin_m(self, fusion: TsdfConfig) -> float:
+        """The margin fused around each tile's core (m): half the overlap."""
+        return 0.5 * self.overlap_bands * fusion.trunc_voxels * fusion.voxel_m
+
+
+@dataclass(frozen=True)
 class LayersSettings:
     """The raster product (layers.tif, layers.png): cell size in metres."""
     cell_m: float = field(0.05, lambda v: 0.005 <= v <= 10, "metres in [0.005, 10]")
@@ -83,12 +96,13 @@ class MapConfig:
     pooling: PoolingSettings = dc_field(default_factory=PoolingSettings)
     fusion: TsdfConfig = dc_field(default_factory=TsdfConfig)
     refine: RefineSettings = dc_field(default_factory=RefineSettings)
+    tiles: TileSettings = dc_field(default_factory=TileSettings)
     layers: LayersSettings = dc_field(default_factory=LayersSettings)
     colmap: ColmapSettings = dc_field(default_factory=ColmapSettings)
 
 
 SECTIONS = {"stereo": StereoSettings, "visibility": VisibilityConfig, "pooling": PoolingSettings,
-            "fusion": TsdfConfig, "refine": RefineSettings, "layers": LayersSettings, "colmap": ColmapSettings}
+            "fusion": TsdfConfig, "refine": RefineSettings, "tiles": TileSettings, "layers": LayersSettings, "colmap": ColmapSettings}
 
 
 def load_map_config(path: str | Path | None = None) -> MapConfig:

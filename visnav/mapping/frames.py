@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 from typing import Callable, Iterator
 
 import cv2
@@ -19,15 +20,18 @@ import numpy as np
 from recon.dense import StereoConfig, compute_disparity, default_max_disparity
 from recon.depth import DepthMap, depth_from_disparity, drop_depth_edges, pool_depth, pooling_factor
 from recon.visibility import Visibility, measure_visibility, window_radius_for
-from stereo_rig.calibration import StereoCalibration
+from stereo_rig.calibration import StereoCalibration, load_calibration
 from stereo_rig.pairs import PairReader, PairsError
 from visnav.mapping.config import MapConfig
+from visnav.parallel import Workers
 
 
 @dataclass
 class FrameResult:
-    """One pair: its index and left time (Unix s), the pooled depth map (None when skipped), why it was
-    skipped ('' when used), the visibility measures, the matched share and the window radius used."""
+    """One pair: its index and left time (Unix s), the pooled depth map (None when skipped, and once handed
+    on), why it was skipped ('' when used), the visibility measures, the matched share, the window radius,
+    pyramid level and pooling used; the median depth (m), the depth samples, their camera-frame bounds (2 x 3
+    m: min, max corner) and the file the depth map was written to (for the tiles' fusion)."""
     index: int
     t_s: float
     depth: DepthMap | None
@@ -37,21 +41,25 @@ class FrameResult:
     window_radius: int = 0
     pyramid_level: int = 0
     pooling: int = 1
+    median_depth_m: float | None = None
+    samples: int = 0
+    bounds_cam: np.ndarray | None = None
+    depth_file: Path | None = None
 
     @property
     def used(self) -> bool:
-        return self.depth is not None
+        return not self.reason
 
     def as_dict(self) -> dict:
         return {"index": self.index, "t_s": self.t_s, "used": self.used, "reason": self.reason,
                 "density": round(self.density, 4), "window_radius": self.window_radius,
                 "pyramid_level": self.pyramid_level, "pooling": self.pooling,
-                "samples": 0 if self.depth is None else int((self.depth.depth_m > 0).sum()),
+                "samples": self.samples,
                 "visibility": None if self.visibility is None else self.visibility.as_dict()}
 
 
 class PairDepth:
-    """Turns the pairs of one stereo folder into FrameResults (thread-safe: OpenCV and numba release the GIL)."""
+    """Turns the pairs of one stereo folder into FrameResults."""
 
     def __init__(self, reader: PairReader, calib: StereoCalibration, method: str, stereo: StereoConfig,
                  config: MapConfig, device: str = "cpu"):
@@ -59,7 +67,6 @@ class PairDepth:
         self.rect = calib if calib.P1 is not None else calib.rectify()
         self.maps = self.rect.rectify_maps()
         self.max_disparity = default_max_disparity(calib.image_size[0])
-        self.depth_hint_m: float | None = None       # median depth of the last pair matched (pyramid choice)
 
     @property
     def K(self) -> np.ndarray:
@@ -85,7 +92,9 @@ class PairDepth:
         return dataclasses.replace(self.stereo, propagation=dataclasses.replace(self.stereo.propagation,
                                                                                  window_radius=radius))
 
-    def __call__(self, i: int) -> FrameResult:
+    def __call__(self, i: int, depth_hint_m: float | None = None) -> FrameResult:
+        """Pair i; `depth_hint_m`, the median depth of a pair matched before it (None: none yet), chooses the
+        pyramid level and bounds the disparity search."""
         record = self.reader.records[i]
         result = FrameResult(record.index, record.t_left_s, None, "")
         try:
@@ -98,14 +107,14 @@ class PairDepth:
         if not result.visibility.usable:
             result.reason = result.visibility.reason
             return result
-        s, level = cfg.stereo, self._level()
+        s, level = cfg.stereo, self._level(depth_hint_m)
         grey_l, grey_r, rgb = self._rectified(left, right)
         for _ in range(level):
             raw_grey, grey_l, grey_r, rgb = (cv2.pyrDown(x) for x in (raw_grey, grey_l, grey_r, rgb))
         radius = s.window_radius or window_radius_for(raw_grey, s.target_sigma_px / 2 ** level,
                                                       s.min_window_radius, s.max_window_radius)
         result.window_radius, result.pyramid_level = radius, level
-        disparity = compute_disparity(grey_l, grey_r, self.method, self._max_disparity(level),
+        disparity = compute_disparity(grey_l, grey_r, self.method, self._max_disparity(level, depth_hint_m),
                                       self._stereo_config(radius), self.device)
         result.density = float(np.isfinite(disparity).mean())
         if result.density < s.min_density:
@@ -114,25 +123,29 @@ class PairDepth:
         K = self.K.copy()
         K[:2] /= 2 ** level
         depth = DepthMap(depth_from_disparity(disparity * 2 ** level, self.rect.Q, cfg.fusion.max_depth_m), rgb, K)
-        self.depth_hint_m = float(np.median(depth.depth_m[depth.depth_m > 0]))
-        result.depth, result.pooling = self._pool(depth, self.depth_hint_m)
+        result.median_depth_m = float(np.median(depth.depth_m[depth.depth_m > 0]))
+        result.depth, result.pooling = self._pool(depth, result.median_depth_m)
+        xyz, _ = result.depth.points()
+        result.samples = len(xyz)
+        if len(xyz):
+            result.bounds_cam = np.stack([xyz.min(0), xyz.max(0)])
         return result
 
-    def _max_disparity(self, level: int) -> int:
+    def _max_disparity(self, level: int, depth_hint_m: float | None) -> int:
         """The search range at `level`: a third of the image width, or, once a pair has been matched, the
         disparity of a surface at a third of its median depth if that is less (px at that level)."""
         d = self.max_disparity
-        if self.depth_hint_m is not None:
+        if depth_hint_m is not None:
             f_b = self.rect.Q[2, 3] / self.rect.Q[3, 2]          # focal (px) times baseline (m)
-            d = min(d, int(np.ceil(3 * f_b / self.depth_hint_m)))
+            d = min(d, int(np.ceil(3 * f_b / depth_hint_m)))
         return max(2, -(-d // 2 ** level))
 
-    def _level(self) -> int:
-        """The pyramid level to match at: the coarsest whose pixel still covers at most a voxel at the depth of
-        the last pair matched (full resolution until one has been)."""
-        if self.depth_hint_m is None:
+    def _level(self, depth_hint_m: float | None) -> int:
+        """The pyramid level to match at: the coarsest whose pixel still covers at most a voxel at the hinted
+        depth (full resolution without a hint)."""
+        if depth_hint_m is None:
             return 0
-        footprint_px = self.config.fusion.voxel_m * self.K[0, 0] / self.depth_hint_m
+        footprint_px = self.config.fusion.voxel_m * self.K[0, 0] / depth_hint_m
         return int(np.clip(np.floor(np.log2(max(footprint_px, 1.0))), 0, self.config.stereo.max_pyramid_level))
 
     def _pool(self, depth: DepthMap, median_depth_m: float) -> tuple[DepthMap, int]:
@@ -147,16 +160,47 @@ class PairDepth:
         return pooled, factor
 
 
-def frame_results(process: PairDepth, workers: int = 1,
+@dataclass(frozen=True)
+class PairSource:
+    """What a worker needs to compute a dive's pairs: the stereo folder, the calibration file, the matching
+    method, the settings and the device, and the folder the depth maps are written to."""
+    stereo: Path
+    calibration: Path
+    method: str
+    stereo_config: StereoConfig
+    config: MapConfig
+    device: str
+    spool: Path
+
+
+@lru_cache(maxsize=4)
+def _pair_depth(source: PairSource) -> PairDepth:
+    """The worker's PairDepth of a source (read once: the pair list, the calibration, the rectification maps)."""
+    calib = load_calibration(source.calibration).rectify()
+    return PairDepth(PairReader(source.stereo), calib, source.method, source.stereo_config, source.config,
+                     source.device)
+
+
+def pair_task(source: PairSource, i: int, depth_hint_m: float | None) -> FrameResult:
+    """Pair i of `source` (a worker task): its FrameResult, its depth map also written to the spool folder."""
+    result = _pair_depth(source)(i, depth_hint_m)
+    if result.depth is not None:
+        result.depth_file = result.depth.save(source.spool / f"{result.index:06d}.npz")
+    return result
+
+
+def frame_results(source: PairSource, count: int, workers: Workers,
                   progress: Callable[[int, int], None] = lambda done, total: None) -> Iterator[FrameResult]:
-    """The FrameResult of every listed pair, in order, computed `workers` pairs at a time and at most 2 x
-    workers ahead of the consumer (so a long dive's depth maps do not pile up in memory)."""
-    n, ahead = len(process.reader), 2 * max(workers, 1)
-    with ThreadPoolExecutor(max(workers, 1)) as pool:
-        pending = deque(pool.submit(process, i) for i in range(min(ahead, n)))
-        for k in range(n):
-            result = pending.popleft().result()
-            if k + ahead < n:
-                pending.append(pool.submit(process, k + ahead))
-            yield result
-            progress(k + 1, n)
+    """The FrameResult of each of the `count` pairs of `source`, in order, computed by `workers` and at most
+    2 x its slots ahead of the consumer (so a long dive's depth maps do not pile up in memory). Each pair gets
+    the median depth of the last pair matched among those consumed when it was submitted: the same results
+    for the same number of slots, whatever runs them."""
+    ahead, hint = 2 * max(workers.slots, 1), None
+    pending = deque(workers.submit(pair_task, source, i, hint) for i in range(min(ahead, count)))
+    for k in range(count):
+        result = pending.popleft().result()
+        hint = result.median_depth_m if result.median_depth_m is not None else hint
+        if k + ahead < count:
+            pending.append(workers.submit(pair_task, source, k + ahead, hint))
+        yield result
+        progress(k + 1, count)

@@ -1,12 +1,16 @@
-"""`visnav map` on a dive folder: poses, per-pair depth, refinement, fusion, and the files of the map.
+"""`visnav map` on dive folders: poses, per-pair depth, refinement, fusion in tiles, and the files of the map.
 
 Poses come from a given body trajectory (TUM, local NED), else from the dive's aided INS (when it has an
 IMU), else from stereo visual odometry alone (the body then starts at the origin, level, heading north).
+The pairs' depth and the tiles' fusion run on an executor (visnav/parallel.py: local worker processes or a
+Dask cluster); the refinement of each dive's poses runs here, in order.
 """
 from __future__ import annotations
 
 import logging
+import tempfile
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,12 +21,14 @@ from stereo_rig.calibration import load_calibration
 from stereo_rig.pairs import PairReader
 from visnav import dive as dive_files
 from visnav.dive import Dive
-from visnav.mapping.build import FusedMap, fuse_frames
+from recon.tiles import fuse_tile
+from visnav.mapping.build import FusedMap, PosedPairs, fused_map, register_frames, tile_jobs
 from visnav.mapping.config import MapConfig
-from visnav.mapping.frames import PairDepth, frame_results
+from visnav.mapping.frames import PairSource, frame_results
 from visnav.mapping.outputs import (low_visibility_spans, write_cloud, write_map_json, write_mesh,
                                     write_trajectory)
 from visnav.mapping.poses import T_body_rectified, camera_pose, corrected_trajectory, covered
+from visnav.parallel import Workers, open_workers
 from visnav.trajectory import Trajectory, read_tum
 
 log = logging.getLogger("visnav.map")
@@ -35,7 +41,8 @@ class MapInputError(ValueError):
 
 @dataclass(frozen=True)
 class MapRequest:
-    """What `visnav map` was asked: the dive, the output folder and the options of the command contract."""
+    """What `visnav map` was asked: the dive, the output folder and the options of the command contract; the
+    local worker processes, or the address of a Dask scheduler to run on instead (map_dive)."""
     dive: Path
     out: Path
     trajectory: Path | None = None
@@ -43,6 +50,7 @@ class MapRequest:
     refine: str = "icp"
     device: str = "cpu"
     workers: int = 2
+    scheduler: str | None = None
 
 
 def dive_trajectory(dive: Dive, out: Path) -> tuple[Trajectory, str]:
@@ -106,12 +114,51 @@ def make_refiner(kind: str, config: MapConfig, reader: PairReader, calib, out: P
 
 
 def map_dive(request: MapRequest, config: MapConfig) -> dict:
-    """Build and write the map of a dive; returns the map.json document."""
+    """Build and write the map of a dive on `request.workers` local processes, or on the cluster of
+    `request.scheduler`; returns the map.json document."""
+    with open_workers(request.workers, request.scheduler) as workers:
+        return map_dives([request], config, workers)[0]
+
+
+@dataclass
+class _Staged:
+    """A dive whose poses are final and whose tiles are being fused."""
+    request: MapRequest
+    dive: Dive
+    traj: Trajectory
+    source: str
+    posed: PosedPairs
+    tiles: list
+    spool: tempfile.TemporaryDirectory
+    fusion_started: float
+    started: float
+
+
+def map_dives(requests: list[MapRequest], config: MapConfig, workers: Workers) -> list[dict]:
+    """Build and write the maps of several dives on `workers` (visnav.parallel.open_workers); each request's
+    own workers and scheduler are not used. Each dive's pairs are computed in parallel and its poses refined
+    in turn; its tiles are submitted as soon as its poses are final, so they fuse while the next dive's pairs
+    are computed; then its files are written. Returns the map.json documents, in order."""
+    dives = [Dive(r.dive) for r in requests]
+    for request, dive in zip(requests, dives):
+        _check_dive(dive)
+        if request.device != "cpu":
+            _check_device(request.device)
+    docs, previous = [], None
+    with ExitStack() as spools:
+        for request, dive in zip(requests, dives):
+            staged = _stage(request, dive, config, workers, spools)
+            if previous is not None:
+                docs.append(_finish(previous, config))
+            previous = staged
+        docs.append(_finish(previous, config))
+    return docs
+
+
+def _stage(request: MapRequest, dive: Dive, config: MapConfig, workers: Workers, spools: ExitStack) -> _Staged:
+    """Poses, the pairs' depth (written to a spool folder in the output folder, removed by _finish or, on an
+    error, with `spools`), the refinement, and the dive's tiles submitted."""
     started = time.perf_counter()
-    dive = Dive(request.dive)
-    _check_dive(dive)
-    if request.device != "cpu":
-        _check_device(request.device)
     out = request.out
     out.mkdir(parents=True, exist_ok=True)
     if request.trajectory is not None:
@@ -121,24 +168,39 @@ def map_dive(request: MapRequest, config: MapConfig) -> dict:
     log.info("poses from %s", source)
     reader = PairReader(dive.path(dive_files.STEREO))
     calib = load_calibration(dive.path(dive_files.CALIBRATION)).rectify()
-    process = PairDepth(reader, calib, request.method, load_stereo_config(), config, request.device)
+    spool = tempfile.TemporaryDirectory(prefix=".depth-", dir=out)
+    spools.callback(spool.cleanup)
+    pairs = PairSource(reader.folder, dive.path(dive_files.CALIBRATION), request.method, load_stereo_config(),
+                       config, request.device, Path(spool.name))
     T_bc = T_body_rectified(dive.info.sensors["stereo"].T_body_sensor, calib.R1)
     pose_of = lambda t: camera_pose(traj, t, T_bc) if covered(traj, t) else None
-    fused = fuse_frames(frame_results(process, request.workers, _progress), pose_of, config.fusion,
-                        make_refiner(request.refine, config, reader, calib, out))
-    if not fused.fused:
-        reasons = "; ".join(sorted({f.reason for f in fused.frames}))[:300]
-        raise MapInputError(f"{reader.folder}: none of the {len(fused.frames)} pairs could be fused ({reasons})")
+    posed = register_frames(frame_results(pairs, len(reader), workers, _progress), pose_of,
+                            make_refiner(request.refine, config, reader, calib, out))
+    if not posed.poses_in:
+        reasons = "; ".join(sorted({f.reason for f in posed.frames}))[:300]
+        raise MapInputError(f"{reader.folder}: none of the {len(posed.frames)} pairs could be fused ({reasons})")
+    jobs = tile_jobs(posed, config.fusion, config.tiles)
+    log.info("fusing %d tiles of %g m", len(jobs), config.tiles.size_m)
+    return _Staged(request, dive, traj, source, posed, [workers.submit(fuse_tile, job) for job in jobs], spool,
+                   time.perf_counter(), started)
+
+
+def _finish(staged: _Staged, config: MapConfig) -> dict:
+    """The dive's tiles merged, its files written; returns its map.json document."""
+    request, dive, traj = staged.request, staged.dive, staged.traj
+    pieces = [t.result() for t in staged.tiles]
+    staged.spool.cleanup()
+    fused = fused_map(staged.posed, pieces, time.perf_counter() - staged.fusion_started)
     refined = _refined_trajectory(traj, fused)
-    doc = map_document(dive, request, config, fused, source)
-    _write(out, fused, refined, doc, dive.info.origin_lat_lon)
+    doc = map_document(dive, request, config, fused, staged.source)
+    _write(request.out, fused, refined, doc, dive.info.origin_lat_lon)
     sonar = _sonar(dive, traj, refined)
     doc["coverage"] = coverage(fused, sonar, refined)
-    doc["layers"] = _write_layers(out, dive, fused, refined, sonar, doc["low_visibility"], config)
+    doc["layers"] = _write_layers(request.out, dive, fused, refined, sonar, doc["low_visibility"], config)
     if sonar is not None:
         doc["sonar"] = {"scan_lines": sonar.lines, "T_map_sonar": sonar.T_map_sonar.as_dict()}
-    doc["seconds"] = round(time.perf_counter() - started, 2)
-    write_map_json(doc, out / "map.json")
+    doc["seconds"] = round(time.perf_counter() - staged.started, 2)
+    write_map_json(doc, request.out / "map.json")
     return doc
 
 
