@@ -182,3 +182,20 @@ def test_cuda_without_a_gpu_is_a_clear_error(dive, tmp_path, capsys):
         pytest.skip("this machine has CUDA: the error case cannot arise")
     assert visnav(["map", str(dive), "--device", "cuda", "--out", str(tmp_path / "m")]) == 1
     assert "CUDA is not available" in capsys.readouterr().err
+
+
+def test_a_dask_cluster_gives_the_same_map_as_local_processes(dive, mapped, tmp_path):
+    """Two Dask worker processes on loopback (the slots of the default two local workers): the same mesh."""
+    distributed = pytest.importorskip("distributed")
+    import open3d as o3d
+    from visnav.mapping.config import load_map_config
+    from visnav.mapping.run import MapRequest, map_dive
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        request = MapRequest(dive, tmp_path / "m", dive / "truth" / "trajectory.tum", scheduler=cluster.scheduler_address)
+        doc = map_dive(request, load_map_config())
+    assert doc["fusion"]["tiles"] > 1
+    vertices = lambda folder: np.sort(np.asarray(o3d.io.read_triangle_mesh(str(folder / "mesh.ply")).vertices), axis=0)
+    assert np.array_equal(vertices(tmp_path / "m"), vertices(mapped))
+    assert not list((tmp_path / "m").glob(".depth-*")), "the depth spool is left behind"
