@@ -201,6 +201,8 @@ def mapped_area_m2(mesh) -> float:
 def tsdf_backends(dive: Path, config, score) -> dict:
     """The same pooled depth maps at the true poses into Open3D's VoxelBlockGrid (ours, with the weight cap and
     filter) and into its legacy ScalableTSDFVolume (same voxel and band, no cap or filter): time and mesh."""
+    import tempfile
+
     import open3d as o3d
 
     from recon.dense import load_stereo_config
@@ -208,14 +210,18 @@ def tsdf_backends(dive: Path, config, score) -> dict:
     from stereo_rig.calibration import load_calibration
     from stereo_rig.pairs import PairReader
     from visnav.dive import Dive
-    from visnav.mapping.frames import PairDepth, frame_results
+    from visnav.mapping.frames import PairSource, frame_results
     from visnav.mapping.poses import T_body_rectified, camera_pose
+    from visnav.parallel import open_workers
 
     calib = load_calibration(dive / "calibration.yaml").rectify()
-    process = PairDepth(PairReader(dive / "stereo"), calib, "propagation", load_stereo_config(), config)
     truth = read_tum(dive / "truth" / "trajectory.tum")
     T_bc = T_body_rectified(Dive(dive).info.sensors["stereo"].T_body_sensor, calib.R1)
-    frames = [(f.depth, camera_pose(truth, f.t_s, T_bc)) for f in frame_results(process, 2) if f.used]
+    with tempfile.TemporaryDirectory() as spool, open_workers(2) as workers:
+        source = PairSource(dive / "stereo", dive / "calibration.yaml", "propagation", load_stereo_config(), config,
+                            "cpu", Path(spool))
+        frames = [(f.depth, camera_pose(truth, f.t_s, T_bc))
+                  for f in frame_results(source, len(PairReader(dive / "stereo")), workers) if f.used]
     t0 = time.perf_counter()
     volume = TsdfVolume(config.fusion)
     for depth, T in frames:

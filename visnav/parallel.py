@@ -5,7 +5,8 @@ Local workers are started by the *spawn* method (OpenMP, which Open3D uses, dead
 and run one thread each. A cluster is one that is already running, reached at its scheduler's address
 (`dask scheduler` and `dask worker` on the machines; the workers need this package installed and the dive
 folders on a shared file system). Tasks take paths, arrays and small dataclasses and return arrays: Open3D
-objects do not pickle.
+objects do not pickle. As with any spawned worker, a script that starts local workers needs the
+`if __name__ == "__main__":` guard (a spawned worker imports the script's main module).
 """
 from __future__ import annotations
 
