@@ -199,3 +199,25 @@ def test_a_dask_cluster_gives_the_same_map_as_local_processes(dive, mapped, tmp_
     vertices = lambda folder: np.sort(np.asarray(o3d.io.read_triangle_mesh(str(folder / "mesh.ply")).vertices), axis=0)
     assert np.array_equal(vertices(tmp_path / "m"), vertices(mapped))
     assert not list((tmp_path / "m").glob(".depth-*")), "the depth spool is left behind"
+
+
+def test_several_dives_on_one_executor(dive, mapped, tmp_path):
+    import open3d as o3d
+    from visnav.mapping.config import load_map_config
+    from visnav.mapping.run import MapRequest, map_dives
+    from visnav.parallel import open_workers
+
+    truth = dive / "truth" / "trajectory.tum"
+    requests = [MapRequest(dive, tmp_path / "a", truth), MapRequest(dive, tmp_path / "b", truth, refine="none")]
+    with open_workers(2) as workers:
+        docs = map_dives(requests, load_map_config(), workers)
+    assert [d["refine"] for d in docs] == ["icp", "none"]
+    assert all((tmp_path / name / "map.json").is_file() for name in "ab")
+    vertices = lambda folder: np.sort(np.asarray(o3d.io.read_triangle_mesh(str(folder / "mesh.ply")).vertices), axis=0)
+    assert np.array_equal(vertices(tmp_path / "a"), vertices(mapped))
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(dive, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    assert visnav(["map", str(dive), "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "m")]) == 1
+    assert "tcp://127.0.0.1:9" in capsys.readouterr().err

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Iterator
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+CONNECT_TIMEOUT = "10s"      # to reach a scheduler
 
 
 class SchedulerError(ValueError):
@@ -56,7 +57,7 @@ def open_workers(workers: int = 2, scheduler: str | None = None) -> Iterator[Wor
     from distributed import Client
 
     try:
-        client = Client(scheduler, timeout="20s")
+        client = Client(scheduler, timeout=CONNECT_TIMEOUT)
     except (OSError, TimeoutError) as exc:
         raise SchedulerError(f"--scheduler {scheduler}: no Dask scheduler answers there ({exc})") from None
     with client:

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from recon.dense import load_stereo_config
+from recon.tiles import fuse_tile
 from stereo_rig.calibration import load_calibration
 from stereo_rig.pairs import PairReader
 from visnav import dive as dive_files
 from visnav.dive import Dive
-from recon.tiles import fuse_tile
 from visnav.mapping.build import FusedMap, PosedPairs, fused_map, register_frames, tile_jobs
 from visnav.mapping.config import MapConfig
 from visnav.mapping.frames import PairSource, frame_results
@@ -151,7 +151,8 @@ def map_dives(requests: list[MapRequest], config: MapConfig, workers: Workers) -
             if previous is not None:
                 docs.append(_finish(previous, config))
             previous = staged
-        docs.append(_finish(previous, config))
+        if previous is not None:
+            docs.append(_finish(previous, config))
     return docs
 
 
