@@ -7,7 +7,9 @@ part that runs on the workers) and the default tiles, on N local worker processe
 Measured per run: pairs per second from images to the written map, the pair stage's wall time (depth of every
 pair; `fusion.register_s` of map.json) and the tiles' fusion; the resident memory (RSS) of each worker
 process and of the parent, sampled every 0.2 s over the run (psutil), its peak reported per worker; the
-machine's 1-minute load average before and after (on a shared machine the rates are only as good as that).
+workers' CPU seconds and their share of a core each over the run (`worker_cpu_share`: 1.0 when every worker
+had a core of its own), and the machine's 1-minute load average before and after: on a shared machine the
+rates are only as good as the CPU the workers got.
 Writes benchmarks/results/map_workers.json.
 usage: python benchmarks/map_workers.py [--workers 1 2] [--lengths 4 12] [--work DIR] [--json PATH]
 """
@@ -59,7 +61,8 @@ def dive_folder(work: Path, length_m: float) -> Path:
 
 class MemorySampler:
     """Peak RSS (bytes) of this process and of each worker process (its children but multiprocessing's
-    resource tracker), sampled every `period_s` in a thread while the block runs."""
+    resource tracker), and each worker's CPU seconds (user + system), sampled every `period_s` in a thread
+    while the block runs."""
 
     def __init__(self, period_s: float = 0.2):
         import psutil
@@ -67,6 +70,7 @@ class MemorySampler:
         self.psutil, self.period_s = psutil, period_s
         self.me = psutil.Process()
         self.workers: dict[int, int] = {}
+        self.cpu_s: dict[int, float] = {}
         self.parent = 0
         self._stop = threading.Event()
 
@@ -78,6 +82,8 @@ class MemorySampler:
                     if "resource_tracker" in " ".join(child.cmdline()):
                         continue
                     self.workers[child.pid] = max(self.workers.get(child.pid, 0), child.memory_info().rss)
+                    times = child.cpu_times()
+                    self.cpu_s[child.pid] = times.user + times.system
                 except self.psutil.Error:
                     continue
             self._stop.wait(self.period_s)
@@ -106,6 +112,8 @@ def run(dive: Path, out: Path, workers: int, config) -> dict:
             "fusion_s": round(fusion["fusion_s"], 2), "max_tile_memory_mib": mib(fusion["max_tile_memory_bytes"]),
             "worker_peak_rss_mib": sorted(mib(b) for b in memory.workers.values()),
             "parent_peak_rss_mib": mib(memory.parent),
+            "worker_cpu_s": round(sum(memory.cpu_s.values()), 2),
+            "worker_cpu_share": round(sum(memory.cpu_s.values()) / (workers * seconds), 2),   # of a core each
             "load_average": [round(load_before, 2), round(os.getloadavg()[0], 2)]}   # the machine's, before and after
 
 

@@ -118,7 +118,7 @@ def fuse_tile(job: TileJob) -> TilePiece:
     for path, T in zip(job.depth_files, job.poses):
         volume.integrate(crop_depth(DepthMap.load(path), T, tile.region), T)
     t1 = time.perf_counter()
-    mesh, cloud = volume.extract_mesh(), volume.extract_cloud()
+    mesh, cloud = volume.extract_mesh(normals=False), volume.extract_cloud()     # normals: after the merge
     vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     keep = _in_core(vertices[triangles][:, :, :2].sum(axis=1) / 3, tile) if len(triangles) else np.zeros(0, bool)
     used, triangles = np.unique(triangles[keep], return_inverse=True)

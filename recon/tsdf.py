@@ -114,14 +114,14 @@ class TsdfVolume:
         keys = hashmap.key_tensor()[hashmap.active_buf_indices()].numpy()
         return keys.astype(np.float64) * self.config.block_resolution * self.config.voxel_m
 
-    def extract_mesh(self):
+    def extract_mesh(self, normals: bool = True):
         """The zero-level surface of voxels with weight >= min_weight, as an Open3D legacy TriangleMesh (world
-        frame, vertex colours and normals); empty when nothing passed the filter."""
+        frame, vertex colours, and normals unless `normals` is False); empty when nothing passed the filter."""
         o3d = self._o3d
         if self.block_count == 0:
             return o3d.geometry.TriangleMesh()
         mesh = self._grid.extract_triangle_mesh(weight_threshold=self.config.min_weight).to_legacy()
-        if len(mesh.vertices):
+        if normals and len(mesh.vertices):
             mesh.compute_vertex_normals()
         return mesh
 

@@ -520,8 +520,8 @@ def _pair_rms(rec, k: int) -> float:
 
 
 class ColmapRefiner:
-    """`--refine colmap` as a refiner of visnav.mapping.build.fuse_frames: the pairs are collected as they are
-    fused, and `poses()` refines them all in one COLMAP run in `workdir`."""
+    """`--refine colmap` as a refiner of visnav.mapping.build.register_frames: the pairs are collected as they
+    come, and `poses()` refines them all in one COLMAP run in `workdir`."""
 
     def __init__(self, reader, calib: StereoCalibration, workdir: Path, config: ColmapSettings):
         self.reader, self.calib, self.workdir, self.config = reader, calib, Path(workdir), config
