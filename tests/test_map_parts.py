@@ -186,3 +186,13 @@ def test_tiled_fusion_matches_the_untiled_one(tmp_path):
     assert len(cloud.points) == pytest.approx(len(whole.extract_cloud().points), rel=0.002)
     assert mesh.has_vertex_normals() and mesh.has_vertex_colors() and cloud.has_normals()
     assert sum(p.blocks for p in pieces) == pytest.approx(whole.block_count, rel=0.01)   # blocks counted once
+
+
+def test_tiles_must_overlap_by_twice_the_band():
+    from stereo_rig.config import ConfigError, load_section
+    from visnav.mapping.config import TileSettings
+
+    with pytest.raises(ConfigError, match="overlap_bands"):
+        load_section(TileSettings, {"overlap_bands": 1.5}, "map.toml: [tiles]")
+    tiles = load_section(TileSettings, {"size_m": 3.0}, "map.toml: [tiles]")
+    assert tiles.margin_m(TsdfConfig(voxel_m=0.02)) == pytest.approx(0.5 * 6 * 4 * 0.02)
