@@ -163,7 +163,7 @@ def test_without_navigation_the_odometry_gives_the_poses(dive, tmp_path):
     assert visnav(["map", str(bare), "--refine", "none", "--out", str(tmp_path / "m")]) == 0
     doc = json.loads((tmp_path / "m" / "map.json").read_text())
     assert doc["trajectory_source"].startswith("stereo visual odometry alone")
-    truth, vo = read_tum(dive / "truth" / "trajectory.tum"), read_tum(tmp_path / "m" / "nav.tum")
+    truth, vo = read_tum(dive / "truth" / "trajectory.tum"), read_tum(tmp_path / "m" / "odometry" / "trajectory.tum")
     t = vo.t_s[[0, -1]]
     travelled = lambda tr: np.linalg.norm(np.diff(tr.at(t).position_m, axis=0))
     assert travelled(vo) == pytest.approx(travelled(truth), rel=0.05)

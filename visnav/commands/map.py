@@ -1,15 +1,20 @@
-"""`visnav map DIVE_DIR --out DIR`: one fused, refined 3D model of a dive (mesh, cloud, trajectory, map.json)."""
+"""`visnav map DIVE_DIR --out DIR`: one fused, refined 3D model of a dive (mesh, cloud, trajectory, map.json).
+
+The chain of `visnav process` up to the map: without --trajectory the odometry and nav stages make the dive's
+trajectory, and with a sonar log the sonar stage its sonar layer, each into DIR/STAGE (cached there, so a
+rerun does not repeat them); then the map stage writes into DIR."""
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 from pathlib import Path
 
 from recon.dense import METHODS
 from recon.tsdf import VOXEL_M
 from visnav.mapping.config import load_map_config
-from visnav.mapping.run import REFINERS, MapRequest, map_dive
+from visnav.mapping.run import REFINERS
 
 DEVICES = ("cpu", "cuda")
 log = logging.getLogger(__name__)
@@ -27,12 +32,24 @@ def _workers(text: str) -> int:
 
 def map_command(args) -> int:
     """`visnav map`: see the sub-command's help."""
+    from stereo_rig.dive.info import Dive
+    from visnav.mapping.run import check_dive
+    from visnav.pipeline.run import Bars, run_chain
+    from visnav.pipeline.settings import MapSettings, ProcessSettings
+    from visnav.pipeline.stages import DiveRun, StageConfigs, fused_map
+
     config = load_map_config(args.config)
     if args.voxel_m is not None:
         config = dataclasses.replace(config, fusion=dataclasses.replace(config.fusion, voxel_m=args.voxel_m))
-    request = MapRequest(Path(args.dive), Path(args.out), Path(args.trajectory) if args.trajectory else None,
-                         args.method, args.refine, args.device, args.workers, args.scheduler)
-    doc = map_dive(request, config)
+    dive, out = Dive(args.dive), Path(args.out)
+    check_dive(dive)
+    given = {("nav", "trajectory.tum"): Path(args.trajectory)} if args.trajectory else {}
+    run = DiveRun(dive, out, ProcessSettings(map=MapSettings(args.method, args.refine, args.device)),
+                  dataclasses.replace(StageConfigs.defaults(), map=config), Bars(not args.quiet), args.workers,
+                  args.scheduler, given=given)
+    run_chain(run, ("sonar",) if given else ("odometry", "nav", "sonar"))
+    fused_map(run, out)
+    doc = json.loads((out / "map.json").read_text())
     spans = ", ".join(f"{a - doc['frames'][0]['t_s']:.1f}-{b - doc['frames'][0]['t_s']:.1f} s"
                       for a, b in doc["low_visibility"]) or "none"
     log.info(f"{doc['pairs_fused']} of {doc['pairs']} pairs fused ({doc['pairs_skipped']} skipped), "
@@ -53,7 +70,8 @@ def add_map(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder: mesh.ply, cloud.ply, cloud.laz, trajectory.tum, map.json")
     parser.add_argument("--trajectory", metavar="TRAJ.tum", help="body poses in the dive's local NED (TUM), e.g. "
-                        "from `visnav nav` (default: the dive's aided INS, else visual odometry alone)")
+                        "from `visnav nav` (default: the dive's aided INS, else visual odometry alone, made here "
+                        "into DIR/odometry and DIR/nav)")
     parser.add_argument("--voxel-m", type=VOXEL_M.arg_type(float), metavar="M", help="voxel size in metres (default: configs/map.toml, 0.01)")
     parser.add_argument("--method", choices=[m for m in METHODS if m != "quasidense"], default="propagation",
                         help="dense stereo method (default: %(default)s)")

@@ -1,9 +1,9 @@
-"""`visnav map` on dive folders: poses, per-pair depth, refinement, fusion in tiles, and the files of the map.
+"""The map stage on dive folders: per-pair depth, refinement, fusion in tiles, and the files of the map.
 
-Poses come from a given body trajectory (TUM, local NED), else from the dive's aided INS (when it has an
-IMU), else from stereo visual odometry alone (the body then starts at the origin, level, heading north).
-The pairs' depth and the tiles' fusion run on an executor (visnav/parallel.py: local worker processes or a
-Dask cluster); the refinement of each dive's poses runs here, in order.
+Inputs are the earlier stages' products, never computed here: the body trajectory (TUM, local NED) and,
+when the dive has one, the sonar stage's map (its folder). The pairs' depth and the tiles' fusion run on an
+executor (visnav/parallel.py: local worker processes or a Dask cluster); the refinement of each dive's
+poses runs here, in order.
 """
 from __future__ import annotations
 
@@ -42,50 +42,23 @@ class MapInputError(VisnavError):
 
 @dataclass(frozen=True)
 class MapRequest:
-    """What `visnav map` was asked: the dive, the output folder and the options of the command contract; the
-    local worker processes, or the address of a Dask scheduler to run on instead (map_dive)."""
+    """What the map of a dive is built from: the dive, the output folder, the body trajectory (and what it is,
+    for map.json), the sonar stage's folder (None: no sonar layer), the options of the `visnav map` contract,
+    and the local worker processes or the address of a Dask scheduler to run on instead (map_dive)."""
     dive: Path
     out: Path
-    trajectory: Path | None = None
+    trajectory: Path
+    source: str = ""                     # default: "given: TRAJECTORY"
+    sonar: Path | None = None
     method: str = "propagation"
     refine: str = "icp"
     device: str = "cpu"
     workers: int = 2
     scheduler: str | None = None
-    source: str | None = None            # what the trajectory is, for map.json (default: "given: PATH")
 
 
-def dive_trajectory(dive: Dive, out: Path) -> tuple[Trajectory, str]:
-    """The dive's own body trajectory and what it came from: the aided INS when the dive has an IMU, else the
-    stereo visual odometry alone. The trajectory is written to out/nav.tum."""
-    path = out / "nav.tum"
-    if dive.has(dive_files.IMU):
-        from visnav.nav.filter_config import load_filter_config
-        from visnav.nav.run import run_nav
-
-        run_nav(dive.folder, path, "auto", load_filter_config(None))
-        return read_tum(path), f"aided INS (visnav nav, written to {path})"
-    return odometry_trajectory(dive, path), f"stereo visual odometry alone (written to {path}; the body starts " \
-                                            "at the origin, level, heading north)"
-
-
-def odometry_trajectory(dive: Dive, path: Path) -> Trajectory:
-    """Body poses from the stereo odometry's camera poses: T_world_body = T_body_cam P_k T_body_cam^-1 with the
-    first camera at the mount's pose of a body at the origin (VO poses: rectified left camera)."""
-    from visnav.odometry.pipeline import run_odometry
-    from visnav.odometry.stereo import open_stereo
-
-    n, t_s, prepare, measure = open_stereo(dive.folder, "dive")
-    result = run_odometry(n, t_s, prepare, measure, report=log.info)
-    calib = load_calibration(dive.path(dive_files.CALIBRATION)).rectify()
-    T_bc = T_body_rectified(dive.info.sensors["stereo"].T_body_sensor, calib.R1)
-    body = np.einsum("ij,njk,kl->nil", T_bc, result.poses, np.linalg.inv(T_bc))
-    traj = Trajectory.from_poses(np.asarray(t_s, float), body)
-    write_trajectory(traj, path)
-    return traj
-
-
-def _check_dive(dive: Dive) -> None:
+def check_dive(dive: Dive) -> None:
+    """MapInputError unless the dive has a stereo camera, its pairs and their calibration."""
     if "stereo" not in dive.info.sensors:
         raise MapInputError(f"{dive.folder / 'dive.toml'}: no [sensors.stereo]: the dive has no stereo camera to map with")
     if not (dive.path(dive_files.STEREO) / "frames.csv").is_file():
@@ -143,7 +116,7 @@ def map_dives(requests: list[MapRequest], config: MapConfig, workers: Workers) -
     are computed; then its files are written. Returns the map.json documents, in order."""
     dives = [Dive(r.dive) for r in requests]
     for request, dive in zip(requests, dives):
-        _check_dive(dive)
+        check_dive(dive)
         if request.device != "cpu":
             _check_device(request.device)
     docs, previous = [], None
@@ -164,10 +137,7 @@ def _stage(request: MapRequest, dive: Dive, config: MapConfig, workers: Workers,
     started = time.perf_counter()
     out = request.out
     out.mkdir(parents=True, exist_ok=True)
-    if request.trajectory is not None:
-        traj, source = read_tum(request.trajectory), request.source or f"given: {request.trajectory}"
-    else:
-        traj, source = dive_trajectory(dive, out)
+    traj, source = read_tum(request.trajectory), request.source or f"given: {request.trajectory}"
     log.info("poses from %s", source)
     reader = PairReader(dive.path(dive_files.STEREO))
     calib = load_calibration(dive.path(dive_files.CALIBRATION)).rectify()
@@ -197,7 +167,7 @@ def _finish(staged: _Staged, config: MapConfig) -> dict:
     refined = _refined_trajectory(traj, fused)
     doc = map_document(dive, request, config, fused, staged.source)
     _write(request.out, fused, refined, doc, dive.info.origin_lat_lon)
-    sonar = _sonar(dive, traj, refined)
+    sonar = _sonar(request.sonar, refined)
     doc["coverage"] = coverage(fused, sonar, refined)
     doc["layers"] = _write_layers(request.out, dive, fused, refined, sonar, doc["low_visibility"], config)
     if sonar is not None:
@@ -207,13 +177,14 @@ def _finish(staged: _Staged, config: MapConfig) -> dict:
     return doc
 
 
-def _sonar(dive: Dive, traj: Trajectory, refined: Trajectory):
+def _sonar(folder: Path | None, refined: Trajectory):
+    if folder is None:
+        return None
     from visnav.mapping.sonar_layer import sonar_layer
 
-    layer = sonar_layer(dive, traj, refined)
-    if layer is not None:
-        log.info("sonar layer: %d scan lines, registered onto the map's track (RMS %.3f m)", layer.lines,
-                 layer.T_map_sonar.rms_m)
+    layer = sonar_layer(folder, refined)
+    log.info("sonar layer: %d scan lines, registered onto the map's track (RMS %.3f m)", layer.lines,
+             layer.T_map_sonar.rms_m)
     return layer
 
 

@@ -1,13 +1,16 @@
-"""The sonar layer of a dive's map: the Ping360 log mapped by synthetic scan formation (visnav.sonar) along the
-dive's trajectory, and the rigid 2-D transform that puts that map into the fused model's world frame (the
+"""The sonar layer of a dive's map: the sonar stage's map (visnav.sonar.map_dive.write_sonar: map.npy,
+map.json, trajectory.tum) and the rigid 2-D transform that puts it into the fused model's world frame (the
 sonar graph's optimised track fitted onto the map's refined one, visnav.mapping.layers.register_sonar)."""
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
-from stereo_rig.dive.info import SONAR, Dive, Mount
-from visnav.mapping.layers import Rigid2D, SonarGrid, register_sonar
-from stereo_rig.core.trajectory import Trajectory
+import numpy as np
+
+from stereo_rig.core.trajectory import Trajectory, read_tum
+from visnav.mapping.layers import LayersError, Rigid2D, SonarGrid, register_sonar
 
 
 @dataclass(frozen=True)
@@ -18,14 +21,12 @@ class SonarLayer:
     lines: int
 
 
-def sonar_layer(dive: Dive, trajectory: Trajectory, refined: Trajectory) -> SonarLayer | None:
-    """The dive's sonar layer mapped along `trajectory` and registered onto `refined`; None without a log."""
-    if not dive.has(SONAR):
-        return None
-    from visnav.sonar.map_dive import load_mapping_config, optimised_trajectory, read_lines, run_mapping
-
-    cfg = load_mapping_config(None)
-    result = run_mapping(read_lines(dive, trajectory, {}), trajectory, dive.info.sensors.get("sonar", Mount()), cfg)
-    m = result.sonar_map(cfg.map_cell_m)
-    grid = SonarGrid(m.mean, m.north0_m, m.east0_m, m.cell_m)
-    return SonarLayer(grid, register_sonar(optimised_trajectory(result, trajectory), refined), result.lines)
+def sonar_layer(folder: Path, refined: Trajectory) -> SonarLayer:
+    """The sonar stage's map in `folder`, registered onto `refined`."""
+    try:
+        doc = json.loads((folder / "map.json").read_text())
+        grid = SonarGrid(np.load(folder / "map.npy"), doc["origin_north_m"], doc["origin_east_m"],
+                         doc["metres_per_pixel"])
+    except (KeyError, ValueError) as exc:
+        raise LayersError(f"{folder}: not the sonar stage's map (map.json, map.npy): {exc}") from None
+    return SonarLayer(grid, register_sonar(read_tum(folder / "trajectory.tum"), refined), int(doc["scan_lines"]))

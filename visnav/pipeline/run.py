@@ -100,6 +100,7 @@ def run_stage(stage: Stage, run: DiveRun, stamps: dict[str, dict]) -> dict:
     inputs = {f"dive/{k}": v for k, v in cache.tree_checksums(run.dive.folder, stage.reads).items()}
     for used in stage.uses:
         inputs |= {f"{used}/{k}": v for k, v in stamps.get(used, {}).get("files", {}).items()}
+    inputs |= {f"given/{s}/{n}": cache.file_checksum(p) for (s, n), p in run.given.items() if s in stage.uses}
     key = cache.stage_key(stage.name, stage.settings(run), inputs)
     stamp = cache.read_stamp(folder, key)
     if stamp is None:
@@ -134,6 +135,13 @@ def _execute(stage: Stage, run: DiveRun, folder: Path, key: str, inputs: dict) -
     record = {"stage": stage.name, "seconds": round(time.perf_counter() - started, 2), "summary": summary,
               "warnings": warnings.messages, "inputs": inputs}
     return cache.write_stamp(folder, key, record)
+
+
+def run_chain(run: DiveRun, names: tuple[str, ...] | None = None) -> tuple[list[dict], dict[str, dict]]:
+    """The stages `names` (default: all) of STAGES in their order on `run`, each into run.out/STAGE; returns
+    their records and stamps."""
+    stamps: dict[str, dict] = {}
+    return [run_stage(s, run, stamps) for s in STAGES if names is None or s.name in names], stamps
 
 
 def versions() -> dict:
@@ -224,8 +232,9 @@ def _log_file(path: Path) -> Iterator[None]:
 
 
 def process_dive(dive_dir: str | Path, out: str | Path, options: ProcessOptions = ProcessOptions(),
-                 configs: StageConfigs | None = None) -> dict:
-    """Every stage the dive's data allows, into `out`; returns the manifest (also written to out/outputs.json)."""
+                 configs: StageConfigs | None = None, pool=None) -> dict:
+    """Every stage the dive's data allows, into `out`; returns the manifest (also written to out/outputs.json).
+    `pool`: visnav.parallel.Workers to run the per-pair work on (default: the map stage opens its own)."""
     dive, out = Dive(dive_dir), Path(out)
     started = time.perf_counter()
     with _locked(out):
@@ -233,16 +242,16 @@ def process_dive(dive_dir: str | Path, out: str | Path, options: ProcessOptions 
         (out / MANIFEST).unlink(missing_ok=True)
         with _log_file(out / LOG_FILE):
             run = DiveRun(dive, out, options.settings, configs or StageConfigs.defaults(), Bars(options.progress),
-                          options.workers, options.scheduler)
-            stamps: dict[str, dict] = {}
-            records = [run_stage(stage, run, stamps) for stage in STAGES]
+                          options.workers, options.scheduler, pool)
+            records, stamps = run_chain(run)
             doc = manifest(run, records, stamps, time.perf_counter() - started)
         write_json(doc, out / MANIFEST)
     return doc
 
 
 def process_dives(dive_dirs: list[str | Path], out: str | Path, options: ProcessOptions = ProcessOptions()) -> list[dict]:
-    """Each dive into out/<its folder name> (with its own manifest and report); one dive goes into `out` itself."""
+    """Each dive into out/<its folder name> (with its own manifest and report), their per-pair work on one set
+    of workers; one dive goes into `out` itself."""
     dive_dirs = [Path(d) for d in dive_dirs]
     if len(dive_dirs) == 1:
         return [process_dive(dive_dirs[0], out, options)]
@@ -250,5 +259,8 @@ def process_dives(dive_dirs: list[str | Path], out: str | Path, options: Process
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise ProcessError(f"two dive folders are named {twice[0]!r}: their outputs would share {Path(out) / twice[0]}")
+    from visnav.parallel import open_workers
+
     configs = StageConfigs.defaults()
-    return [process_dive(d, Path(out) / n, options, configs) for d, n in zip(dive_dirs, names)]
+    with open_workers(options.workers, options.scheduler) as pool:
+        return [process_dive(d, Path(out) / n, options, configs, pool) for d, n in zip(dive_dirs, names)]

@@ -64,11 +64,16 @@ class DiveRun:
     progress: Progress
     workers: int = 2
     scheduler: str | None = None
+    pool: object | None = None          # visnav.parallel.Workers shared by the dives of one run (None: its own)
+    given: dict[tuple[str, str], Path] = dataclasses.field(default_factory=dict)    # (stage, file) -> path
     done: dict[str, Path] = dataclasses.field(default_factory=dict)
     failures: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def product(self, stage: str, name: str) -> Path | None:
-        """The file `name` of a completed earlier stage, None when that stage did not run or wrote no such file."""
+        """The file `name` of an earlier stage: given in its stead (`given`), else of that stage when it ran;
+        None when it did not run or wrote no such file."""
+        if (stage, name) in self.given:
+            return self.given[stage, name]
         path = self.done[stage] / name if stage in self.done else None
         return path if path is not None and path.is_file() else None
 
@@ -226,8 +231,10 @@ def sonar(run: DiveRun, out: Path) -> dict:
 
 # --- map -------------------------------------------------------------------------------------------------
 
-def body_poses(run: DiveRun) -> tuple[Path, str]:
-    """The trajectory the map is built on: the nav stage's, else the odometry's body trajectory."""
+def body_poses(run: DiveRun) -> tuple[Path | None, str]:
+    """The trajectory the map is built on: one given, else the nav stage's, else the odometry's body trajectory."""
+    if ("nav", "trajectory.tum") in run.given:
+        return run.given["nav", "trajectory.tum"], f"given: {run.given['nav', 'trajectory.tum']}"
     nav_path = run.product("nav", "trajectory.tum")
     if nav_path is not None:
         return nav_path, "aided INS (the nav stage's nav/trajectory.tum)"
@@ -237,16 +244,18 @@ def body_poses(run: DiveRun) -> tuple[Path, str]:
 
 
 def fused_map(run: DiveRun, out: Path) -> dict:
-    """mesh.ply, cloud.ply, cloud.laz, trajectory.tum, layers.tif, layers.png and map.json (visnav.mapping)."""
-    from visnav.mapping.run import MapRequest, map_dive
+    """mesh.ply, cloud.ply, cloud.laz, trajectory.tum, layers.tif, layers.png and map.json (visnav.mapping), on
+    the trajectory of `body_poses`, with the sonar stage's map as its sonar layer when that stage ran."""
+    from visnav.mapping.run import MapRequest, map_dive, map_dives
 
     traj, source = body_poses(run)
     if traj is None:
         raise StageError("map: no trajectory: neither the nav nor the odometry stage produced one")
     log.info(f"map: poses from {source}")
     m = run.settings.map
-    doc = map_dive(MapRequest(run.dive.folder, out, traj, m.method, m.refine, m.device, run.workers, source),
-                   run.configs.map)
+    request = MapRequest(run.dive.folder, out, traj, source, run.done.get("sonar"), m.method, m.refine, m.device,
+                         run.workers, run.scheduler)
+    doc = map_dive(request, run.configs.map) if run.pool is None else map_dives([request], run.configs.map, run.pool)[0]
     if doc["pairs_skipped"]:
         log.warning(f"map: {doc['pairs_skipped']} of {doc['pairs']} pairs not fused (reasons in map/map.json)")
     return {"pairs_fused": doc["pairs_fused"], "pairs": doc["pairs"], "vertices": doc["vertices"],
@@ -255,8 +264,8 @@ def fused_map(run: DiveRun, out: Path) -> dict:
 
 def _no_map(run: DiveRun) -> str | None:
     reason = _no_pairs(run)
-    if reason is None and "nav" not in run.done and "odometry" not in run.done:
-        reason = "no trajectory: neither the nav nor the odometry stage ran"
+    if reason is None and body_poses(run)[0] is None:
+        reason = "no trajectory: neither the nav nor the odometry stage made one"
     return reason
 
 
@@ -279,6 +288,6 @@ STAGES = (
     Stage("odometry", odometry, _no_pairs, PAIRS, (), _section()),
     Stage("nav", nav, _no_imu, ("nav", "dive.toml"), ("odometry",), _section("configs.nav")),
     Stage("sonar", sonar, _no_sonar, ("sonar", "dive.toml"), ("nav",), _section("configs.sonar")),
-    Stage("map", fused_map, _no_map, PAIRS + ("sonar",), ("nav", "odometry"),
-          _section("process.map", "configs.map", "configs.stereo", "configs.sonar")),
+    Stage("map", fused_map, _no_map, PAIRS, ("nav", "odometry", "sonar"),
+          _section("process.map", "configs.map", "configs.stereo")),
 )
