@@ -292,6 +292,15 @@ def _scale_bar_m(width_m: float) -> float:
     return max(k * p for k in (1, 2, 5) if k * p <= width_m / 5)
 
 
+def add_scale_bar(ax, width_m: float) -> None:
+    """A scale bar (lower right) on axes in metres that span `width_m` across."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    bar = _scale_bar_m(width_m)
+    ax.add_artist(AnchoredSizeBar(ax.transData, bar, f"{bar:g} m", "lower right", frameon=True,
+                                  size_vertical=bar / 30))
+
+
 def _for_preview(layers: Layers) -> Layers:
     """The layers sampled every `step` cells, near each coarse cell's centre: at most PREVIEW_MAX_PX a side."""
     step = max(1, math.ceil(max(layers.source.shape) / PREVIEW_MAX_PX))
@@ -333,7 +342,6 @@ def write_preview(layers: Layers, track_ne, path: str | Path, *, low_visibility=
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
-    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     track, low = _check_track(track_ne, low_visibility)
     layers = _for_preview(layers)
@@ -357,9 +365,7 @@ def write_preview(layers: Layers, track_ne, path: str | Path, *, low_visibility=
     ax.set(xlim=extent[:2], ylim=extent[2:], aspect="equal", title=title,
            xlabel=f"east of the dive origin (m{', UTM grid' if g.epsg else ''})",
            ylabel=f"north of the dive origin (m{', UTM grid' if g.epsg else ''})")
-    bar = _scale_bar_m(extent[1] - extent[0])
-    ax.add_artist(AnchoredSizeBar(ax.transData, bar, f"{bar:g} m", "lower right", frameon=True,
-                                  size_vertical=bar / 30))
+    add_scale_bar(ax, extent[1] - extent[0])
     ax.legend(loc="upper left", fontsize="small")
     stereo = layers.source == SOURCE_STEREO
     if stereo.any():

@@ -17,10 +17,10 @@ def path_length_m(p_n: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(p_n[:, :2], axis=0), axis=1)))
 
 
-def position_errors(result: NavResult, truth_t_s, truth_p_n, align_start: bool = False) -> np.ndarray:
-    """Estimate minus truth (N,3), m, at the result's times inside the truth's span."""
-    inside, truth_p = associate(result.t_s, truth_t_s, truth_p_n)
-    err = result.p_n[inside] - truth_p
+def position_errors(t_s, p_n, truth_t_s, truth_p_n, align_start: bool = False) -> np.ndarray:
+    """Estimate p_n (N,3) NED at times t_s (N,) minus truth, m, at the times inside the truth's span."""
+    inside, truth_p = associate(t_s, truth_t_s, truth_p_n)
+    err = p_n[inside] - truth_p
     if align_start:
         err[:, :2] -= err[0, :2]
     return err
@@ -71,7 +71,7 @@ def last_fix_left_s(result: NavResult, t_end_s: float) -> float:
 def evaluate(result: NavResult, truth_t_s, truth_p_n, align_start: bool = False, t_end_s: float | None = None) -> dict:
     """Every figure of a run against truth up to t_end_s (default: the end of the run), JSON-ready;
     'final' means at t_end_s and the distance is the truth's path length up to it."""
-    err = position_errors(result, truth_t_s, truth_p_n, align_start)
+    err = position_errors(result.t_s, result.p_n, truth_t_s, truth_p_n, align_start)
     if t_end_s is not None:          # samples strictly before t_end_s: one at t_end_s may hold its first fix
         err = err[:max(1, int(np.searchsorted(result.t_s, t_end_s, side="left")))]
     horiz = np.linalg.norm(err[:, :2], axis=1)

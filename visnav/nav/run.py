@@ -11,7 +11,7 @@ Local NED origin: dive.toml's [origin], else the first GPS fix, else the start p
 Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default):
 TRAJ.cov.csv (one-sigma of the 24 error states and the position covariance's off-diagonal terms per line)
 and TRAJ.nav.json (aiding timeline, time per source, accepted and rejected update counts, readers' skips,
-processing time).
+processing time); `read_sigma_csv` reads the one-sigmas back.
 """
 from __future__ import annotations
 
@@ -204,6 +204,29 @@ def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> li
             w.writerow([f"{t:.6f}"] + [f"{x:.6g}" for x in sd] + [f"{c[0, 1]:.6g}", f"{c[0, 2]:.6g}", f"{c[1, 2]:.6g}"])
     write_json(summary(result, nav_input), json_path, indent=1)
     return [out, cov_path, json_path]
+
+
+def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """TRAJ.cov.csv: times t_s (K,) and the one-sigmas (K, len(STATE_NAMES)) of the error states, in
+    STATE_NAMES order (positions m NED first)."""
+    path = Path(path)
+    header = ["t_s"] + [f"sd_{n}" for n in STATE_NAMES]
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or rows[0][:len(header)] != header:
+        raise NavInputError(f"{path}:1: not a covariance file of `visnav nav` (header t_s, {header[1]}, ...)")
+    values = []
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) < len(header):
+            raise NavInputError(f"{path}:{line}: {len(row)} columns, expected at least {len(header)}")
+        try:
+            values.append([float(x) for x in row[:len(header)]])
+        except ValueError as exc:
+            raise NavInputError(f"{path}:{line}: {exc}") from None
+    if not values:
+        raise NavInputError(f"{path}: no rows")
+    values = np.array(values)
+    return values[:, 0], values[:, 1:]
 
 
 def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None,
