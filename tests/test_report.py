@@ -1,7 +1,6 @@
 """The dive report (visnav.report): a small processed-dive folder written with the project's writers, the page
 checked as text, then loaded in a real browser (Debian's chromium, headless): a screenshot that is not
 blank, every section's heading in the rendered DOM, no JavaScript error."""
-import json
 import re
 import shutil
 import subprocess

@@ -5,7 +5,9 @@ list, and writes one HTML file that needs no network: every image a base64 PNG d
 (plotly.js for the 3D view) inline. Sections, in order: stages (time per stage), warnings, trajectory (top view
 and depth profile coloured by aiding source, truth in grey), position error and 3 sigma, synchronisation,
 dense stereo (disparity maps), sonar map, fused model layers, 3D model (the decimated mesh). A section whose
-files are absent says "skipped: reason" (the stage's own reason when it was skipped or failed).
+files are absent says "skipped: reason" (the stage's own reason when it was skipped or failed); a stage is
+known by the name of its output folder (sync, stereo, odometry, nav, sonar, map). The page is the same bytes
+for the same outputs (no time stamp, fixed element ids), so a resumed run's equals an uninterrupted one's.
 """
 from __future__ import annotations
 

@@ -42,10 +42,13 @@ def mesh_section(run: Run) -> Section:
                                    (255 * np.asarray(mesh.vertex_colors)).round().astype(int)])
     trace = go.Mesh3d(x=ned[:, 1].round(3), y=ned[:, 0].round(3), z=(-ned[:, 2]).round(3),
                       i=triangles[:, 0], j=triangles[:, 1], k=triangles[:, 2], flatshading=False, **colour)
+    span = np.ptp(ned, axis=0)[[1, 0, 2]]
+    ratio = dict(zip("xyz", (span / max(span.max(), 1e-9)).tolist()))   # true scale, inside the view's cube
     fig = go.Figure(trace)
     fig.update_layout(height=650, margin=dict(l=0, r=0, t=10, b=0),
-                      scene=dict(aspectmode="data", xaxis_title="east (m)", yaxis_title="north (m)",
-                                 zaxis_title="up (m)"))
+                      scene=dict(aspectmode="manual", aspectratio=ratio, xaxis_title="east (m)",
+                                 yaxis_title="north (m)", zaxis_title="up (m)",
+                                 camera=dict(eye=dict(x=0.6, y=-0.9, z=0.7))))   # from the south-east, above
     div = fig.to_html(full_html=False, include_plotlyjs=False, div_id="mesh3d",
                       config={"displaylogo": False, "responsive": True})
     return Section(title, f"<p>{len(triangles)} triangles (decimated from the fused mesh); drag to turn, "
