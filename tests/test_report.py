@@ -27,7 +27,7 @@ STAGES = [{"name": "sync", "status": "done", "seconds": 0.4, "reason": "", "warn
           {"name": "stereo", "status": "done", "seconds": 3.2, "reason": "",
            "warnings": ["pair 000004: density 0.12 below 0.5"]},
           {"name": "odometry", "status": "skipped", "seconds": None, "reason": "velocities given", "warnings": []},
-          {"name": "nav", "status": "done", "seconds": 1.1, "reason": "", "warnings": []},
+          {"name": "nav", "status": "cached", "seconds": 1.1, "reason": None, "warnings": []},
           {"name": "sonar", "status": "done", "seconds": 2.0, "reason": "", "warnings": []},
           {"name": "map", "status": "done", "seconds": 5.5, "reason": "", "warnings": ["5 pairs of low contrast"]}]
 EXTERNAL = re.compile(r"<(?:img|script|link|iframe|source)\b[^>]*\b(?:src|href)=[\"'](?!data:|#)")
@@ -40,7 +40,8 @@ def seabed_mesh(north_m: float, east_m: float, depth_m: float, cells: int = 40, 
     n, e = np.meshgrid(np.arange(cells + 1) * cell_m + north_m, np.arange(cells + 1) * cell_m + east_m, indexing="ij")
     down = depth_m + 0.05 * np.sin(3 * n) * np.cos(2 * e)
     k = np.arange(cells * (cells + 1)).reshape(cells, cells + 1)[:, :-1].ravel()
-    triangles = np.concatenate([np.stack([k, k + 1, k + cells + 1], 1), np.stack([k + 1, k + cells + 2, k + cells + 1], 1)])
+    triangles = np.concatenate([np.stack([k, k + 1, k + cells + 1], 1),
+                                np.stack([k + 1, k + cells + 2, k + cells + 1], 1)])
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.stack([n.ravel(), e.ravel(), down.ravel()], 1)),
                                      o3d.utility.Vector3iVector(triangles))
     mesh.vertex_colors = o3d.utility.Vector3dVector(np.full((len(mesh.vertices), 3), 0.5))
@@ -123,11 +124,23 @@ def test_absent_parts_say_skipped_and_why(tmp_path):
     assert "No warnings." in text
 
 
+def test_sync_from_pair_timestamps_shows_the_shift_and_the_verdict(tmp_path):
+    write_json({"source": "pair timestamps", "pairs": 17, "offset_s": 0.0, "max_offset_s": 0.003,
+                "uncertainty_s": 0.001, "acceptance": {"sync_error_s": 0.003, "shift_px": 1.6, "max_shift_px": 1.0,
+                                                       "meets": False, "max_speed_m_s": 0.31, "ok": False}},
+               tmp_path / "sync/sync.json")
+    text = write_report(tmp_path, []).read_text()
+    assert "rejected" in text and "From pair timestamps." in text
+    assert '<tr><td>image shift (px)</td><td class="num">1.6</td></tr>' in text
+    assert '<tr><td>largest offset (ms)</td><td class="num">3</td></tr>' in text
+    assert "confidence" not in text                                       # absent keys are not shown
+
+
 @pytest.mark.parametrize("stages, message", [
     ([{"name": "nav", "status": "ok"}], r"stages\[0\] \(nav\): status 'ok'"),
     ([{"status": "done"}], r"stages\[0\]: key 'name'"),
     ([{"name": "nav", "status": "done", "seconds": -1}], r"stages\[0\] \(nav\): key 'seconds'"),
-    ([{"name": "nav", "status": "done"}, {"name": "nav", "status": "done"}], r"stages\[1\]: stage 'nav' is listed twice"),
+    ([{"name": "nav", "status": "done"}] * 2, r"stages\[1\] \(nav\): the stage is listed twice"),
 ])
 def test_a_bad_stage_list_names_the_entry_and_key(tmp_path, stages, message):
     with pytest.raises(ReportError, match=message):
@@ -168,11 +181,12 @@ needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="chromium is absent
 def load_in_chromium(page, folder):
     """Load `page` in headless chromium: (screenshot path, rendered DOM, JavaScript errors it logged)."""
     shot = folder / "screenshot.png"
-    done = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", f"--user-data-dir={folder / 'profile'}",
+    done = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", f"--user-data-dir={folder / 'p'}",
                            "--enable-logging=stderr", "--v=0", "--window-size=1280,4000", f"--screenshot={shot}",
                            "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=180)
     console = [line for line in done.stderr.splitlines() if ":CONSOLE" in line]
-    return shot, done.stdout, [line for line in console if re.search(r'CONSOLE[^]]*\] "(Uncaught|Failed to load)', line)]
+    errors = [line for line in console if re.search(r'CONSOLE[^]]*\] "(Uncaught|Failed to load)', line)]
+    return shot, done.stdout, errors
 
 
 @needs_chromium

@@ -30,7 +30,7 @@ __all__ = ["ReportError", "write_report"]
 
 def write_report(out_dir: Path, stages: list[dict], truth: Path | None = None) -> Path:
     """Write OUT/report.html from the outputs under `out_dir`, the stage list of its manifest
-    ({"name", "status" (done|skipped|failed), "seconds", "reason", "warnings"}) and the true trajectory
+    ({"name", "status" (done|cached|skipped|failed), "seconds", "reason", "warnings"}) and the true trajectory
     (TUM, world NED) when known; returns the page's path."""
     out_dir = Path(out_dir)
     if not out_dir.is_dir():

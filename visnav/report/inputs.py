@@ -8,7 +8,7 @@ from pathlib import Path
 
 from visnav.trajectory import Trajectory
 
-STATUSES = ("done", "skipped", "failed")
+STATUSES = ("done", "cached", "skipped", "failed")
 
 
 class ReportError(ValueError):
@@ -37,8 +37,8 @@ class Run:
 
 
 def check_stages(stages: list[dict]) -> dict[str, dict]:
-    """The manifest's stage list ({"name", "status" (done|skipped|failed), "seconds", "reason", "warnings"})
-    checked, by name, in the list's order."""
+    """The manifest's stage list ({"name", "status" (done|cached|skipped|failed), "seconds", "reason",
+    "warnings"}; other keys ignored) checked, by name, in the list's order."""
     by_name = {}
     for k, stage in enumerate(stages):
         where = f"stages[{k}]"
@@ -47,15 +47,16 @@ def check_stages(stages: list[dict]) -> dict[str, dict]:
         for key in ("name", "status"):
             if not isinstance(stage.get(key), str):
                 raise ReportError(f"{where}: key {key!r} must be a string (got {stage.get(key)!r})")
+        where = f"{where} ({stage['name']})"
         if stage["status"] not in STATUSES:
-            raise ReportError(f"{where} ({stage['name']}): status {stage['status']!r} is not one of {', '.join(STATUSES)}")
+            raise ReportError(f"{where}: status {stage['status']!r} is not one of {', '.join(STATUSES)}")
         seconds = stage.get("seconds")
         if seconds is not None and (not isinstance(seconds, (int, float)) or not math.isfinite(seconds) or seconds < 0):
-            raise ReportError(f"{where} ({stage['name']}): key 'seconds' must be a number >= 0 or null (got {seconds!r})")
+            raise ReportError(f"{where}: key 'seconds' must be a number >= 0 or null (got {seconds!r})")
         if not isinstance(stage.get("warnings", []), list):
-            raise ReportError(f"{where} ({stage['name']}): key 'warnings' must be a list")
+            raise ReportError(f"{where}: key 'warnings' must be a list")
         if stage["name"] in by_name:
-            raise ReportError(f"{where}: stage {stage['name']!r} is listed twice")
+            raise ReportError(f"{where}: the stage is listed twice")
         by_name[stage["name"]] = stage
     return by_name
 

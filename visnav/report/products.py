@@ -12,24 +12,30 @@ from visnav.trajectory import read_tum
 SYNC, SONAR_MAP, SONAR_JSON, SONAR_TRACK = "sync/sync.json", "sonar/map.npy", "sonar/map.json", "sonar/trajectory.tum"
 LAYERS_PNG, MAP_JSON = "map/layers.png", "map/map.json"
 MAX_DISPARITY_MAPS = 4
+SYNC_ROWS = (("offset_s", "offset (ms)", 1e3), ("uncertainty_s", "uncertainty (ms)", 1e3),
+             ("confidence", "confidence", 1), ("max_offset_s", "largest offset (ms)", 1e3),
+             ("shift_px", "image shift (px)", 1), ("max_shift_px", "largest acceptable shift (px)", 1),
+             ("max_speed_m_s", "highest speed meeting the rule (m/s)", 1), ("pairs", "pairs", 1))
 
 
 def sync_section(run: Run) -> Section:
-    """The measured offset between the cameras, its uncertainty and confidence, and the acceptance verdict."""
+    """The measured offset between the cameras, with what sync.json holds of its uncertainty, confidence and
+    the one-pixel rule, and the acceptance verdict."""
     title = "Synchronisation"
     reason = run.absent("sync", SYNC)
     if reason:
         return Section(title, skipped=reason)
     path = run.path(SYNC)
     doc = read_json(path)
-    require(doc, path, "offset_s", "uncertainty_s", "confidence", "acceptance")
+    require(doc, path, "offset_s", "acceptance")
     acceptance = doc["acceptance"]
-    require(acceptance, path, "ok", "max_offset_s")
+    require(acceptance, path, "ok")
     verdict = ('<p class="ok">accepted</p>' if acceptance["ok"] else
-               '<p class="failed">rejected: the offset moves the scene by more than a pixel</p>')
-    rows = [["offset (ms)", 1e3 * doc["offset_s"]], ["uncertainty (ms)", 1e3 * doc["uncertainty_s"]],
-            ["confidence", doc["confidence"]], ["largest acceptable offset (ms)", 1e3 * acceptance["max_offset_s"]]]
-    return Section(title, verdict + table(["synchronisation", "value"], rows))
+               '<p class="failed">rejected: the offset moves the scene by more than the rule allows</p>')
+    found = {**acceptance, **doc}
+    rows = [[label, scale * found[key]] for key, label, scale in SYNC_ROWS if isinstance(found.get(key), (int, float))]
+    source = f"<p>From {esc(doc['source'])}.</p>" if "source" in doc else ""
+    return Section(title, verdict + source + table(["synchronisation", "value"], rows))
 
 
 def stereo_section(run: Run) -> Section:
@@ -43,16 +49,16 @@ def stereo_section(run: Run) -> Section:
     for path, d in zip(picked, maps):
         if d.ndim != 2:
             raise ReportError(f"{path}: a disparity map is 2-D, found shape {d.shape}")
-    return Section(title, f"<p>{len(picked)} of the {len(found)} pairs run through dense stereo; "
-                          "unmatched pixels in grey.</p>" + figure_img(_disparity_figure(picked, maps), "disparity maps"))
+    return Section(title, f"<p>{len(picked)} of the {len(found)} pairs run through dense stereo; unmatched "
+                          "pixels in grey.</p>" + figure_img(_disparity_figure(picked, maps), "disparity maps"))
 
 
 def _disparity_figure(paths, maps):
     from matplotlib import colormaps
     from matplotlib.figure import Figure
 
-    valid = np.concatenate([d[np.isfinite(d)] for d in maps]) if any(np.isfinite(d).any() for d in maps) else np.zeros(1)
-    lo, hi = np.percentile(valid, [1, 99])
+    valid = np.concatenate([d[np.isfinite(d)] for d in maps])
+    lo, hi = np.percentile(valid, [1, 99]) if len(valid) else (0.0, 1.0)
     cmap = colormaps["turbo"].with_extremes(bad="0.6")
     fig = Figure(figsize=(4 * len(maps) + 1, 3.4), layout="constrained")
     axes = fig.subplots(1, len(maps), squeeze=False)[0]
