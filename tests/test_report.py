@@ -8,7 +8,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from visnav.json_out import write_json
+from stereo_rig.core.jsonio import write_json
+from stereo_rig.core.trajectory import read_tum, write_tum
 from visnav.mapping.layers import write_layers
 from visnav.mapping.outputs import write_map_json, write_mesh
 from visnav.nav.eskf import N_STATES
@@ -19,7 +20,6 @@ from visnav.report import ReportError, write_report
 from visnav.report.mesh3d import decimated
 from visnav.sonar.map_dive import write_map
 from visnav.sonar.scan_formation import SonarMap
-from visnav.trajectory import read_tum, write_tum
 
 HEADINGS = ("Stages", "Warnings", "Trajectory", "Position error and 3 sigma", "Synchronisation", "Dense stereo",
             "Sonar map", "Fused model layers", "3D model")

@@ -14,13 +14,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from stereo_rig.core.files import write_text_atomic
+from stereo_rig.core.trajectory import read_tum
 from visnav.report.inputs import ReportError, Run, check_stages
 from visnav.report.mesh3d import mesh_section
 from visnav.report.navigation import trajectory_section, uncertainty_section
 from visnav.report.page import render
 from visnav.report.products import layers_section, sonar_section, stereo_section, sync_section
 from visnav.report.stages import stages_section, warnings_section
-from visnav.trajectory import read_tum
 
 SECTIONS = (stages_section, warnings_section, trajectory_section, uncertainty_section, sync_section,
             stereo_section, sonar_section, layers_section, mesh_section)

@@ -6,12 +6,13 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from visnav.trajectory import Trajectory
+from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.trajectory import Trajectory
 
 STATUSES = ("done", "cached", "skipped", "failed")
 
 
-class ReportError(ValueError):
+class ReportError(VisnavError):
     """Input the report cannot use: the message names the file or the stage entry and key."""
 
 

@@ -2,12 +2,12 @@
 3-sigma against the error when the truth is known. The figures are those of `visnav nav --report`."""
 from __future__ import annotations
 
+from stereo_rig.core.trajectory import read_tum
 from visnav.nav.evaluate import position_errors
 from visnav.nav.report import aiding_figure, depth_figure, sigma_figure, source_at, trajectory_figure
 from visnav.nav.run import read_sigma_csv
 from visnav.report.inputs import ReportError, Run, read_json, require
 from visnav.report.page import Section, esc, figure_img, table
-from visnav.trajectory import read_tum
 
 TRAJECTORY, TIMELINE, SIGMA, NAV_REPORT = ("nav/trajectory.tum", "nav/trajectory.nav.json",
                                            "nav/trajectory.cov.csv", "nav/report.json")

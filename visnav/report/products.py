@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from stereo_rig.core.trajectory import read_tum
 from visnav.mapping.layers import add_scale_bar
 from visnav.report.inputs import ReportError, Run, read_json, require
 from visnav.report.page import Section, esc, figure_img, png_img, table
-from visnav.trajectory import read_tum
 
 SYNC, SONAR_MAP, SONAR_JSON, SONAR_TRACK = "sync/sync.json", "sonar/map.npy", "sonar/map.json", "sonar/trajectory.tum"
 LAYERS_PNG, MAP_JSON = "map/layers.png", "map/map.json"
