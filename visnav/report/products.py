@@ -107,7 +107,7 @@ def _sonar_figure(echo: np.ndarray, doc: dict, track):
         ax.legend(loc="upper left", fontsize="small")
     ax.set(aspect="equal", xlabel="east (m)", ylabel="north (m)", title="sonar map, world NED seen from above")
     add_scale_bar(ax, extent[1] - extent[0])
-    fig.colorbar(image, ax=ax, shrink=0.7, label="mean echo strength (0..1)")
+    fig.colorbar(image, ax=ax, shrink=0.7, label="mean echo strength (of 0..1, stretched to the 99.5th percentile)")
     return fig
 
 
