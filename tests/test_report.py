@@ -18,6 +18,7 @@ from visnav.nav.run import read_sigma_csv, run_nav
 from visnav.nav.synthetic import simulate, transect_motion, write_dive
 from visnav.report import ReportError, write_report
 from visnav.report.mesh3d import decimated
+from visnav.report.page import table
 from visnav.sonar.map_dive import write_map
 from visnav.sonar.scan_formation import SonarMap
 
@@ -103,7 +104,8 @@ def test_the_page_has_every_section_and_needs_no_network(page):
     assert "pair 000004: density 0.12 below 0.5" in text and "5 pairs of low contrast" in text
     assert "velocities given" in text                                    # the skipped stage's reason
     assert "against the truth" in text and "accepted" in text
-    assert "3.2" in text and "12.2 s in all" in text                    # time per stage and in all
+    assert '<td>stereo</td><td>done</td><td class="num">3.2</td>' in text and "12.2 s in all" in text
+    assert '<tr><td>largest acceptable offset (ms)</td><td class="num">4</td></tr>' in text
 
 
 def test_the_page_is_the_same_when_written_again(processed, page):
@@ -132,8 +134,14 @@ def test_sync_from_pair_timestamps_shows_the_shift_and_the_verdict(tmp_path):
     text = write_report(tmp_path, []).read_text()
     assert "rejected" in text and "From pair timestamps." in text
     assert '<tr><td>image shift (px)</td><td class="num">1.6</td></tr>' in text
-    assert '<tr><td>largest offset (ms)</td><td class="num">3</td></tr>' in text
+    assert '<tr><td>largest offset measured (ms)</td><td class="num">3</td></tr>' in text
     assert "confidence" not in text                                       # absent keys are not shown
+
+
+def test_table_cells():
+    text = table(["value"], [[1234.56], [0.012345], [True], [7], ["<b>"]])
+    cells = re.findall(r"<td[^>]*>([^<]*)</td>", text)
+    assert cells == ["1235", "0.0123", "True", "7", "&lt;b&gt;"]
 
 
 @pytest.mark.parametrize("stages, message", [

@@ -49,11 +49,12 @@ def _img(png: bytes, alt: str) -> str:
 
 
 def table(header: list[str], rows: list[list]) -> str:
-    """An HTML table; floats to 3 significant digits, right-aligned numbers."""
+    """An HTML table; floats to 3 significant digits (whole numbers from 1000), right-aligned numbers."""
     def cell(v):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             return f"<td>{esc(v)}</td>"
-        return f'<td class="num">{v:.3g}</td>' if isinstance(v, float) else f'<td class="num">{v}</td>'
+        text = f"{v:.0f}" if isinstance(v, float) and abs(v) >= 1000 else f"{v:.3g}" if isinstance(v, float) else v
+        return f'<td class="num">{text}</td>'
     head = "".join(f"<th>{esc(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(cell(v) for v in row) + "</tr>" for row in rows)
     return f"<table><tr>{head}</tr>{body}</table>"

@@ -13,9 +13,11 @@ SYNC, SONAR_MAP, SONAR_JSON, SONAR_TRACK = "sync/sync.json", "sonar/map.npy", "s
 LAYERS_PNG, MAP_JSON = "map/layers.png", "map/map.json"
 MAX_DISPARITY_MAPS = 4
 SYNC_ROWS = (("offset_s", "offset (ms)", 1e3), ("uncertainty_s", "uncertainty (ms)", 1e3),
-             ("confidence", "confidence", 1), ("max_offset_s", "largest offset (ms)", 1e3),
-             ("shift_px", "image shift (px)", 1), ("max_shift_px", "largest acceptable shift (px)", 1),
-             ("max_speed_m_s", "highest speed meeting the rule (m/s)", 1), ("pairs", "pairs", 1))
+             ("confidence", "confidence", 1), ("max_offset_s", "largest offset measured (ms)", 1e3),
+             ("pairs", "pairs", 1))
+ACCEPTANCE_ROWS = (("max_offset_s", "largest acceptable offset (ms)", 1e3), ("shift_px", "image shift (px)", 1),
+                   ("max_shift_px", "largest acceptable shift (px)", 1),
+                   ("max_speed_m_s", "highest speed meeting the rule (m/s)", 1))
 
 
 def sync_section(run: Run) -> Section:
@@ -32,8 +34,8 @@ def sync_section(run: Run) -> Section:
     require(acceptance, path, "ok")
     verdict = ('<p class="ok">accepted</p>' if acceptance["ok"] else
                '<p class="failed">rejected: the offset moves the scene by more than the rule allows</p>')
-    found = {**acceptance, **doc}
-    rows = [[label, scale * found[key]] for key, label, scale in SYNC_ROWS if isinstance(found.get(key), (int, float))]
+    rows = [[label, scale * values[key]] for values, keys in ((doc, SYNC_ROWS), (acceptance, ACCEPTANCE_ROWS))
+            for key, label, scale in keys if isinstance(values.get(key), (int, float))]
     source = f"<p>From {esc(doc['source'])}.</p>" if "source" in doc else ""
     return Section(title, verdict + source + table(["synchronisation", "value"], rows))
 
