@@ -32,7 +32,7 @@ QUIET = ProcessOptions(progress=False, workers=1)
 # values that measure time, which no two runs share; everything else in the outputs must be identical, the
 # floats of JSON documents to 10 significant digits (Open3D's multi-threaded ICP sums differ in the last bit)
 TIMING_KEYS = ("seconds", "processing_s", "cpu_s", "realtime_factor", "realtime_factor_cpu", "seconds_per_scan_line",
-               "seconds_per_registration", "integrate_s", "extract_s", "fusion_s")
+               "seconds_per_registration", "integrate_s", "extract_s", "fusion_s", "register_s")
 
 
 @pytest.fixture(scope="module")
@@ -78,9 +78,10 @@ def products(out) -> dict:
 
 def test_every_stage_runs_in_order_and_the_manifest_lists_every_file(processed):
     out, doc = processed
-    assert [s["name"] for s in doc["stages"]] == ["sync", "stereo", "odometry", "nav", "sonar", "map"]
+    assert [s["name"] for s in doc["stages"]] == ["sync", "stereo", "odometry", "nav", "sonar", "map", "report"]
     assert {s["name"]: s["status"] for s in doc["stages"]} == dict.fromkeys(
-        ["sync", "stereo", "odometry", "nav", "sonar", "map"], "done")
+        ["sync", "stereo", "odometry", "nav", "sonar", "map", "report"], "done")
+    assert "report.html" in {f["path"] for f in doc["files"]}
     assert json.loads((out / MANIFEST).read_text())["complete"] is True
     listed = {f["path"]: f for f in doc["files"]}
     for name in ("sync/sync.json", "stereo/stereo.json", "odometry/velocities.csv", "nav/trajectory.tum",
@@ -96,8 +97,8 @@ def test_every_stage_runs_in_order_and_the_manifest_lists_every_file(processed):
 def test_a_rerun_is_served_from_the_cache_and_a_changed_input_reruns_what_depends_on_it(dive, processed, tmp_path):
     out, first = processed
     again = process_dive(dive, out, QUIET)
-    assert {s["status"] for s in again["stages"]} == {"cached"}
-    stage_files = lambda doc: {f["path"]: f["checksum"] for f in doc["files"] if f["stage"] != "process"}
+    assert {s["status"] for s in again["stages"] if s["name"] != "report"} == {"cached"}
+    stage_files = lambda doc: {f["path"]: f["checksum"] for f in doc["files"] if f["stage"] not in ("process", "report")}
     assert stage_files(again) == stage_files(first)
     copy, copy_out = tmp_path / "dive", tmp_path / "out"
     shutil.copytree(dive, copy)                 # copy2 keeps the images' times: their checksums stay
@@ -107,7 +108,7 @@ def test_a_rerun_is_served_from_the_cache_and_a_changed_input_reruns_what_depend
     depth.write_text("".join(depth.read_text().splitlines(keepends=True)[:-1]))      # one sample fewer
     status = {s["name"]: s["status"] for s in process_dive(copy, copy_out, QUIET)["stages"]}
     assert status == {"sync": "cached", "stereo": "cached", "odometry": "cached", "nav": "done", "sonar": "done",
-                      "map": "done"}
+                      "map": "done", "report": "done"}
 
 
 def test_a_run_killed_half_way_resumes_to_the_same_outputs(dive, processed, tmp_path):

@@ -144,6 +144,21 @@ def run_chain(run: DiveRun, names: tuple[str, ...] | None = None) -> tuple[list[
     return [run_stage(s, run, stamps) for s in STAGES if names is None or s.name in names], stamps
 
 
+def _report(run: DiveRun, records: list[dict]) -> dict:
+    """Write OUT/report.html (visnav.report) of the stages' records; returns the report's own record."""
+    from stereo_rig.dive.info import TRUTH
+    from visnav.report import write_report
+
+    started = time.perf_counter()
+    try:
+        write_report(run.out, records, run.dive.path(TRUTH) if run.dive.has(TRUTH) else None)
+    except (VisnavError, OSError) as exc:
+        log.error(f"report: failed: {exc}")
+        return {"name": "report", "status": "failed", "reason": str(exc), "seconds": 0.0, "warnings": []}
+    return {"name": "report", "status": "done", "reason": None, "seconds": round(time.perf_counter() - started, 2),
+            "warnings": []}
+
+
 def versions() -> dict:
     """Python and the versions of the packages the results depend on."""
     found = {"python": platform.python_version()}
@@ -244,6 +259,7 @@ def process_dive(dive_dir: str | Path, out: str | Path, options: ProcessOptions 
             run = DiveRun(dive, out, options.settings, configs or StageConfigs.defaults(), Bars(options.progress),
                           options.workers, options.scheduler, pool)
             records, stamps = run_chain(run)
+            records.append(_report(run, records))
             doc = manifest(run, records, stamps, time.perf_counter() - started)
         write_json(doc, out / MANIFEST)
     return doc
