@@ -92,9 +92,9 @@ def _write_cloud(disparity, rect: StereoCalibration, colour, swapped: bool, out:
     R_out_rect, t_out = (rect.R @ rect.R1.T, rect.T) if swapped else (rect.R1.T, np.zeros(3))
     cloud = disparity_cloud(disparity, rect.Q, colour, R_out_rect, t_out)
     if cloud.behind > BEHIND_WARNING_SHARE * max(len(cloud) + cloud.behind, 1):
-        log.warning(f"dropped {cloud.behind} of {len(cloud) + cloud.behind} points that lay behind the camera")
+        log.warning(f"{out}: dropped {cloud.behind} of {len(cloud) + cloud.behind} points that lay behind the camera")
     if len(cloud):
         write_ply(cloud, out / "cloud.ply")
     else:
-        log.warning("no point in front of the camera: cloud.ply not written")
+        log.warning(f"{out}: no point in front of the camera: cloud.ply not written")
     return cloud

@@ -103,7 +103,8 @@ def demo_command(args) -> int:
     settings = load_process_settings()
     settings = dataclasses.replace(settings, stereo=dataclasses.replace(settings.stereo, example_pairs=args.pairs,
                                                                          method=args.method))
-    process = process_dive(out / "dive", out, ProcessOptions(settings, progress=not args.quiet))
+    earlier_demo = (out / "demo.json").is_file()          # a demo's own folder, from an earlier version too
+    process = process_dive(out / "dive", out, ProcessOptions(settings, overwrite=earlier_demo, progress=not args.quiet))
     failed = [s for s in process["stages"] if s["status"] == "failed"]
     if failed:
         raise DemoError(f"the {failed[0]['name']} stage failed: {failed[0]['reason']}")

@@ -151,7 +151,7 @@ def _report(run: DiveRun, records: list[dict]) -> dict:
 
     started = time.perf_counter()
     try:
-        write_report(run.out, records, run.dive.path(TRUTH) if run.dive.has(TRUTH) else None)
+        write_report(run.out, records, run.dive.path(TRUTH) if run.dive.has(TRUTH) else None, run.dive.info.name)
     except (VisnavError, OSError) as exc:
         log.error(f"report: failed: {exc}")
         return {"name": "report", "status": "failed", "reason": str(exc), "seconds": 0.0, "warnings": []}

@@ -122,7 +122,7 @@ def sync(run: DiveRun, out: Path) -> dict:
            "acceptance": {**acceptance.to_dict(), "ok": acceptance.meets}}
     write_json(doc, out / "sync.json")
     if not acceptance.meets:
-        log.warning(f"synchronisation: the cameras fire up to {1e3 * doc['max_offset_s']:.2f} ms apart, "
+        log.warning(f"the cameras fire up to {1e3 * doc['max_offset_s']:.2f} ms apart, "
                     f"{acceptance.shift_px:.2f} px of image shift at {s.speed_m_s} m/s, {s.distance_m} m: over "
                     f"the {s.max_shift_px} px rule (the rig meets it up to {acceptance.max_speed_m_s:.2f} m/s)")
     return {"pairs": len(offsets), "max_offset_ms": 1e3 * doc["max_offset_s"], "ok": acceptance.meets}
@@ -183,7 +183,7 @@ def odometry(run: DiveRun, out: Path) -> dict:
     write_tum(out / "trajectory.tum", body_trajectory(vo, T_bc))
     valid = sum(r.valid for r in vo.result.rows)
     if valid < len(vo.result.rows):
-        log.warning(f"odometry: {len(vo.result.rows) - valid} of {len(vo.result.rows)} motions not measured "
+        log.warning(f"{len(vo.result.rows) - valid} of {len(vo.result.rows)} motions not measured "
                     f"({len(vo.result.predicted)} poses predicted at constant velocity)")
     return {"frames": n, "motions_measured": valid, "motions": len(vo.result.rows)}
 
@@ -203,7 +203,7 @@ def nav(run: DiveRun, out: Path) -> dict:
     vision = vision_file(velocities) if velocities is not None else None
     result, nav_input = run_nav(run.dive.folder, out / "trajectory.tum", "auto", run.configs.nav, vision, out)
     for note in nav_input.notes + result.notes:
-        log.info(f"nav: {note}")
+        log.info(note)
     return {"poses": len(result.t_s), "duration_s": float(result.t_s[-1] - result.t_s[0]),
             "aiding": " -> ".join(s for _, s in result.timeline), "rejected_updates": sum(result.rejected.values())}
 
@@ -224,7 +224,7 @@ def sonar(run: DiveRun, out: Path) -> dict:
     update = run.progress("sonar scan lines", None)
     result = map_sonar(run.dive, read_tum(traj_path) if traj_path else None, run.configs.sonar, progress=update)
     for note in result.notes:
-        log.warning(f"sonar: {note}")
+        log.warning(note)
     info = write_sonar(out, result, run.configs.sonar)
     return {"scan_lines": info["scan_lines"], "closures_accepted": info["closures_accepted"]}
 
@@ -251,13 +251,12 @@ def fused_map(run: DiveRun, out: Path) -> dict:
     traj, source = body_poses(run)
     if traj is None:
         raise StageError("map: no trajectory: neither the nav nor the odometry stage produced one")
-    log.info(f"map: poses from {source}")
     m = run.settings.map
     request = MapRequest(run.dive.folder, out, traj, source, run.done.get("sonar"), m.method, m.refine, m.device,
                          run.workers, run.scheduler)
     doc = map_dive(request, run.configs.map) if run.pool is None else map_dives([request], run.configs.map, run.pool)[0]
     if doc["pairs_skipped"]:
-        log.warning(f"map: {doc['pairs_skipped']} of {doc['pairs']} pairs not fused (reasons in map/map.json)")
+        log.warning(f"{doc['pairs_skipped']} of {doc['pairs']} pairs not fused (reasons in map/map.json)")
     return {"pairs_fused": doc["pairs_fused"], "pairs": doc["pairs"], "vertices": doc["vertices"],
             "low_visibility_spans": len(doc["low_visibility"])}
 

@@ -28,13 +28,13 @@ SECTIONS = (stages_section, warnings_section, trajectory_section, uncertainty_se
 __all__ = ["ReportError", "write_report"]
 
 
-def write_report(out_dir: Path, stages: list[dict], truth: Path | None = None) -> Path:
+def write_report(out_dir: Path, stages: list[dict], truth: Path | None = None, name: str | None = None) -> Path:
     """Write OUT/report.html from the outputs under `out_dir`, the stage list of its manifest
     ({"name", "status" (done|cached|skipped|failed), "seconds", "reason", "warnings"}) and the true trajectory
-    (TUM, world NED) when known; returns the page's path."""
+    (TUM, world NED) when known, titled with the dive's `name` (default: the folder's); returns the page's path."""
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise ReportError(f"{out_dir}: not a folder")
     run = Run(out_dir, check_stages(stages), None if truth is None else read_tum(truth))
     sections = [section(run) for section in SECTIONS]
-    return write_text_atomic(out_dir / "report.html", render(f"Dive report: {out_dir.name}", sections))
+    return write_text_atomic(out_dir / "report.html", render(f"Dive report: {name or out_dir.name}", sections))
