@@ -163,7 +163,7 @@ def test_register_sonar_recovers_a_known_rigid_offset():
 
 def test_register_sonar_refuses_what_it_cannot_fit():
     t = np.arange(0.0, 10.0)
-    with pytest.raises(LayersError, match="share under 2 times"):
+    with pytest.raises(LayersError, match="fewer than 2 poses inside"):
         register_sonar(trajectory(t + 100, lawnmower(t)), trajectory(t, lawnmower(t)))
     with pytest.raises(LayersError, match="rotation is undetermined"):
         register_sonar(trajectory(t, np.zeros((10, 2))), trajectory(t, lawnmower(t)))

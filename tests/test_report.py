@@ -11,7 +11,7 @@ import pytest
 from stereo_rig.core.jsonio import write_json
 from stereo_rig.core.trajectory import read_tum, write_tum
 from visnav.mapping.layers import write_layers
-from visnav.mapping.outputs import write_map_json, write_mesh
+from visnav.mapping.outputs import write_mesh
 from visnav.nav.eskf import N_STATES
 from visnav.nav.navigate import NavInputError
 from visnav.nav.run import read_sigma_csv, run_nav
@@ -79,7 +79,7 @@ def processed(tmp_path_factory):
     write_mesh(mesh, out / "map/mesh.ply")
     layers = write_layers(out / "map", mesh, traj.position_m[:, :2], 0.05)
     t0 = float(traj.t_s[0])
-    write_map_json({"pairs": 9, "pairs_fused": 6, "low_visibility": [[t0 + 4, t0 + 6]], "layers": layers,
+    write_json({"pairs": 9, "pairs_fused": 6, "low_visibility": [[t0 + 4, t0 + 6]], "layers": layers,
                     "coverage": [{"t_start_s": t0, "t_end_s": t0 + 3, "source": "stereo"},
                                  {"t_start_s": t0 + 4, "t_end_s": t0 + 6, "source": "sonar"}]}, out / "map/map.json")
     return out, dive / "truth/trajectory.tum"

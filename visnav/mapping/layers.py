@@ -18,7 +18,7 @@ import numpy as np
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import from_utm, geodetic_to_ned, ned_to_geodetic, to_utm, utm_crs
-from stereo_rig.core.trajectory import Trajectory
+from stereo_rig.core.trajectory import Trajectory, TrajectoryError
 
 SOURCE_NONE, SOURCE_STEREO, SOURCE_SONAR = 0, 1, 2
 SOURCE_CODES = {SOURCE_NONE: "none", SOURCE_STEREO: "stereo", SOURCE_SONAR: "sonar only"}
@@ -114,12 +114,13 @@ class Rigid2D:
 def register_sonar(sonar_traj: Trajectory, map_traj: Trajectory) -> Rigid2D:
     """T_map_sonar fitted by least squares (2-D Kabsch, no scale) taking the sonar mapping's body positions
     onto the map's refined trajectory at the sonar poses' times inside the map trajectory's span."""
-    inside = (sonar_traj.t_s >= map_traj.t_s[0]) & (sonar_traj.t_s <= map_traj.t_s[-1])
-    if inside.sum() < 2 or len(map_traj) < 2:
-        raise LayersError(f"sonar trajectory ({sonar_traj.t_s[0]:.3f}..{sonar_traj.t_s[-1]:.3f} s) and map "
-                          f"trajectory ({map_traj.t_s[0]:.3f}..{map_traj.t_s[-1]:.3f} s) share under 2 times")
-    a = sonar_traj.position_m[inside, :2]
-    b = map_traj.at(sonar_traj.t_s[inside]).position_m[:, :2]
+    if len(map_traj) < 2:
+        raise LayersError(f"map trajectory: {len(map_traj)} pose(s), the sonar map needs 2 to be registered")
+    try:
+        inside, at = map_traj.associate(sonar_traj.t_s, "sonar trajectory")
+    except TrajectoryError as exc:
+        raise LayersError(str(exc)) from None
+    a, b = sonar_traj.position_m[inside, :2], at.position_m[:, :2]
     ac, bc = a - a.mean(axis=0), b - b.mean(axis=0)
     if math.sqrt(np.mean(np.sum(ac ** 2, axis=1))) < MIN_SPREAD_M:
         raise LayersError(f"sonar trajectory: the vehicle moved under {MIN_SPREAD_M} m over the common times, "

@@ -1,16 +1,13 @@
-"""The files of `visnav map`, each written atomically (stereo_rig.core.files): mesh.ply, cloud.ply,
-cloud.laz (with an origin), trajectory.tum and map.json. World frame: the dive's local NED, metres."""
+"""The mesh and cloud files of `visnav map`, written atomically (stereo_rig.core.files), and map.json's
+low-visibility spans. World frame: the dive's local NED, metres."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from stereo_rig.core.errors import VisnavError
-from stereo_rig.core.files import atomic_path, write_text_atomic
-from stereo_rig.core.jsonio import json_safe
-from stereo_rig.core.trajectory import Trajectory, write_tum
+from stereo_rig.core.files import atomic_path
 
 
 class MapOutputError(VisnavError, OSError):
@@ -36,17 +33,6 @@ def write_cloud(cloud, path: Path) -> Path:
         if not o3d.io.write_point_cloud(str(temp), cloud, write_ascii=False):
             raise MapOutputError(f"{path}: Open3D could not write the cloud")
     return path
-
-
-def write_trajectory(traj: Trajectory, path: Path) -> Path:
-    with atomic_path(path) as temp:
-        write_tum(temp, traj)
-    return path
-
-
-def write_map_json(doc: dict, path: Path) -> Path:
-    """Strict JSON (NaN as null)."""
-    return write_text_atomic(path, json.dumps(json_safe(doc), indent=1) + "\n")
 
 
 def low_visibility_spans(t_s: np.ndarray, unusable: np.ndarray) -> list[list[float]]:

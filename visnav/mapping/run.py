@@ -26,10 +26,10 @@ from stereo_rig.dive.pairs import PairReader
 from visnav.mapping.build import FusedMap, PosedPairs, fused_map, register_frames, tile_jobs
 from visnav.mapping.config import MapConfig
 from visnav.mapping.frames import PairSource, frame_results
-from visnav.mapping.outputs import (low_visibility_spans, write_cloud, write_map_json, write_mesh,
-                                    write_trajectory)
+from stereo_rig.core.jsonio import write_json
+from visnav.mapping.outputs import low_visibility_spans, write_cloud, write_mesh
 from visnav.mapping.poses import T_body_rectified, camera_pose, corrected_trajectory, covered
-from stereo_rig.core.trajectory import Trajectory, read_tum
+from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum
 from visnav.parallel import Workers, open_workers
 
 log = logging.getLogger("visnav.map")
@@ -173,7 +173,7 @@ def _finish(staged: _Staged, config: MapConfig) -> dict:
     if sonar is not None:
         doc["sonar"] = {"scan_lines": sonar.lines, "T_map_sonar": sonar.T_map_sonar.as_dict()}
     doc["seconds"] = round(time.perf_counter() - staged.started, 2)
-    write_map_json(doc, request.out / "map.json")
+    write_json(doc, request.out / "map.json", indent=1)
     return doc
 
 
@@ -276,4 +276,4 @@ def _write(out: Path, fused: FusedMap, refined: Trajectory, doc: dict, origin) -
             doc["laz"] = write_laz(np.asarray(cloud.points), np.asarray(cloud.colors),
                                    np.asarray(cloud.normals) if cloud.has_normals() else None, origin,
                                    out / "cloud.laz")
-    write_trajectory(refined, out / "trajectory.tum")
+    write_tum(out / "trajectory.tum", refined)

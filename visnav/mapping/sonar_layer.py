@@ -7,10 +7,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from stereo_rig.core.trajectory import Trajectory, read_tum
-from visnav.mapping.layers import LayersError, Rigid2D, SonarGrid, register_sonar
+from visnav.mapping.layers import Rigid2D, SonarGrid, register_sonar
 
 
 @dataclass(frozen=True)
@@ -23,10 +21,5 @@ class SonarLayer:
 
 def sonar_layer(folder: Path, refined: Trajectory) -> SonarLayer:
     """The sonar stage's map in `folder`, registered onto `refined`."""
-    try:
-        doc = json.loads((folder / "map.json").read_text())
-        grid = SonarGrid(np.load(folder / "map.npy"), doc["origin_north_m"], doc["origin_east_m"],
-                         doc["metres_per_pixel"])
-    except (KeyError, ValueError) as exc:
-        raise LayersError(f"{folder}: not the sonar stage's map (map.json, map.npy): {exc}") from None
-    return SonarLayer(grid, register_sonar(read_tum(folder / "trajectory.tum"), refined), int(doc["scan_lines"]))
+    lines = json.loads((folder / "map.json").read_text()).get("scan_lines", 0)
+    return SonarLayer(SonarGrid.read(folder), register_sonar(read_tum(folder / "trajectory.tum"), refined), lines)
