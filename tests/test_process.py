@@ -172,3 +172,32 @@ def test_several_dives_get_one_folder_each(dive, tmp_path):
                  "--workers", "1"]) == 0
     for name in (dive.name, "second"):
         assert json.loads((tmp_path / "season" / name / MANIFEST).read_text())["complete"] is True
+
+
+def test_a_dive_recorded_as_two_videos_gets_its_pairs_from_the_sync_stage(dive, tmp_path):
+    import numpy as np
+
+    from stereo_rig.calibration import StereoCalibration, write_calibration_yaml
+    from stereo_rig.sync_sim import MovingRig, textured_scene
+
+    videos = tmp_path / "videos"
+    shutil.copytree(dive, videos, ignore=shutil.ignore_patterns("stereo", "sonar", "calibration.yaml"))
+    (videos / "stereo").mkdir()
+    rig, late_s = MovingRig(width_px=160, height_px=120, fps=30.0, peak_speed_px_s=200.0, baseline_px=10.0), 0.7 / 30
+    rig.write_videos(textured_scene(400, 300, seed=3), late_s, 100, videos / "stereo/left.avi",
+                     videos / "stereo/right.avi")
+    K = np.array([[150.0, 0, 80], [0, 150.0, 60], [0, 0, 1]])
+    write_calibration_yaml(StereoCalibration((160, 120), K, np.zeros(5), K, np.zeros(5), np.eye(3),
+                                             np.array([-0.1, 0, 0])), videos / "calibration.yaml")
+    out = tmp_path / "out"
+    doc = process_dive(videos, out, QUIET)
+    status = {s["name"]: s["status"] for s in doc["stages"]}
+    assert status["sync"] == "done" and status["stereo"] == "done"
+    sync = json.loads((out / "sync" / "sync.json").read_text())
+    assert sync["offset_s"] == pytest.approx(late_s, abs=0.002) and sync["pairs"] >= 5
+    assert sync["acceptance"]["sync_error_s"] == sync["uncertainty_s"]
+    extracted = out / "sync" / "dive" / "stereo" / "frames.csv"
+    assert len(extracted.read_text().splitlines()) == sync["pairs"] + 1
+    assert json.loads((out / "stereo" / "stereo.json").read_text())["pairs"][0]["density"] > 0.5
+    again = {s["name"]: s["status"] for s in process_dive(videos, out, QUIET)["stages"]}
+    assert again["sync"] == again["stereo"] == "cached"

@@ -16,7 +16,7 @@ from pathlib import Path
 from stereo_rig.core.files import write_text_atomic
 
 STAMP = ".stage.json"
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm"}
+MEDIA_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".mp4", ".avi", ".mkv", ".mov"}
 CHUNK = 1 << 20
 
 
@@ -29,19 +29,19 @@ def file_checksum(path: Path) -> str:
     return "sha256:" + h.hexdigest()
 
 
-def images_checksum(paths: list[Path]) -> str:
-    """One checksum for a folder's images, from their names, sizes and modification times (a long dive
-    holds hundreds of thousands; frames.csv, hashed in full, lists them)."""
+def media_checksum(paths: list[Path]) -> str:
+    """One checksum for a folder's images or videos, from their names, sizes and modification times (a long
+    dive holds hundreds of thousands of images, or videos of gigabytes; frames.csv, hashed in full, lists them)."""
     h = hashlib.sha256()
     for p in paths:
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}\n".encode())
-    return f"stat-sha256:{h.hexdigest()}:{len(paths)} images"
+    return f"stat-sha256:{h.hexdigest()}:{len(paths)} files"
 
 
 def tree_checksums(root: Path, names: tuple[str, ...]) -> dict[str, str]:
     """{relative path: checksum} of the files `names` (files or folders, absent ones left out) under `root`:
-    a file's bytes, or for the images of one folder one entry 'FOLDER/*' (`images_checksum`)."""
+    a file's bytes, or for the images and videos of one folder one entry 'FOLDER/*' (`media_checksum`)."""
     sums, images = {}, {}
     for name in names:
         path = root / name
@@ -50,11 +50,11 @@ def tree_checksums(root: Path, names: tuple[str, ...]) -> dict[str, str]:
             rel = f.relative_to(root).as_posix()
             if any(part.startswith(".") for part in rel.split("/")):
                 continue
-            if f.suffix.lower() in IMAGE_SUFFIXES:
+            if f.suffix.lower() in MEDIA_SUFFIXES:
                 images.setdefault(f.parent.relative_to(root).as_posix() + "/*", []).append(f)
             else:
                 sums[rel] = file_checksum(f)
-    return sums | {folder: images_checksum(paths) for folder, paths in images.items()}
+    return sums | {folder: media_checksum(paths) for folder, paths in images.items()}
 
 
 def package_version() -> str:

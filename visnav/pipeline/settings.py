@@ -13,11 +13,14 @@ DEFAULT_CONFIG = configs_dir() / "process.toml"
 
 @dataclass(frozen=True)
 class SyncSettings:
-    """The one-pixel rule of the synchronisation check (stereo_rig.sync.sync_acceptance)."""
+    """The one-pixel rule of the synchronisation check (stereo_rig.sync.sync_acceptance); for a dive recorded as
+    two videos, the largest offset searched and the rate at which pairs are extracted."""
     speed_m_s: float = field(1.0, lambda v: v >= 0, "non-negative m/s")
     distance_m: float = field(2.0, positive, "positive m")
     rotation_deg_s: float = field(5.0, lambda v: v >= 0, "non-negative deg/s")
     max_shift_px: float = field(1.0, positive, "positive px")
+    max_lag_s: float = field(2.0, positive, "positive s")              # dives recorded as two videos: ...
+    extract_rate_hz: float = field(2.0, positive, "positive Hz")       # ... offset searched, pairs extracted
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,12 @@ class DiveRun:
     done: dict[str, Path] = dataclasses.field(default_factory=dict)
     failures: dict[str, str] = dataclasses.field(default_factory=dict)
 
+    @property
+    def pairs(self) -> Dive:
+        """The dive whose stereo/ the pair stages read: the sync stage's, when it extracted pairs from videos."""
+        extracted = self.done["sync"] / EXTRACTED if "sync" in self.done else None
+        return Dive(extracted) if extracted is not None and extracted.is_dir() else self.dive
+
     def product(self, stage: str, name: str) -> Path | None:
         """The file `name` of an earlier stage: given in its stead (`given`), else of that stage when it ran;
         None when it did not run or wrote no such file."""
@@ -90,42 +96,87 @@ class Stage:
 
 
 def _no_pairs(run: DiveRun) -> str | None:
-    if not (run.dive.path(files.STEREO) / "frames.csv").is_file():
-        return f"no stereo pairs ({run.dive.path(files.STEREO) / 'frames.csv'} is absent)"
-    if not run.dive.has(files.CALIBRATION):
-        return f"no calibration ({run.dive.path(files.CALIBRATION)} is absent)"
-    if "stereo" not in run.dive.info.sensors:
-        return f"no [sensors.stereo] in {run.dive.path('dive.toml')}"
+    if not (run.pairs.path(files.STEREO) / "frames.csv").is_file():
+        return f"no stereo pairs ({run.pairs.path(files.STEREO) / 'frames.csv'} is absent)"
+    if not run.pairs.has(files.CALIBRATION):
+        return f"no calibration ({run.pairs.path(files.CALIBRATION)} is absent)"
+    if "stereo" not in run.pairs.info.sensors:
+        return f"no [sensors.stereo] in {run.pairs.path('dive.toml')}"
     return None
 
 
 # --- sync ------------------------------------------------------------------------------------------------
 
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
+EXTRACTED = "dive"            # the sync stage's dive folder whose stereo/ holds the pairs it extracted
+
+
+def stereo_videos(dive: Dive) -> tuple[Path, Path] | None:
+    """stereo/left.* and stereo/right.* (videos, dive format), or None."""
+    found = [next((dive.path(files.STEREO) / f"{side}{x}" for x in VIDEO_SUFFIXES
+                   if (dive.path(files.STEREO) / f"{side}{x}").is_file()), None) for side in ("left", "right")]
+    return None if None in found else (found[0], found[1])
+
+
+def _no_sync(run: DiveRun) -> str | None:
+    videos_only = not (run.dive.path(files.STEREO) / "frames.csv").is_file() and stereo_videos(run.dive) is not None
+    return _no_pairs(run) if not videos_only or not run.dive.has(files.CALIBRATION) else None
+
+
 def sync(run: DiveRun, out: Path) -> dict:
-    """sync.json: the offsets between the two cameras' capture times over the dive's pairs, and the largest
-    against the one-pixel rule at the speed, distance and turn rate of configs/process.toml [sync]."""
+    """sync.json: the offset between the two cameras and the one-pixel rule at the speed, distance and turn rate
+    of configs/process.toml [sync]. From the pairs' capture times when the dive has pairs (the largest offset
+    is judged); else from the content of its two videos (stereo_rig.sync), whose pairs, extracted at the left
+    camera's times, go into a dive folder of this stage (`EXTRACTED`, the dive's other files linked), which
+    the later stages read (the residual is the estimate's uncertainty)."""
     from stereo_rig.calibration import load_calibration
     from stereo_rig.dive.pairs import read_frames
     from stereo_rig.sync import sync_acceptance
 
-    records = read_frames(run.dive.path(files.STEREO))
-    if not records:
-        raise StageError(f"{run.dive.path(files.STEREO) / 'frames.csv'}: no pair listed")
-    offsets = np.array([r.t_right_s - r.t_left_s for r in records])
     s = run.settings.sync
     focal_px = float(load_calibration(run.dive.path(files.CALIBRATION)).K1[0, 0])
-    acceptance = sync_acceptance(float(np.abs(offsets).max()), s.speed_m_s, s.distance_m, focal_px,
-                                 s.rotation_deg_s, s.max_shift_px)
-    doc = {"source": "pair timestamps (stereo/frames.csv: t_right_s - t_left_s)", "pairs": len(offsets),
-           "offset_s": float(np.median(offsets)), "max_offset_s": float(np.abs(offsets).max()),
-           "uncertainty_s": float(offsets.std()), "focal_px": focal_px, "settings": dataclasses.asdict(s),
-           "acceptance": {**acceptance.to_dict(), "ok": acceptance.meets}}
+    if (run.dive.path(files.STEREO) / "frames.csv").is_file():
+        records = read_frames(run.dive.path(files.STEREO))
+        if not records:
+            raise StageError(f"{run.dive.path(files.STEREO) / 'frames.csv'}: no pair listed")
+        offsets = np.array([r.t_right_s - r.t_left_s for r in records])
+        doc = {"source": "pair timestamps (stereo/frames.csv: t_right_s - t_left_s)", "pairs": len(offsets),
+               "offset_s": float(np.median(offsets)), "max_offset_s": float(np.abs(offsets).max()),
+               "uncertainty_s": float(offsets.std())}
+        error_s = doc["max_offset_s"]
+    else:
+        doc = _pairs_from_videos(run, out)
+        error_s = doc["uncertainty_s"]
+    acceptance = sync_acceptance(error_s, s.speed_m_s, s.distance_m, focal_px, s.rotation_deg_s, s.max_shift_px)
+    doc |= {"focal_px": focal_px, "settings": dataclasses.asdict(s),
+            "acceptance": {**acceptance.to_dict(), "ok": acceptance.meets}}
     write_json(doc, out / "sync.json")
     if not acceptance.meets:
-        log.warning(f"the cameras fire up to {1e3 * doc['max_offset_s']:.2f} ms apart, "
-                    f"{acceptance.shift_px:.2f} px of image shift at {s.speed_m_s} m/s, {s.distance_m} m: over "
-                    f"the {s.max_shift_px} px rule (the rig meets it up to {acceptance.max_speed_m_s:.2f} m/s)")
-    return {"pairs": len(offsets), "max_offset_ms": 1e3 * doc["max_offset_s"], "ok": acceptance.meets}
+        log.warning(f"the cameras' sync error of {1e3 * error_s:.2f} ms makes {acceptance.shift_px:.2f} px of image "
+                    f"shift at {s.speed_m_s} m/s, {s.distance_m} m: over the {s.max_shift_px} px rule (the rig "
+                    f"meets it up to {acceptance.max_speed_m_s:.2f} m/s)")
+    return {"pairs": doc["pairs"], "sync_error_ms": 1e3 * error_s, "ok": acceptance.meets}
+
+
+def _pairs_from_videos(run: DiveRun, out: Path) -> dict:
+    """The videos' offset, and their pairs extracted into out/EXTRACTED/stereo (the dive's other files linked)."""
+    from stereo_rig.sync import estimate_video_offset
+    from stereo_rig.sync_pairs import extract_pairs
+
+    left, right = stereo_videos(run.dive)
+    s = run.settings.sync
+    estimate = estimate_video_offset(left, right, s.max_lag_s)
+    derived = out / EXTRACTED
+    derived.mkdir()
+    for entry in run.dive.folder.iterdir():
+        if entry.name != files.STEREO:
+            (derived / entry.name).symlink_to(entry.resolve())
+    n = extract_pairs(left, right, estimate.offset_s, derived / files.STEREO, s.extract_rate_hz, "interpolate",
+                      run.dive.info.start_time_s, fps=estimate.fps)
+    log.info(f"{n} pairs extracted from {left.name} and {right.name} at {s.extract_rate_hz} Hz, the right video "
+             f"{1e3 * estimate.offset_s:+.2f} ms from the left")
+    return {"source": f"video content ({left.name}, {right.name}); pairs extracted at the left camera's times",
+            "pairs": n, **estimate.to_dict()}
 
 
 # --- stereo ----------------------------------------------------------------------------------------------
@@ -143,8 +194,8 @@ def stereo(run: DiveRun, out: Path) -> dict:
     from stereo_rig.calibration import load_calibration
     from stereo_rig.dive.pairs import PairReader, image_name
 
-    reader = PairReader(run.dive.path(files.STEREO))
-    calib = load_calibration(run.dive.path(files.CALIBRATION))
+    reader = PairReader(run.pairs.path(files.STEREO))
+    calib = load_calibration(run.pairs.path(files.CALIBRATION))
     picked = example_pairs(len(reader), run.settings.stereo.example_pairs)
     update, rows = run.progress("stereo pairs", len(picked)), []
     for n, k in enumerate(picked):
@@ -173,13 +224,13 @@ def odometry(run: DiveRun, out: Path) -> dict:
 
     from stereo_rig.dive.pairs import read_frames
 
-    n = len(read_frames(run.dive.path(files.STEREO)))
+    n = len(read_frames(run.pairs.path(files.STEREO)))
     update = run.progress("odometry frames", n)
-    vo = dive_odometry(run.dive.folder, report=log.debug, progress=lambda k: update(k + 1))
+    vo = dive_odometry(run.pairs.folder, report=log.debug, progress=lambda k: update(k + 1))
     write_kitti_poses(out / "poses.txt", vo.result.poses)
     write_velocities(out / "velocities.csv", vo.result.rows)
-    calib = load_calibration(run.dive.path(files.CALIBRATION)).rectify()
-    T_bc = T_body_rectified(run.dive.info.sensors["stereo"].T_body_sensor, calib.R1)
+    calib = load_calibration(run.pairs.path(files.CALIBRATION)).rectify()
+    T_bc = T_body_rectified(run.pairs.info.sensors["stereo"].T_body_sensor, calib.R1)
     write_tum(out / "trajectory.tum", body_trajectory(vo, T_bc))
     valid = sum(r.valid for r in vo.result.rows)
     if valid < len(vo.result.rows):
@@ -252,7 +303,7 @@ def fused_map(run: DiveRun, out: Path) -> dict:
     if traj is None:
         raise StageError("map: no trajectory: neither the nav nor the odometry stage produced one")
     m = run.settings.map
-    request = MapRequest(run.dive.folder, out, traj, source, run.done.get("sonar"), m.method, m.refine, m.device,
+    request = MapRequest(run.pairs.folder, out, traj, source, run.done.get("sonar"), m.method, m.refine, m.device,
                          run.workers, run.scheduler)
     doc = map_dive(request, run.configs.map) if run.pool is None else map_dives([request], run.configs.map, run.pool)[0]
     if doc["pairs_skipped"]:
@@ -282,11 +333,11 @@ def _section(*parts) -> Callable[[DiveRun], dict]:
 
 PAIRS = (files.STEREO, files.CALIBRATION, "dive.toml")
 STAGES = (
-    Stage("sync", sync, _no_pairs, PAIRS, (), _section("process.sync")),
-    Stage("stereo", stereo, _no_pairs, PAIRS, (), _section("process.stereo", "configs.stereo")),
-    Stage("odometry", odometry, _no_pairs, PAIRS, (), _section()),
+    Stage("sync", sync, _no_sync, PAIRS, (), _section("process.sync")),
+    Stage("stereo", stereo, _no_pairs, PAIRS, ("sync",), _section("process.stereo", "configs.stereo")),
+    Stage("odometry", odometry, _no_pairs, PAIRS, ("sync",), _section()),
     Stage("nav", nav, _no_imu, ("nav", "dive.toml"), ("odometry",), _section("configs.nav")),
     Stage("sonar", sonar, _no_sonar, ("sonar", "dive.toml"), ("nav",), _section("configs.sonar")),
-    Stage("map", fused_map, _no_map, PAIRS, ("nav", "odometry", "sonar"),
+    Stage("map", fused_map, _no_map, PAIRS, ("sync", "nav", "odometry", "sonar"),
           _section("process.map", "configs.map", "configs.stereo")),
 )
