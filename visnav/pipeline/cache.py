@@ -13,7 +13,7 @@ import shutil
 from importlib import metadata
 from pathlib import Path
 
-from stereo_rig.core.files import write_text_atomic
+from stereo_rig.core.jsonio import write_json
 
 STAMP = ".stage.json"
 MEDIA_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".mp4", ".avi", ".mkv", ".mov"}
@@ -91,7 +91,7 @@ def read_stamp(folder: Path, key: str) -> dict | None:
 def write_stamp(folder: Path, key: str, record: dict) -> dict:
     """Mark `folder` complete for `key`: the stage's record with the checksums of its files; returns the stamp."""
     stamp = {"key": key, **record, "files": output_checksums(folder)}
-    write_text_atomic(folder / STAMP, json.dumps(stamp, indent=1, sort_keys=True) + "\n")
+    write_json(stamp, folder / STAMP, indent=1)
     return stamp
 
 

@@ -95,6 +95,7 @@ def run_stage(stage: Stage, run: DiveRun, stamps: dict[str, dict]) -> dict:
     reason = stage.skip(run)
     if reason is not None:
         log.info(f"{stage.name}: skipped: {reason}")
+        shutil.rmtree(run.out / stage.name, ignore_errors=True)         # an earlier run's products, now stale
         return {"name": stage.name, "status": "skipped", "reason": reason, "seconds": 0.0, "warnings": []}
     folder = run.out / stage.name
     inputs = {f"dive/{k}": v for k, v in cache.tree_checksums(run.dive.folder, stage.reads).items()}

@@ -1,6 +1,6 @@
 """The stages of a dive, in the order they run (STAGES, at the end of this file):
 
-  sync      the rig's synchronisation from the pairs' timestamps: offsets against the one-pixel rule
+  sync      the rig's synchronisation, from the pairs' timestamps or two videos' content: the one-pixel rule
   stereo    dense stereo of a few example pairs: disparity maps and metric clouds
   odometry  stereo visual odometry: camera poses and vision velocities
   nav       the aided INS (IMU, DVL, depth, GPS, magnetometer, vision): the dive's trajectory
@@ -18,18 +18,25 @@ import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
+from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.jsonio import write_json
 from stereo_rig.dive import info as files
 from stereo_rig.dive.info import Dive
-from stereo_rig.core.jsonio import write_json
 from visnav.pipeline.settings import ProcessSettings
-from stereo_rig.core.errors import VisnavError
 
 log = logging.getLogger(__name__)
-Progress = Callable[[str, "int | None"], Callable[[int], None]]   # (label, total) -> update(count done)
+
+
+class Progress(Protocol):
+    """Progress bars: `progress(label, total)` opens one and gives its update(count done); `close` ends them."""
+
+    def __call__(self, label: str, total: int | None) -> Callable[[int], None]: ...
+
+    def close(self) -> None: ...
 
 
 class StageError(VisnavError):
