@@ -40,7 +40,8 @@ class TsdfConfig:
 
 
 BYTES_PER_VOXEL = 4 + 2 + 3 * 2
-TOUCH_STRIDE = 4        # VoxelBlockGrid allocates blocks from every 4th pixel of each row and column
+TOUCH_STRIDE = 4        # VoxelBlockGrid allocates blocks from every 4th pixel of each row and column, leaving
+                        # out the last rows and columns that do not fill a whole stride, and depths past max_depth_m
 
 
 class TsdfError(VisnavError):
@@ -81,9 +82,11 @@ class TsdfVolume:
     def integrate(self, depth: DepthMap, T_world_cam: np.ndarray) -> int:
         """Fuse one depth map seen from `T_world_cam`; returns the number of voxel blocks it touched."""
         T = check_pose(T_world_cam)
-        if not (depth.depth_m[::TOUCH_STRIDE, ::TOUCH_STRIDE] > 0).any():    # Open3D refuses a map that touches no block
-            return 0
         cfg, geometry = self.config, self._o3d.t.geometry
+        h, w = depth.depth_m.shape
+        touching = depth.depth_m[:h - h % TOUCH_STRIDE:TOUCH_STRIDE, :w - w % TOUCH_STRIDE:TOUCH_STRIDE]
+        if not ((touching > 0) & (touching <= cfg.max_depth_m)).any():   # Open3D refuses a map touching no block
+            return 0
         image = geometry.Image(self._tensor(depth.depth_m.astype(np.float32)))
         colour = geometry.Image(self._tensor(depth.colour.astype(np.float32) / 255.0))
         K = self._tensor(depth.K.astype(np.float64))

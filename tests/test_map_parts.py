@@ -196,3 +196,16 @@ def test_tiles_must_overlap_by_twice_the_band():
         load_section(TileSettings, {"overlap_bands": 1.5}, "map.toml: [tiles]")
     tiles = load_section(TileSettings, {"size_m": 3.0}, "map.toml: [tiles]")
     assert tiles.margin_m(TsdfConfig(voxel_m=0.02)) == pytest.approx(0.5 * 6 * 4 * 0.02)
+
+
+@pytest.mark.parametrize("width, column, depth_m", [(322, 320, 1.0), (320, 316, 100.0)])
+def test_a_map_whose_samples_open3d_does_not_touch_with_is_skipped_not_an_error(width, column, depth_m):
+    """Open3D allocates blocks from every 4th pixel of the whole strides only, up to max_depth_m: a map with a
+    sample only in the last, partial column, or only too far, touches no block (Open3D would abort)."""
+    depth = np.zeros((240, width), np.float32)
+    depth[0, column] = depth_m
+    K = np.array([[200.0, 0, width / 2], [0, 200.0, 120], [0, 0, 1]])
+    volume = TsdfVolume(TsdfConfig())
+    assert volume.integrate(DepthMap(depth, np.zeros((240, width, 3), np.uint8), K), np.eye(4)) == 0
+    depth[0, column - 4] = 1.0
+    assert volume.integrate(DepthMap(depth, np.zeros((240, width, 3), np.uint8), K), np.eye(4)) > 0

@@ -158,13 +158,17 @@ def add_live(parser: argparse.ArgumentParser) -> None:
 
 
 def map_command(args: argparse.Namespace) -> int:
-    """`visnav sonar map`: the navigation given with --trajectory, else the dive's aided INS (run here first,
-    written to OUT/nav.tum) when it has an IMU, else none; then the sonar stage."""
+    """`visnav sonar map`: the navigation given with --trajectory, else the chain of `visnav process` up to it
+    (the odometry and nav stages into OUT/odometry and OUT/nav, cached there) when the dive has an IMU, else
+    none; then the sonar stage into OUT."""
     from dataclasses import replace
 
-    from stereo_rig.dive.info import IMU, Dive
-    from visnav.sonar.map_dive import load_mapping_config, map_sonar, write_sonar
     from stereo_rig.core.trajectory import read_tum
+    from stereo_rig.dive.info import Dive
+    from visnav.pipeline.run import Bars, run_chain
+    from visnav.pipeline.settings import ProcessSettings
+    from visnav.pipeline.stages import DiveRun, StageConfigs
+    from visnav.sonar.map_dive import load_mapping_config, map_sonar, write_sonar
 
     dive, out = Dive(args.dive), Path(args.out)
     cfg = load_mapping_config(args.config)
@@ -172,22 +176,18 @@ def map_command(args: argparse.Namespace) -> int:
         cfg = replace(cfg, method=args.method)
     if args.size:
         cfg = replace(cfg, scan=replace(cfg.scan, size_px=args.size))
-    traj = None
-    if args.trajectory:
-        traj = read_tum(args.trajectory)
-    elif dive.has(IMU):
-        from visnav.nav.filter_config import load_filter_config
-        from visnav.nav.run import run_nav
-
-        result, _ = run_nav(dive.folder, out / "nav.tum", "auto", load_filter_config(None))
-        log.info("navigation: INS filter over %.1f s, written to %s", result.t_s[-1] - result.t_s[0], out / "nav.tum")
-        traj = read_tum(out / "nav.tum")
-    run = map_sonar(dive, traj, cfg, progress=lambda n: log.debug("%d scan lines mapped", n))
-    info = write_sonar(out, run, cfg)
-    for note in run.notes:
+    traj = Path(args.trajectory) if args.trajectory else None
+    if traj is None:
+        run = DiveRun(dive, out, ProcessSettings(), replace(StageConfigs.defaults(), sonar=cfg), Bars(not args.quiet))
+        run_chain(run, ("odometry", "nav"))
+        traj = run.product("nav", "trajectory.tum")
+    result = map_sonar(dive, None if traj is None else read_tum(traj), cfg,
+                       progress=lambda n: log.debug("%d scan lines mapped", n))
+    info = write_sonar(out, result, cfg)
+    for note in result.notes:
         log.warning(note)
-    skipped = sum(v for k, v in run.counts.items() if k != "issues")
-    log.info(f"{run.result.lines} scan lines ({skipped} skipped), {info['registrations']} registrations, "
+    skipped = sum(v for k, v in result.counts.items() if k != "issues")
+    log.info(f"{result.result.lines} scan lines ({skipped} skipped), {info['registrations']} registrations, "
              f"{info['closures_accepted']} closures accepted; {info['seconds_per_scan_line'] * 1e3:.2f} ms per line, "
              f"{info['realtime_factor']:.0f}x real time; wrote {out}/trajectory.tum, map.png, map.npy, map.json")
     return 0
@@ -199,7 +199,7 @@ def add_map(parser: argparse.ArgumentParser) -> None:
                      "  visnav sonar map DIVE --trajectory nav.tum --method conventional --out out/scan_slam")
     parser.add_argument("dive", metavar="DIVE_DIR", help="a dive folder with sonar/ping360.bin and dive.toml")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--trajectory", metavar="TUM", help="navigation to map with (default: run the INS filter)")
+    parser.add_argument("--trajectory", metavar="TUM", help="navigation to map with (default: the dive's aided INS, made here into OUT/nav)")
     parser.add_argument("--config", metavar="FILE", help="settings TOML, section [map] (default: configs/sonar.toml)")
     parser.add_argument("--method", choices=("ssf", "conventional"),
                         help="ssf: scans re-rendered from the graph; conventional: scans formed once (default: config)")
