@@ -230,7 +230,8 @@ def test_demo_simulates_and_places_stereo_clouds_on_the_true_seabed(capsys, tmp_
     for row in report["stereo"]:
         assert row["density"] > 0.5 and row["seabed_error_m"] < 0.05
         folder = tmp_path / "demo" / "stereo" / f"{row['pair']:06d}"
-        assert (folder / "cloud.ply").is_file() and (folder / "cloud_world.ply").is_file()
+        assert (folder / "cloud.ply").is_file()
+        assert (tmp_path / "demo" / "scores" / f"{row['pair']:06d}_cloud_world.ply").is_file()
     # the later stages ran through their commands and are scored against the truth
     assert (tmp_path / "demo" / "odometry" / "velocities.csv").is_file()
     assert (tmp_path / "demo" / "nav" / "trajectory.tum").is_file()

@@ -1,7 +1,7 @@
 """`visnav demo`: simulate the short default dive (configs/scenarios/demo.toml) into OUT/dive, then
 `visnav process` it into OUT (visnav.pipeline: sync, stereo, odometry, nav, sonar, map, with the manifest and
 the report), and score the products against the dive's truth in OUT/demo.json: the example pairs' clouds
-placed in the world by the true trajectory (OUT/stereo/NNNNNN/cloud_world.ply) against the true seabed, the
+placed in the world by the true trajectory (OUT/scores/NNNNNN_cloud_world.ply) against the true seabed, the
 INS and sonar trajectories against the true one, the fused mesh against the true seabed. No network, no
 ../shared.
 """
@@ -16,17 +16,17 @@ from pathlib import Path
 import numpy as np
 
 from recon.cloud import Cloud, read_ply, write_ply
+from stereo_rig.core.config_files import configs_dir
+from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.jsonio import write_json
+from stereo_rig.core.trajectory import read_tum
 from stereo_rig.dive import info as dive_paths
 from stereo_rig.dive.info import Dive
 from visnav.odometry.rigid import arun
 from visnav.pipeline.run import ProcessOptions, process_dive
 from visnav.pipeline.settings import load_process_settings
-from stereo_rig.core.config_files import configs_dir
 from visnav.sim.scenario import load_scenario
 from visnav.sim.simulate import Progress, simulate
-from stereo_rig.core.trajectory import read_tum
-from stereo_rig.core.jsonio import write_json
-from stereo_rig.core.errors import VisnavError
 
 DEMO_SCENARIO = configs_dir() / "scenarios" / "demo.toml"
 
@@ -40,9 +40,10 @@ def seabed_error_m(points_world: np.ndarray, seabed: dict) -> float:
     return float(np.median(np.abs(points_world[:, 2] - z[i, j])))
 
 
-def stereo_scores(dive_dir: Path, out: Path) -> list[dict]:
-    """The stereo stage's example pairs, each cloud placed in the world by the truth (cloud_world.ply) and
-    scored against the true seabed."""
+def stereo_scores(dive_dir: Path, out: Path, scores: Path) -> list[dict]:
+    """The stereo stage's example pairs (in `out`), each cloud placed in the world by the truth
+    (scores/NNNNNN_cloud_world.ply: outside the stage's folder, whose files its stamp lists) and scored
+    against the true seabed."""
     dive = Dive(dive_dir)
     truth = read_tum(dive.path(dive_paths.TRUTH))
     seabed = dict(np.load(dive.path("truth/seabed.npz")))
@@ -54,7 +55,8 @@ def stereo_scores(dive_dir: Path, out: Path) -> list[dict]:
             cloud = read_ply(cloud_path)
             T = truth.at(row["t_s"]).poses()[0] @ T_body_left
             world = cloud.points @ T[:3, :3].T + T[:3, 3]
-            write_ply(Cloud(world, cloud.colours), cloud_path.with_name("cloud_world.ply"))
+            scores.mkdir(parents=True, exist_ok=True)
+            write_ply(Cloud(world, cloud.colours), scores / f"{row['pair']:06d}_cloud_world.ply")
             row["seabed_error_m"] = seabed_error_m(world, seabed)
     return rows
 
@@ -108,7 +110,7 @@ def demo_command(args) -> int:
     failed = [s for s in process["stages"] if s["status"] == "failed"]
     if failed:
         raise DemoError(f"the {failed[0]['name']} stage failed: {failed[0]['reason']}")
-    rows = stereo_scores(out / "dive", out / "stereo")
+    rows = stereo_scores(out / "dive", out / "stereo", out / "scores")
     for r in rows:
         error = f", {100 * r['seabed_error_m']:.1f} cm median from the true seabed" if "seabed_error_m" in r else ""
         print(f"stereo pair {r['pair']}: density {r['density']:.2f}, {r['points']} points{error}")
@@ -125,7 +127,7 @@ def demo_command(args) -> int:
           f"{1000 * fused['median_distance_aligned_m']:.1f} mm once its track is fitted to the truth; "
           + "; ".join(f"{p['t_end_s'] - p['t_start_s'] + 1:.0f} s by {p['source']}" for p in fused["coverage"]))
     print(f"demo outputs in {out} (dive/, sync/, stereo/, odometry/, nav/, sonar/, map/, report.html, outputs.json, "
-          f"demo.json), {report['seconds']:.0f} s")
+          f"scores/, demo.json), {report['seconds']:.0f} s")
     return 0
 
 
