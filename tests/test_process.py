@@ -172,6 +172,9 @@ def test_several_dives_get_one_folder_each(dive, tmp_path):
                  "--workers", "1"]) == 0
     for name in (dive.name, "second"):
         assert json.loads((tmp_path / "season" / name / MANIFEST).read_text())["complete"] is True
+    log_of = lambda name: (tmp_path / "season" / name / "process.log").read_text()
+    assert "stereo: running" in log_of(dive.name)            # the dives ran side by side, each logging its own
+    assert "stereo: skipped" in log_of("second") and "stereo: running" not in log_of("second")
 
 
 def test_a_dive_recorded_as_two_videos_gets_its_pairs_from_the_sync_stage(dive, tmp_path):

@@ -18,7 +18,9 @@ import os
 import platform
 import shutil
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import metadata
@@ -37,6 +39,7 @@ MANIFEST = "outputs.json"
 OWNER = ".dive.json"
 LOCK = ".lock"
 LOG_FILE = "process.log"
+MAX_DIVES_AT_ONCE = 4
 PACKAGES = ("underwater-visnav", "numpy", "scipy", "opencv-contrib-python-headless", "open3d", "gtsam",
             "pycolmap", "filterpy", "laspy", "rasterio")
 PROJECT_PACKAGES = ("stereo_rig", "recon", "visnav")
@@ -85,6 +88,7 @@ class _Warnings(logging.Handler):
     def __init__(self):
         super().__init__(logging.WARNING)
         self.messages: list[str] = []
+        self.addFilter(_this_thread())
 
     def emit(self, record: logging.LogRecord) -> None:
         self.messages.append(record.getMessage())
@@ -228,22 +232,42 @@ def _locked(out: Path) -> Iterator[None]:
 
 
 @contextmanager
-def _log_file(path: Path) -> Iterator[None]:
-    """What the three packages log, debug messages included, also goes to `path`, with times; stderr keeps its
-    own level (its handler's)."""
-    handler = logging.FileHandler(path, mode="a", encoding="utf-8")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+def _debug_records() -> Iterator[None]:
+    """The three packages' loggers pass debug records (to the log files); stderr keeps its handler's level."""
     loggers = [logging.getLogger(name) for name in PROJECT_PACKAGES]
     levels = [logger.level for logger in loggers]
     for logger in loggers:
-        logger.addHandler(handler)
         logger.setLevel(logging.DEBUG)
     try:
         yield
     finally:
         for logger, level in zip(loggers, levels):
-            logger.removeHandler(handler)
             logger.setLevel(level)
+
+
+def _this_thread() -> logging.Filter:
+    """A filter passing the records of the calling thread only (dives processed side by side each log their own)."""
+    ident = threading.get_ident()
+    record_filter = logging.Filter()
+    record_filter.filter = lambda record: record.thread == ident
+    return record_filter
+
+
+@contextmanager
+def _log_file(path: Path) -> Iterator[None]:
+    """What the three packages log in this thread, debug messages included, also goes to `path`, with times."""
+    handler = logging.FileHandler(path, mode="a", encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    handler.addFilter(_this_thread())
+    loggers = [logging.getLogger(name) for name in PROJECT_PACKAGES]
+    for logger in loggers:
+        logger.addHandler(handler)
+    try:
+        with _debug_records():
+            yield
+    finally:
+        for logger in loggers:
+            logger.removeHandler(handler)
         handler.close()
 
 
@@ -267,8 +291,10 @@ def process_dive(dive_dir: str | Path, out: str | Path, options: ProcessOptions 
 
 
 def process_dives(dive_dirs: list[str | Path], out: str | Path, options: ProcessOptions = ProcessOptions()) -> list[dict]:
-    """Each dive into out/<its folder name> (with its own manifest and report), their per-pair work on one set
-    of workers; one dive goes into `out` itself."""
+    """Each dive into out/<its folder name> (with its own manifest and report); one dive goes into `out` itself.
+    Several dives run side by side (as many as the workers have slots, up to MAX_DIVES_AT_ONCE, for the memory
+    each holds here), their per-pair work and their tiles
+    on one set of workers, so that one dive's tiles fuse while another's pairs are matched."""
     dive_dirs = [Path(d) for d in dive_dirs]
     if len(dive_dirs) == 1:
         return [process_dive(dive_dirs[0], out, options)]
@@ -279,5 +305,7 @@ def process_dives(dive_dirs: list[str | Path], out: str | Path, options: Process
     from visnav.parallel import open_workers
 
     configs = StageConfigs.defaults()
-    with open_workers(options.workers, options.scheduler) as pool:
-        return [process_dive(d, Path(out) / n, options, configs, pool) for d, n in zip(dive_dirs, names)]
+    with open_workers(options.workers, options.scheduler) as pool, _debug_records(), \
+            ThreadPoolExecutor(min(len(dive_dirs), pool.slots, MAX_DIVES_AT_ONCE)) as dives:
+        runs = [dives.submit(process_dive, d, Path(out) / n, options, configs, pool) for d, n in zip(dive_dirs, names)]
+        return [r.result() for r in runs]
