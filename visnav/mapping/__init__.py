@@ -1,0 +1,1 @@
+"""The fused map of a dive (docs/mapping.md): per-pair depth, pose refinement, fusion in tiles, and its files."""
