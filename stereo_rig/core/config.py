@@ -142,6 +142,7 @@ class Range:
 positive = Range(0, lo_open=True)
 non_negative = Range(0)
 fraction = Range(0, 1, hi_open=True)
+count = Range(1)                  # a number of things: at least one
 
 
 def field(default, check=None, why: str = ""):

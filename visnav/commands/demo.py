@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from recon.cloud import Cloud, read_ply, write_ply
+from stereo_rig.core.config import count
 from stereo_rig.core.config_files import configs_dir
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.jsonio import write_json
@@ -131,18 +132,12 @@ def demo_command(args) -> int:
     return 0
 
 
-def _count(text: str) -> int:
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a count >= 1")
-    return int(text)
-
-
 def add_demo(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav demo`."""
     parser.epilog = "example:\n  visnav demo --out out/demo"
     parser.add_argument("--out", default="out/demo", metavar="DIR",
                         help="output folder: dive/ and the outputs of `visnav process` (default: %(default)s)")
-    parser.add_argument("--pairs", type=_count, default=3, metavar="N",
+    parser.add_argument("--pairs", type=count.arg_type(int), default=3, metavar="N",
                         help="example pairs of the stereo stage (default: %(default)s)")
     parser.add_argument("--method", choices=("propagation", "sgbm", "quasidense"), default="propagation",
                         help="matching method of the stereo stage (default: %(default)s)")

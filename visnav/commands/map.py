@@ -13,21 +13,12 @@ from pathlib import Path
 
 from recon.dense import METHODS
 from recon.tsdf import VOXEL_M
+from stereo_rig.core.config import count
 from visnav.mapping.config import load_map_config
 from visnav.mapping.run import REFINERS
 
 DEVICES = ("cpu", "cuda")
 log = logging.getLogger(__name__)
-
-
-def _workers(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: at least one worker")
-    return value
 
 
 def map_command(args) -> int:
@@ -79,7 +70,7 @@ def add_map(parser: argparse.ArgumentParser) -> None:
                         help="pose refinement: registration against the model in a pose graph (icp), offline "
                              "bundle adjustment (colmap) or none (default: %(default)s)")
     parser.add_argument("--device", choices=DEVICES, default="cpu", help="where dense matching runs (default: %(default)s)")
-    parser.add_argument("--workers", type=_workers, default=2, metavar="N",
+    parser.add_argument("--workers", type=count.arg_type(int), default=2, metavar="N",
                         help="worker processes on this machine for the pairs and the tiles (default: %(default)s)")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="run the pairs and the tiles on the Dask cluster "
                         "whose scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of local processes")

@@ -6,13 +6,9 @@ import argparse
 import logging
 from pathlib import Path
 
+from stereo_rig.core.config import count
+
 log = logging.getLogger(__name__)
-
-
-def _workers(text: str) -> int:
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a count >= 1")
-    return int(text)
 
 
 def summary_lines(doc: dict, out: Path) -> list[str]:
@@ -53,7 +49,7 @@ def add_process(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="OUT_DIR",
                         help="output folder (one sub-folder per dive when several are given)")
     parser.add_argument("--config", metavar="FILE", help="pipeline settings TOML (default: configs/process.toml)")
-    parser.add_argument("--workers", type=_workers, default=2, metavar="N",
+    parser.add_argument("--workers", type=count.arg_type(int), default=2, metavar="N",
                         help="worker processes for the per-pair work (default: %(default)s)")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler to run the per-pair "
                         "work on (e.g. tcp://host:8786) instead of local worker processes")

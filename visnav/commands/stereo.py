@@ -11,9 +11,11 @@ from recon.dense import METHODS, default_max_disparity, load_stereo_config
 from recon.evaluate import bench, read_scene
 from recon.images import ImageError, StereoPair, read_pair
 from recon.stereo_pair import find_calibration, load_rig, run_stereo
+from stereo_rig.core.config import count
 from stereo_rig.core.jsonio import write_json
 
 log = logging.getLogger(__name__)
+
 
 def resolve_inputs(inputs: list[str], calib_arg: str | None) -> tuple[StereoPair, Path | None]:
     """The pair named by LEFT RIGHT or by one scene folder, and its calibration (given, in scene.json, or found)."""
@@ -53,19 +55,6 @@ def bench_command(args) -> int:
     return 0
 
 
-def _integer(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-
-
-def _count(text: str) -> int:
-    if _integer(text) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a count >= 1")
-    return int(text)
-
-
 def add_stereo(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav stereo`."""
     parser.epilog = ("example:\n  visnav stereo ../shared/data/stereo/middlebury/motorcycle --out out/moto\n"
@@ -78,7 +67,7 @@ def add_stereo(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calib", metavar="FILE", help="calibration: OpenCV YAML/XML, StereoPi calib_reference "
                         "folder, KITTI calib.txt, Middlebury scene.json (default: found beside the images)")
     parser.add_argument("--method", choices=METHODS, default="propagation", help="matching method (default: %(default)s)")
-    parser.add_argument("--max-disparity", type=_integer, metavar="N",
+    parser.add_argument("--max-disparity", type=int, metavar="N",
                         help="search disparities 0 <= d < N px (default: a third of the width, rounded up to 16)")
     parser.add_argument("--config", metavar="FILE", help="stereo settings TOML (default: configs/stereo.toml)")
     parser.set_defaults(run=stereo_command)
@@ -92,7 +81,7 @@ def add_bench(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", action="append", choices=METHODS,
                         help="a method to run; repeat for several (default: all three)")
     parser.add_argument("--json", required=True, metavar="FILE", help="where to write the results")
-    parser.add_argument("--repeats", type=_count, default=3, metavar="N",
+    parser.add_argument("--repeats", type=count.arg_type(int), default=3, metavar="N",
                         help="timed runs per method after one warm-up; the median counts (default: %(default)s)")
     parser.add_argument("--config", metavar="FILE", help="stereo settings TOML (default: configs/stereo.toml)")
     parser.set_defaults(run=bench_command)

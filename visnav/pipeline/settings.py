@@ -5,7 +5,7 @@ from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 from typing import Literal
 
-from stereo_rig.core.config import field, load_section, positive, read_toml
+from stereo_rig.core.config import count, field, load_section, non_negative, positive, read_toml
 from stereo_rig.core.config_files import configs_dir
 
 DEFAULT_CONFIG = configs_dir() / "process.toml"
@@ -15,18 +15,18 @@ DEFAULT_CONFIG = configs_dir() / "process.toml"
 class SyncSettings:
     """The one-pixel rule of the synchronisation check (stereo_rig.sync.sync_acceptance); for a dive recorded as
     two videos, the largest offset searched and the rate at which pairs are extracted."""
-    speed_m_s: float = field(1.0, lambda v: v >= 0, "non-negative m/s")
-    distance_m: float = field(2.0, positive, "positive m")
-    rotation_deg_s: float = field(5.0, lambda v: v >= 0, "non-negative deg/s")
-    max_shift_px: float = field(1.0, positive, "positive px")
-    max_lag_s: float = field(2.0, positive, "positive s")              # dives recorded as two videos: ...
-    extract_rate_hz: float = field(2.0, positive, "positive Hz")       # ... offset searched, pairs extracted
+    speed_m_s: float = field(1.0, non_negative)
+    distance_m: float = field(2.0, positive)
+    rotation_deg_s: float = field(5.0, non_negative)
+    max_shift_px: float = field(1.0, positive)
+    max_lag_s: float = field(2.0, positive)
+    extract_rate_hz: float = field(2.0, positive)
 
 
 @dataclass(frozen=True)
 class StereoSettings:
     """The stereo stage: how many example pairs, by which method."""
-    example_pairs: int = field(3, lambda v: v >= 1, "at least 1")
+    example_pairs: int = field(3, count)
     method: Literal["propagation", "sgbm", "quasidense"] = "propagation"
 
 
