@@ -223,4 +223,5 @@ class StereoCapture:
                 worker.stop()
                 worker.camera.close()
             self.trigger.close()
+            self.writer.close()
         return self.stats

@@ -86,5 +86,6 @@ def extract_pairs(left_path, right_path, offset_s: float, stereo_dir, rate_hz: f
             writer.write(img_l, img_r, t_left, t_right, exposure_s)
             written += 1
     finally:
+        writer.close()
         left.close()
         right.close()

@@ -1,4 +1,6 @@
 """The shared dive-folder modules: stereo pairs, dive.toml and trajectory files."""
+import os
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ def test_pairs_round_trip_and_continue_after_restart(tmp_path):
     writer = PairWriter(tmp_path / "stereo")
     assert writer.write(image(1), image(2), 10.0, 10.001, 0.004) == 0
     assert writer.write(image(3), image(4), 10.1, 10.101, 0.005) == 1
+    writer.close()
     again = PairWriter(tmp_path / "stereo")  # a new session continues the folder
     assert again.write(image(5), image(6), 10.2, 10.2, 0.005) == 2
     reader = PairReader(tmp_path / "stereo")
@@ -31,6 +34,7 @@ def test_pair_line_cut_mid_write_is_dropped_and_repaired(tmp_path):
     writer.write(image(1), image(2), 1.0, 1.0, 0.01)
     with open(tmp_path / "stereo" / "frames.csv", "a") as f:
         f.write("1,2.0,2.")  # killed while writing
+    writer.close()
     assert [r.index for r in read_frames(tmp_path / "stereo")] == [0]
     assert PairWriter(tmp_path / "stereo").write(image(7), image(8), 3.0, 3.0, 0.01) == 1
     assert [r.index for r in read_frames(tmp_path / "stereo")] == [0, 1]
@@ -99,3 +103,18 @@ def test_trajectory_file_errors(tmp_path):
     (tmp_path / "k.txt").write_text("1 0 0 0 0 1 0 0 0 0 1\n")
     with pytest.raises(TrajectoryError, match="k.txt:1"):
         read_kitti_poses(tmp_path / "k.txt")
+
+
+def test_a_second_writer_of_a_stereo_folder_is_refused_and_the_first_keeps_writing(tmp_path):
+    from stereo_rig.core.files import FolderBusyError
+
+    first = PairWriter(tmp_path / "stereo")
+    first.write(image(1), image(2), 10.0, 10.0, 0.001)
+    with pytest.raises(FolderBusyError, match=rf"stereo: being written by another writer \(pid {os.getpid()}\)"):
+        PairWriter(tmp_path / "stereo")
+    first.write(image(3), image(4), 11.0, 11.0, 0.001)
+    first.close()
+    with PairWriter(tmp_path / "stereo") as second:           # released: the next session continues the numbering
+        assert second.write(image(5), image(6), 12.0, 12.0, 0.001) == 2
+    assert [r.index for r in read_frames(tmp_path / "stereo")] == [0, 1, 2]
+    assert (tmp_path / "stereo" / ".lock").read_text() == ""

@@ -12,9 +12,10 @@ import time
 
 import pytest
 
+from stereo_rig.core.files import LOCK_NAME, FolderBusyError
 from visnav.cli import main
 from visnav.pipeline import cache
-from visnav.pipeline.run import LOCK, MANIFEST, ProcessError, ProcessOptions, process_dive
+from visnav.pipeline.run import MANIFEST, ProcessError, ProcessOptions, process_dive
 from visnav.pipeline.stages import STAGES
 from visnav.sim.scenario import scenario_from_dict
 from visnav.sim.simulate import Progress, simulate
@@ -146,11 +147,11 @@ def test_an_output_folder_of_another_dive_is_refused_unless_overwrite(dive, proc
 def test_a_second_writer_is_refused_naming_the_holder(dive, tmp_path):
     out = tmp_path / "locked"
     out.mkdir()
-    with open(out / LOCK, "w") as f:
+    with open(out / LOCK_NAME, "w") as f:
         f.write("4242")
         f.flush()
         fcntl.flock(f, fcntl.LOCK_EX)
-        with pytest.raises(ProcessError, match="pid 4242"):
+        with pytest.raises(FolderBusyError, match="pid 4242"):
             process_dive(dive, out, QUIET)
 
 

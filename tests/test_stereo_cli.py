@@ -111,6 +111,16 @@ def test_console_script_runs_without_traceback(tmp_path):
     assert r.returncode == 1 and "nope.png" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_a_second_run_into_an_output_folder_being_written_is_refused(tmp_path, capsys):
+    from stereo_rig.core.files import FolderLock
+
+    left, right = textured_pair(tmp_path / "in")
+    with FolderLock(tmp_path / "o"):                      # another `visnav stereo` writing there
+        code, _, err = run(capsys, "stereo", left, right, "--method", "sgbm", "--out", tmp_path / "o")
+    assert code == 1 and "being written by another writer" in err and not (tmp_path / "o" / "disparity.npy").exists()
+    assert run(capsys, "stereo", left, right, "--method", "sgbm", "--out", tmp_path / "o")[0] == 0
+
+
 # --- bad input -------------------------------------------------------------------------------
 
 def stereopi_folder(folder, cx):

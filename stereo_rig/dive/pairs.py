@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.files import FolderLock
 
 FRAMES_HEADER = "index,t_left_s,t_right_s,exposure_s"
 
@@ -86,10 +87,12 @@ class PairReader:
 
 
 class PairWriter:
-    """Appends pairs to a stereo folder, continuing after the last complete pair already there."""
+    """Appends pairs to a stereo folder, continuing after the last complete pair already there; the folder is
+    locked for this writer until `close` (or the `with` block's end): a second writer is refused."""
 
     def __init__(self, stereo_dir: str | os.PathLike):
         self.folder = Path(stereo_dir)
+        self._lock = FolderLock(self.folder)
         for side in ("left", "right"):
             (self.folder / side).mkdir(parents=True, exist_ok=True)
         self._csv = self.folder / "frames.csv"
@@ -123,3 +126,13 @@ class PairWriter:
             os.fsync(f.fileno())
         self.next_index += 1
         return index
+
+    def close(self) -> None:
+        """Release the folder for other writers."""
+        self._lock.release()
+
+    def __enter__(self) -> "PairWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -14,6 +14,7 @@ from pathlib import Path
 from recon.dense import METHODS
 from recon.tsdf import VOXEL_M
 from stereo_rig.core.config import count
+from stereo_rig.core.files import FolderLock
 from visnav.mapping.config import load_map_config
 from visnav.mapping.run import REFINERS
 
@@ -38,8 +39,9 @@ def map_command(args) -> int:
     run = DiveRun(dive, out, ProcessSettings(map=MapSettings(args.method, args.refine, args.device)),
                   dataclasses.replace(StageConfigs.defaults(), map=config), Bars(not args.quiet), args.workers,
                   args.scheduler, given=given)
-    run_chain(run, ("sonar",) if given else ("odometry", "nav", "sonar"))
-    fused_map(run, out)
+    with FolderLock(out):                             # a second `visnav map` into this folder is refused
+        run_chain(run, ("sonar",) if given else ("odometry", "nav", "sonar"))
+        fused_map(run, out)
     doc = json.loads((out / "map.json").read_text())
     spans = ", ".join(f"{a - doc['frames'][0]['t_s']:.1f}-{b - doc['frames'][0]['t_s']:.1f} s"
                       for a, b in doc["low_visibility"]) or "none"

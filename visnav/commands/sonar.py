@@ -163,6 +163,7 @@ def map_command(args: argparse.Namespace) -> int:
     none; then the sonar stage into OUT."""
     from dataclasses import replace
 
+    from stereo_rig.core.files import FolderLock
     from stereo_rig.core.trajectory import read_tum
     from stereo_rig.dive.info import Dive
     from visnav.pipeline.run import Bars, run_chain
@@ -177,13 +178,15 @@ def map_command(args: argparse.Namespace) -> int:
     if args.size:
         cfg = replace(cfg, scan=replace(cfg.scan, size_px=args.size))
     traj = Path(args.trajectory) if args.trajectory else None
-    if traj is None:
-        run = DiveRun(dive, out, ProcessSettings(), replace(StageConfigs.defaults(), sonar=cfg), Bars(not args.quiet))
-        run_chain(run, ("odometry", "nav"))
-        traj = run.product("nav", "trajectory.tum")
-    result = map_sonar(dive, None if traj is None else read_tum(traj), cfg,
-                       progress=lambda n: log.debug("%d scan lines mapped", n))
-    info = write_sonar(out, result, cfg)
+    with FolderLock(out):                             # a second `visnav sonar map` into this folder is refused
+        if traj is None:
+            run = DiveRun(dive, out, ProcessSettings(), replace(StageConfigs.defaults(), sonar=cfg),
+                          Bars(not args.quiet))
+            run_chain(run, ("odometry", "nav"))
+            traj = run.product("nav", "trajectory.tum")
+        result = map_sonar(dive, None if traj is None else read_tum(traj), cfg,
+                           progress=lambda n: log.debug("%d scan lines mapped", n))
+        info = write_sonar(out, result, cfg)
     for note in result.notes:
         log.warning(note)
     skipped = sum(v for k, v in result.counts.items() if k != "issues")

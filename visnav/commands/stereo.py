@@ -12,6 +12,7 @@ from recon.evaluate import bench, read_scene
 from recon.images import ImageError, StereoPair, read_pair
 from recon.stereo_pair import find_calibration, load_rig, run_stereo
 from stereo_rig.core.config import count
+from stereo_rig.core.files import FolderLock
 from stereo_rig.core.jsonio import write_json
 
 log = logging.getLogger(__name__)
@@ -38,7 +39,8 @@ def stereo_command(args) -> int:
     pair, calib_path = resolve_inputs(args.inputs, args.calib)
     calib = load_rig(calib_path, pair) if calib_path is not None else None
     max_disparity = default_max_disparity(pair.size[0]) if args.max_disparity is None else args.max_disparity
-    result = run_stereo(pair, calib, args.method, max_disparity, load_stereo_config(args.config), Path(args.out))
+    with FolderLock(Path(args.out)):                  # a second `visnav stereo` into this folder is refused
+        result = run_stereo(pair, calib, args.method, max_disparity, load_stereo_config(args.config), Path(args.out))
     density = float(np.isfinite(result.disparity).mean())
     points = "no calibration, no cloud" if result.cloud is None else f"{len(result.cloud)} points in cloud"
     print(f"{args.method}: density {density:.3f}, {points}, {result.seconds:.2f} s "

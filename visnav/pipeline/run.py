@@ -6,15 +6,13 @@ what is missing or changed runs again. A stage that fails is recorded with its e
 stages that do not need it still run. The folder gets a log file (process.log), the report
 (report.html) and, written last, the manifest (outputs.json: every file with its stage and checksum, every
 stage's inputs with checksums, the versions and the configuration used), which marks the folder complete.
-An output folder belongs to one dive (.dive.json) and is locked while it is written.
+An output folder belongs to one dive (.dive.json) and is locked while it is written (stereo_rig.core.files).
 """
 from __future__ import annotations
 
 import dataclasses
-import fcntl
 import json
 import logging
-import os
 import platform
 import shutil
 import sys
@@ -27,6 +25,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Iterator
 
+from stereo_rig.core.files import LOCK_NAME, FolderLock
 from stereo_rig.dive.info import Dive
 from stereo_rig.core.jsonio import write_json
 from visnav.pipeline import cache
@@ -37,7 +36,6 @@ from stereo_rig.core.errors import VisnavError
 log = logging.getLogger(__name__)
 MANIFEST = "outputs.json"
 OWNER = ".dive.json"
-LOCK = ".lock"
 LOG_FILE = "process.log"
 MAX_DIVES_AT_ONCE = 4
 PACKAGES = ("underwater-visnav", "numpy", "scipy", "opencv-contrib-python-headless", "open3d", "gtsam",
@@ -196,7 +194,7 @@ def _claim(out: Path, dive: Dive, overwrite: bool) -> None:
     unless `overwrite` (which empties it; the dive folder itself is kept when it lies inside)."""
     owner = {"dive": str(dive.folder.resolve()), "name": dive.info.name}
     keep = {dive.folder.resolve()}
-    present = [p for p in out.iterdir() if p.resolve() not in keep and p.name != LOCK] if out.is_dir() else []
+    present = [p for p in out.iterdir() if p.resolve() not in keep and p.name != LOCK_NAME] if out.is_dir() else []
     try:
         previous = json.loads((out / OWNER).read_text())
     except (OSError, ValueError):
@@ -210,25 +208,6 @@ def _claim(out: Path, dive: Dive, overwrite: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
     if previous != owner:
         write_json(owner, out / OWNER)
-
-
-@contextmanager
-def _locked(out: Path) -> Iterator[None]:
-    """An exclusive lock on the output folder for this process; a second writer is refused, naming the holder."""
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / LOCK, "a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.seek(0)
-            raise ProcessError(f"{out}: being written by another visnav process (pid {f.read().strip() or '?'})") from None
-        f.truncate(0)
-        f.write(str(os.getpid()))
-        f.flush()
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 @contextmanager
@@ -277,7 +256,7 @@ def process_dive(dive_dir: str | Path, out: str | Path, options: ProcessOptions 
     `pool`: visnav.parallel.Workers to run the per-pair work on (default: the map stage opens its own)."""
     dive, out = Dive(dive_dir), Path(out)
     started = time.perf_counter()
-    with _locked(out):
+    with FolderLock(out):
         _claim(out, dive, options.overwrite)
         (out / MANIFEST).unlink(missing_ok=True)
         with _log_file(out / LOG_FILE):

@@ -254,6 +254,7 @@ def write_stereo(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, 
         writer.write(images[0], images[1], s.dive.start_time_s + t_left, s.dive.start_time_s + t_right,
                      st.exposure_s)
         progress.step("stereo pairs", k + 1, len(times))
+    writer.close()
     if s.moving:
         moving.write_truth(out, truth)
     return "stereo pairs", len(times), visibility_events(path, s)
