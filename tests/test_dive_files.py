@@ -71,6 +71,19 @@ def test_dive_info_round_trip(tmp_path):
     assert not dive.has("nav/imu.csv")
 
 
+@pytest.mark.parametrize("text, words", [
+    ('sound_speed_ms = 1480.0\n', r"dive.toml: unknown key 'sound_speed_ms' \(known: .*sound_speed_m_s"),
+    ('sound_speed_m_s = 0.0\n', r"dive.toml: sound_speed_m_s \(in water\) must be in \[1300, 1800\], got 0.0"),
+    ('[origin]\nlat_deg = 143.69\nlon_deg = 7.29\n', r"\[origin\].lat_deg must be in \[-90, 90\], got 143.69"),
+    ('[origin]\nlat_deg = 43.69\nlon_deg = 187.0\n', r"\[origin\].lon_deg must be in \[-180, 180\], got 187.0"),
+    ('[origin]\nlat_deg = 43.69\nlon = 7.29\n', r"\[origin\]: expected a table of lat_deg and lon_deg"),
+])
+def test_dive_info_values_are_checked_where_they_enter(tmp_path, text, words):
+    (tmp_path / "dive.toml").write_text('format = "dive/1"\nstart_time_s = 1.0\n' + text)
+    with pytest.raises(ConfigError, match=words):
+        read_dive_info(tmp_path)
+
+
 def test_dive_info_bad_keys_are_named(tmp_path):
     (tmp_path / "dive.toml").write_text('format = "dive/1"\nstart_time_s = 1.0\n[sensors.dvl]\nposition = [0, 0, 0]\n')
     with pytest.raises(ConfigError, match=r"sensors.dvl.*'position'"):

@@ -152,3 +152,32 @@ def test_stereo_pairs_without_velocities_run_the_odometry(dive, tmp_path, monkey
     assert calls == [(folder, "dive")]
     assert vision.valid.tolist() == [True, False] and vision.inliers.tolist() == [80, 0]
     assert np.allclose(vision.v_s[0], [0.1, -0.4, 0.0]) and np.allclose(vision.cov[0], np.eye(3) * 1e-4)
+
+
+def test_a_stream_whose_sensor_dive_toml_does_not_declare_is_left_out_with_a_warning(dive, tmp_path, caplog):
+    """The format's rule: a stream belongs to the dive only with its [sensors.NAME] table."""
+    from visnav.nav.filter_config import FilterConfig
+    from visnav.nav.run import load_input
+
+    folder = tmp_path / "no_mag_table"
+    shutil.copytree(dive, folder)
+    toml = (folder / "dive.toml").read_text()
+
+    def without(table: str) -> str:
+        """dive.toml without the lines of `table` (its header up to the next header)."""
+        kept, inside = [], False
+        for line in toml.splitlines(keepends=True):
+            if line.startswith("["):
+                inside = line.strip() == f"[{table}]"
+            if not inside:
+                kept.append(line)
+        return "".join(kept)
+
+    (folder / "dive.toml").write_text(without("sensors.mag"))
+    assert load_input(dive, FilterConfig()).streams.mag is not None
+    with caplog.at_level("WARNING"):
+        assert load_input(folder, FilterConfig()).streams.mag is None
+    assert "nav/mag.csv: not read" in caplog.text and "[sensors.mag]" in caplog.text
+    (folder / "dive.toml").write_text(without("sensors.imu"))
+    with pytest.raises(ValueError, match=r"no IMU stream .*\[sensors.imu\]"):
+        load_input(folder, FilterConfig())

@@ -5,6 +5,7 @@ R_body_sensor = Rz(yaw) Ry(pitch) Rx(roll) from `rotation_rpy_deg` and the senso
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 from dataclasses import dataclass, field
@@ -12,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from stereo_rig.core.config import ConfigError, read_toml
+from stereo_rig.core.config import ConfigError, Range, read_toml
 from stereo_rig.core.files import write_text_atomic
 from stereo_rig.core.rotations import euler_matrix
 
+log = logging.getLogger(__name__)
 FORMAT = "dive/1"
 CALIBRATION = "calibration.yaml"
 STEREO = "stereo"
@@ -28,6 +30,9 @@ SONAR = "sonar/ping360.bin"
 TRUTH = "truth/trajectory.tum"
 EVENTS = "truth/events.csv"
 SENSORS = ("stereo", "imu", "dvl", "depth", "gps", "mag", "sonar")
+TOP_LEVEL_KEYS = {"format", "name", "start_time_s", "sound_speed_m_s", "origin", "sensors"}
+LATITUDE_DEG, LONGITUDE_DEG = Range(-90, 90), Range(-180, 180)
+SOUND_SPEED_M_S = Range(1300, 1800)       # sea and fresh water, any temperature, salinity and depth a vehicle sees
 
 
 def rpy_to_matrix(rpy_deg) -> np.ndarray:
@@ -104,19 +109,32 @@ def read_dive_info(folder: str | os.PathLike) -> DiveInfo:
     doc = read_toml(path)
     if doc.get("format") != FORMAT:
         raise ConfigError(f"{path}: format must be {FORMAT!r}, found {doc.get('format')!r}")
+    unknown = sorted(set(doc) - TOP_LEVEL_KEYS)
+    if unknown:
+        raise ConfigError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(TOP_LEVEL_KEYS))})")
     sensors, log_start = {}, None
     for name, table in doc.get("sensors", {}).items():
         if name not in SENSORS:
             raise ConfigError(f"{path}: [sensors.{name}]: unknown sensor (known: {', '.join(SENSORS)})")
         sensors[name], start = _mount(name, table, path)
         log_start = start if name == "sonar" else log_start
-    origin = doc.get("origin")
-    if origin is not None:
-        origin = (_number(origin, "lat_deg", f"{path}: [origin]"), _number(origin, "lon_deg", f"{path}: [origin]"))
     name = doc.get("name", Path(folder).resolve().name)
+    sound_speed = SOUND_SPEED_M_S.check(_number(doc, "sound_speed_m_s", str(path), 1500.0),
+                                        f"{path}: sound_speed_m_s (in water)")
     return DiveInfo(name=str(name), start_time_s=_number(doc, "start_time_s", str(path)),
-                    sound_speed_m_s=_number(doc, "sound_speed_m_s", str(path), 1500.0),
-                    origin_lat_lon=origin, sensors=sensors, sonar_log_start_time_s=log_start)
+                    sound_speed_m_s=sound_speed, origin_lat_lon=_origin(doc.get("origin"), path), sensors=sensors,
+                    sonar_log_start_time_s=log_start)
+
+
+def _origin(table, path: Path) -> tuple[float, float] | None:
+    """[origin] lat_deg, lon_deg (WGS84 degrees, checked), or None without the table."""
+    if table is None:
+        return None
+    where = f"{path}: [origin]"
+    if not isinstance(table, dict) or set(table) - {"lat_deg", "lon_deg"}:
+        raise ConfigError(f"{where}: expected a table of lat_deg and lon_deg, got {table!r}")
+    return (LATITUDE_DEG.check(_number(table, "lat_deg", where), f"{where}.lat_deg"),
+            LONGITUDE_DEG.check(_number(table, "lon_deg", where), f"{where}.lon_deg"))
 
 
 def _toml_list(values) -> str:
@@ -151,3 +169,15 @@ class Dive:
 
     def has(self, rel: str) -> bool:
         return (self.folder / rel).exists()
+
+    def stream(self, sensor: str, rel: str) -> Path | None:
+        """The file `rel` of `sensor`'s stream when the dive has that stream: the file exists and dive.toml
+        declares the sensor (`[sensors.NAME]`, the format's rule); a file without its table is left out, with
+        a warning naming both."""
+        if not self.has(rel):
+            return None
+        if sensor not in self.info.sensors:
+            log.warning(f"{self.path(rel)}: not read: {self.folder / 'dive.toml'} has no [sensors.{sensor}] "
+                        "(a stream belongs to the dive only with its sensor's table)")
+            return None
+        return self.path(rel)

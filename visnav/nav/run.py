@@ -83,28 +83,29 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
 
     dive = Dive(folder)
     info = dive.info
-    if not dive.has(IMU):
-        raise NavInputError(f"{dive.path(IMU)}: no IMU file: the filter needs one")
+    imu_path = dive.stream("imu", IMU)
+    if imu_path is None:
+        raise NavInputError(f"{dive.path(IMU)}: no IMU stream (the file with [sensors.imu] in dive.toml): the "
+                            "filter needs one")
     mounts = {name: Lever.from_mount(m) for name, m in info.sensors.items()}
-    identity = Lever(np.eye(3), np.zeros(3))
-    imu = imu_mod.read_imu_csv(dive.path(IMU))
-    R_bi = mounts.get("imu", identity).R_bs
+    imu = imu_mod.read_imu_csv(imu_path)
+    R_bi = mounts["imu"].R_bs
     streams = Streams(ImuStream(imu.t_s, _rotate(R_bi, imu.accel_m_s2), _rotate(R_bi, imu.gyro_rad_s)),
                       vision=vision, skips={"imu": imu.stats.summary()})
-    if dive.has(DVL):
+    if dive.stream("dvl", DVL):
         log = read_dvl_jsonl(dive.path(DVL), info.start_time_s)
         streams.dvl = dvl_stream(log, config.dvl_sigma_m_s, config.dvl_sigma_floor_m_s)
         streams.skips["dvl"] = log.stats.summary()
-    if dive.has(DEPTH):
+    if dive.stream("depth", DEPTH):
         d = depth_mod.read_depth_csv(dive.path(DEPTH))
         streams.depth, streams.skips["depth"] = ScalarStream(d.t_s, d.depth_m), d.stats.summary()
-    if dive.has(MAG):
+    if dive.stream("mag", MAG):
         m = mag_mod.read_mag_csv(dive.path(MAG))
-        streams.mag = MagStream(m.t_s, _rotate(mounts.get("mag", identity).R_bs, m.field))
+        streams.mag = MagStream(m.t_s, _rotate(mounts["mag"].R_bs, m.field))
         streams.skips["mag"] = m.stats.summary()
     origin = info.origin_lat_lon
     notes = []
-    if dive.has(GPS):
+    if dive.stream("gps", GPS):
         log = read_gps_nmea(dive.path(GPS))
         streams.skips["gps"] = log.stats.summary()
         fixes = [f for f in log.fixes if f.kind == "GGA"] or log.fixes     # RMC (quality 1): autonomous

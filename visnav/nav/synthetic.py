@@ -218,6 +218,9 @@ def write_dive(run: SyntheticRun, folder, name: str = "synthetic", vision_csv: s
     for name_, lever in run.mounts.items():
         rpy = Rotation.from_matrix(lever.R_bs).as_euler("ZYX", degrees=True)[::-1]
         sensors[name_] = Mount(tuple(float(x) for x in lever.l_b), tuple(float(x) for x in rpy))
+    written = ("dvl", "depth", "mag") + (("gps",) if s.gps is not None and origin_lat_lon is not None else ())
+    for name_ in written:                    # every stream written is declared (the format's rule)
+        sensors.setdefault(name_, Mount())
     write_dive_info(folder, DiveInfo(name, float(s.imu.t_s[0]), sensors=sensors))
     write_imu_csv(folder / paths.IMU, s.imu.t_s, s.imu.f_b, s.imu.w_b, fmt="%.6f")
     since = np.diff(s.dvl.t_s, prepend=s.dvl.t_s[0])

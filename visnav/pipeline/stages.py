@@ -249,7 +249,9 @@ def odometry(run: DiveRun, out: Path) -> dict:
 # --- nav -------------------------------------------------------------------------------------------------
 
 def _no_imu(run: DiveRun) -> str | None:
-    return None if run.dive.has(files.IMU) else f"no IMU ({run.dive.path(files.IMU)} is absent): no inertial navigation"
+    if run.dive.stream("imu", files.IMU) is None:
+        return f"no IMU stream ({run.dive.path(files.IMU)} with [sensors.imu]): no inertial navigation"
+    return None
 
 
 def nav(run: DiveRun, out: Path) -> dict:
@@ -269,7 +271,9 @@ def nav(run: DiveRun, out: Path) -> dict:
 # --- sonar -----------------------------------------------------------------------------------------------
 
 def _no_sonar(run: DiveRun) -> str | None:
-    return None if run.dive.has(files.SONAR) else f"no sonar log ({run.dive.path(files.SONAR)} is absent)"
+    if run.dive.stream("sonar", files.SONAR) is None:
+        return f"no sonar log ({run.dive.path(files.SONAR)} with [sensors.sonar])"
+    return None
 
 
 def sonar(run: DiveRun, out: Path) -> dict:

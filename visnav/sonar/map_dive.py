@@ -64,9 +64,10 @@ def read_lines(dive: Dive, traj: Trajectory | None, counts: dict) -> Iterator[tu
     holds the reader's skips by kind (first issues with their byte offsets) and the lines outside the
     navigation's time span."""
     from visnav.sonar.viewer_log import ScanLineReader
-    path = dive.path(SONAR)
-    if not path.exists():
-        raise SonarMapError(f"{path}: no sonar log in this dive")
+    path = dive.stream("sonar", SONAR)
+    if path is None:
+        raise SonarMapError(f"{dive.path(SONAR)}: no sonar log in this dive (the file, with [sensors.sonar] in "
+                            "dive.toml)")
     t0, c = dive.info.sonar_log_start, dive.info.sound_speed_m_s
     reader = ScanLineReader(path)
     for line in reader:
