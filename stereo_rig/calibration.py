@@ -101,8 +101,14 @@ def load_calibration(path, image_size: tuple[int, int] | None = None) -> StereoC
     """Read a stereo calibration, recognised by what `path` is: an OpenCV FileStorage file
     (.yaml/.yml/.xml/.json), a StereoPi folder of .npy arrays, a KITTI calib.txt (or its
     folder), a Middlebury scene.json (or its folder). `image_size` (width, height) in px
-    is used where the files do not give it."""
-    path = Path(path)
+    is used where the files do not give it. Whatever the format, the values are checked
+    (`check_calibration`)."""
+    calib = _read_calibration(Path(path), image_size)
+    check_calibration(calib, str(path))
+    return calib
+
+
+def _read_calibration(path: Path, image_size: tuple[int, int] | None) -> StereoCalibration:
     if path.is_dir():
         for name, reader in (("calib.txt", _read_kitti), ("scene.json", _read_middlebury),
                              ("cam_mats_left.npy", _read_stereopi)):
@@ -120,6 +126,26 @@ def load_calibration(path, image_size: tuple[int, int] | None = None) -> StereoC
     if path.suffix.lower() == ".npy":
         return _read_stereopi(path.parent / "cam_mats_left.npy", image_size)
     raise CalibrationError(f"{path}: unknown calibration file type")
+
+
+def check_calibration(calib: StereoCalibration, where: str) -> None:
+    """CalibrationError naming `where` and the value unless: the image size is positive; each K is finite with
+    positive focal lengths; R is a rotation (orthonormal, determinant +1, to 1e-3); T is finite and not zero
+    (a zero baseline has no depth)."""
+    if len(calib.image_size) != 2 or min(calib.image_size) <= 0:
+        raise CalibrationError(f"{where}: image size {calib.image_size} is not a positive width and height")
+    for name, K in (("K1", calib.K1), ("K2", calib.K2)):
+        K = np.asarray(K, float)
+        if K.shape != (3, 3) or not np.isfinite(K).all() or not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise CalibrationError(f"{where}: {name} is not a camera matrix with positive focal lengths: "
+                                   f"{K.tolist()}")
+    R = np.asarray(calib.R, float)
+    if R.shape != (3, 3) or not np.isfinite(R).all() or not np.allclose(R @ R.T, np.eye(3), atol=1e-3) \
+            or np.linalg.det(R) < 0:
+        raise CalibrationError(f"{where}: R is not a rotation matrix (orthonormal, determinant +1): {R.tolist()}")
+    T = np.asarray(calib.T, float).ravel()
+    if T.shape != (3,) or not np.isfinite(T).all() or not np.linalg.norm(T) > 0:
+        raise CalibrationError(f"{where}: T = {T.tolist()}: the baseline must be a finite, non-zero translation")
 
 
 def write_calibration_yaml(calib: StereoCalibration, path) -> None:

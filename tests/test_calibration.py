@@ -329,3 +329,21 @@ def test_scene_json_from_a_folder_needs_its_left_image(tmp_path):
     calib = load_calibration(tmp_path)
     assert calib.image_size == (100, 80) and calib.T[0] == pytest.approx(-0.1)
     assert calib.K2[0, 2] - calib.K1[0, 2] == pytest.approx(5)
+
+
+@pytest.mark.parametrize("changes, words", [
+    (dict(T=np.zeros(3)), r"T = \[0.0, 0.0, 0.0\]: the baseline must be a finite, non-zero translation"),
+    (dict(K1=np.array([[-800.0, 0, 330], [0, 805, 235], [0, 0, 1]])), "K1 is not a camera matrix with positive focal"),
+    (dict(K2=np.array([[0.0, 0, 315], [0, 795, 245], [0, 0, 1]])), "K2 is not a camera matrix with positive focal"),
+    (dict(R=2 * np.eye(3)), "R is not a rotation matrix"),
+    (dict(R=np.diag([1.0, 1.0, -1.0])), "R is not a rotation matrix"),
+    (dict(R=np.zeros((3, 3))), "R is not a rotation matrix"),
+])
+def test_a_calibration_that_cannot_be_a_rig_is_refused_naming_the_file(tmp_path, changes, words):
+    """Checked where it enters: a zero baseline used to reach OpenCV's stereoRectify as an assertion."""
+    path = tmp_path / "calibration.yaml"
+    write_calibration_yaml(synthetic_rig(**changes), path)
+    with pytest.raises(CalibrationError, match=f"calibration.yaml: {words}"):
+        load_calibration(path)
+    write_calibration_yaml(synthetic_rig(), path)
+    assert load_calibration(path).baseline == pytest.approx(np.linalg.norm([-0.1, 0.002, 0.001]))
