@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereo_rig.core.trajectory import read_tum
-from visnav.mapping.layers import add_scale_bar
+from visnav.mapping.layers import SonarGrid, add_scale_bar
 from visnav.report.inputs import ReportError, Run, read_json, require
 from visnav.report.page import Section, esc, figure_img, png_img, table
 
@@ -78,23 +78,19 @@ def sonar_section(run: Run) -> Section:
     reason = run.absent("sonar", SONAR_MAP) or run.absent("sonar", SONAR_JSON)
     if reason:
         return Section(title, skipped=reason)
-    path = run.path(SONAR_JSON)
-    doc = read_json(path)
-    require(doc, path, "origin_north_m", "origin_east_m", "metres_per_pixel")
-    echo = np.load(run.path(SONAR_MAP))
-    if echo.ndim != 2:
-        raise ReportError(f"{run.path(SONAR_MAP)}: a sonar map is 2-D, found shape {echo.shape}")
+    grid = SonarGrid.read(run.path(SONAR_JSON).parent)
+    doc = read_json(run.path(SONAR_JSON))
     track = read_tum(run.path(SONAR_TRACK)).position_m if run.path(SONAR_TRACK).exists() else None
     rows = [[k, doc[k]] for k in ("scan_lines", "registrations", "closures_accepted", "realtime_factor") if k in doc]
-    return Section(title, figure_img(_sonar_figure(echo, doc, track), "sonar map")
+    return Section(title, figure_img(_sonar_figure(grid, track), "sonar map")
                    + table(["sonar mapping", "value"], rows))
 
 
-def _sonar_figure(echo: np.ndarray, doc: dict, track):
+def _sonar_figure(grid: SonarGrid, track):
     from matplotlib import colormaps
     from matplotlib.figure import Figure
 
-    cell, n0, e0 = float(doc["metres_per_pixel"]), float(doc["origin_north_m"]), float(doc["origin_east_m"])
+    echo, cell, n0, e0 = grid.intensity, grid.metres_per_pixel, grid.origin_north_m, grid.origin_east_m
     rows, cols = echo.shape      # cell (row, col) centred at north n0 - row cell, east e0 + col cell
     extent = (e0 - cell / 2, e0 + (cols - 0.5) * cell, n0 - (rows - 0.5) * cell, n0 + cell / 2)
     fig = Figure(figsize=(8, 7), layout="constrained")
