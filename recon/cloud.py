@@ -11,6 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereo_rig.core.files import atomic_path
+
 
 @dataclass(frozen=True)
 class Cloud:
@@ -47,7 +49,8 @@ def disparity_cloud(disparity: np.ndarray, Q: np.ndarray, image: np.ndarray,
 
 
 def write_ply(cloud: Cloud, path: str | Path) -> None:
-    """Write `cloud` (at least one point) as a binary PLY with colours (open3d) and check that it reads back whole."""
+    """Write `cloud` (at least one point) as a binary PLY with colours (open3d), atomically, and check that it reads
+    back whole."""
     import open3d as o3d
 
     if len(cloud) == 0:
@@ -55,8 +58,9 @@ def write_ply(cloud: Cloud, path: str | Path) -> None:
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(cloud.points)
     pcd.colors = o3d.utility.Vector3dVector(cloud.colours)
-    if not o3d.io.write_point_cloud(str(path), pcd) or len(o3d.io.read_point_cloud(str(path)).points) != len(cloud):
-        raise OSError(f"{path}: the point cloud could not be written and read back")
+    with atomic_path(path) as temp:
+        if not o3d.io.write_point_cloud(str(temp), pcd) or len(o3d.io.read_point_cloud(str(temp)).points) != len(cloud):
+            raise OSError(f"{path}: the point cloud could not be written and read back")
 
 
 def read_ply(path: str | Path) -> Cloud:

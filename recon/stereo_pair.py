@@ -14,6 +14,7 @@ from recon.cloud import Cloud, disparity_cloud, write_ply
 from recon.dense import check_disparity_range, compute_disparity
 from recon.images import StereoPair
 from stereo_rig.calibration import CalibrationError, StereoCalibration, load_calibration, write_calibration_yaml
+from stereo_rig.core.files import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +60,8 @@ def run_stereo(pair: StereoPair, calib: StereoCalibration | None, method: str, m
                config, out: Path) -> StereoResult:
     """Disparity of `pair` by `method` (rectifying first when `calib` says so) and its cloud, written to `out`.
 
-    Writes disparity.npy, cloud.ply (with a calibration) and rectification.yaml (when the pair was rectified here).
+    Writes disparity.npy, cloud.ply (with a calibration) and rectification.yaml (when the pair was rectified here),
+    each atomically.
     """
     check_disparity_range(max_disparity, pair.size[0])
     out.mkdir(parents=True, exist_ok=True)
@@ -78,7 +80,8 @@ def run_stereo(pair: StereoPair, calib: StereoCalibration | None, method: str, m
     start = time.perf_counter()
     disparity = compute_disparity(left, right, method, max_disparity, config)
     seconds = time.perf_counter() - start
-    np.save(out / "disparity.npy", disparity)
+    with atomic_path(out / "disparity.npy") as temp:
+        np.save(temp, disparity)
     cloud = None if rect is None else _write_cloud(disparity, rect, colour, swapped, out)
     return StereoResult(disparity, cloud, rect, seconds)
 

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from stereo_rig.core.errors import VisnavError
+from stereo_rig.core.files import atomic_path
 
 
 class CalibrationError(VisnavError):
@@ -150,21 +151,22 @@ def check_calibration(calib: StereoCalibration, where: str) -> None:
 
 def write_calibration_yaml(calib: StereoCalibration, path) -> None:
     """Write the project layout (image_width, image_height, K1, D1, K2, D2, R, T as 3x1,
-    rectified_input, and R1, R2, P1, P2, Q and medium when present) with cv2.FileStorage."""
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    if not fs.isOpened():
-        raise CalibrationError(f"{path}: cannot open for writing")
-    fs.write("image_width", int(calib.image_size[0]))
-    fs.write("image_height", int(calib.image_size[1]))
-    for key in ("K1", "D1", "K2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q"):
-        value = getattr(calib, key)
-        if value is not None:
-            shape = (-1, 1) if key == "T" else (1, -1) if key.startswith("D") else value.shape
-            fs.write(key, np.asarray(value, np.float64).reshape(shape))
-    fs.write("rectified_input", int(calib.rectified_input))
-    if calib.medium:
-        fs.write("medium", calib.medium)
-    fs.release()
+    rectified_input, and R1, R2, P1, P2, Q and medium when present) with cv2.FileStorage, atomically."""
+    with atomic_path(path) as temp:
+        fs = cv2.FileStorage(str(temp), cv2.FILE_STORAGE_WRITE)
+        if not fs.isOpened():
+            raise CalibrationError(f"{path}: cannot open for writing")
+        fs.write("image_width", int(calib.image_size[0]))
+        fs.write("image_height", int(calib.image_size[1]))
+        for key in ("K1", "D1", "K2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q"):
+            value = getattr(calib, key)
+            if value is not None:
+                shape = (-1, 1) if key == "T" else (1, -1) if key.startswith("D") else value.shape
+                fs.write(key, np.asarray(value, np.float64).reshape(shape))
+        fs.write("rectified_input", int(calib.rectified_input))
+        if calib.medium:
+            fs.write("medium", calib.medium)
+        fs.release()
 
 
 # --- helpers -------------------------------------------------------------------------
