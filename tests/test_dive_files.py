@@ -63,7 +63,7 @@ def test_rpy_convention():
 def test_dive_info_round_trip(tmp_path):
     info = DiveInfo("harbour-wall-03", 1767225600.0, 1490.0, (43.69, 7.29),
                     {"stereo": Mount((0.3, 0.0, 0.2), (0.0, 0.0, 90.0)), "sonar": Mount((0.1, 0, -0.2))},
-                    sonar_log_start_time_s=1767225601.5)
+                    sonar_log_start_time_s=1767225601.5, water_density_kg_m3=1000.0, start_time_source="gps")
     write_dive_info(tmp_path, info)
     dive = Dive(tmp_path)
     assert dive.info == info and dive.info.sonar_log_start == 1767225601.5
@@ -74,6 +74,8 @@ def test_dive_info_round_trip(tmp_path):
 @pytest.mark.parametrize("text, words", [
     ('sound_speed_ms = 1480.0\n', r"dive.toml: unknown key 'sound_speed_ms' \(known: .*sound_speed_m_s"),
     ('sound_speed_m_s = 0.0\n', r"dive.toml: sound_speed_m_s \(in water\) must be in \[1300, 1800\], got 0.0"),
+    ('water_density_kg_m3 = 1.0\n', r"dive.toml: water_density_kg_m3 must be in \[990, 1050\], got 1.0"),
+    ('start_time_source = 3\n', r"dive.toml: start_time_source: expected a string, got 3"),
     ('[origin]\nlat_deg = 143.69\nlon_deg = 7.29\n', r"\[origin\].lat_deg must be in \[-90, 90\], got 143.69"),
     ('[origin]\nlat_deg = 43.69\nlon_deg = 187.0\n', r"\[origin\].lon_deg must be in \[-180, 180\], got 187.0"),
     ('[origin]\nlat_deg = 43.69\nlon = 7.29\n', r"\[origin\]: expected a table of lat_deg and lon_deg"),

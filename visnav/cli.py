@@ -30,6 +30,7 @@ COMMANDS = {
     "sim": ("visnav.commands.sim", "simulate a dive with ground truth into a dive folder"),
     "odometry": ("visnav.commands.odometry", "stereo or planar visual odometry: poses and velocities"),
     "traj": ("visnav.commands.traj", "compare a trajectory with a reference: ATE, RPE, end-point drift"),
+    "import": ("visnav.commands.importer", "ArduPilot and other logs into a dive folder (IMU, depth, DVL, GPS)"),
     "nav": ("visnav.commands.nav", "INS aided by GPS, DVL, vision and depth: the dive's trajectory"),
     "sonar": ("visnav.commands.sonar", "Ping360 logs: export to CSV, live acquisition, sonar mapping"),
     "map": ("visnav.commands.map", "one fused, refined 3D model of a dive: mesh, cloud, trajectory"),

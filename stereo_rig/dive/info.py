@@ -5,6 +5,7 @@ R_body_sensor = Rz(yaw) Ry(pitch) Rx(roll) from `rotation_rpy_deg` and the senso
 """
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -26,13 +27,16 @@ DVL = "nav/dvl.jsonl"
 DEPTH = "nav/depth.csv"
 GPS = "nav/gps.nmea"
 MAG = "nav/mag.csv"
+ATTITUDE = "nav/attitude.csv"
 SONAR = "sonar/ping360.bin"
 TRUTH = "truth/trajectory.tum"
 EVENTS = "truth/events.csv"
-SENSORS = ("stereo", "imu", "dvl", "depth", "gps", "mag", "sonar")
-TOP_LEVEL_KEYS = {"format", "name", "start_time_s", "sound_speed_m_s", "origin", "sensors"}
+SENSORS = ("stereo", "imu", "dvl", "depth", "gps", "mag", "sonar", "attitude")
+TOP_LEVEL_KEYS = {"format", "name", "start_time_s", "start_time_source", "sound_speed_m_s", "water_density_kg_m3",
+                  "origin", "sensors"}
 LATITUDE_DEG, LONGITUDE_DEG = Range(-90, 90), Range(-180, 180)
 SOUND_SPEED_M_S = Range(1300, 1800)       # sea and fresh water, any temperature, salinity and depth a vehicle sees
+WATER_DENSITY_KG_M3 = Range(990, 1050)    # fresh water at 40 C to the densest sea water at depth
 
 
 def rpy_to_matrix(rpy_deg) -> np.ndarray:
@@ -60,7 +64,9 @@ class Mount:
 
 @dataclass(frozen=True)
 class DiveInfo:
-    """The contents of dive.toml. `origin_lat_lon` (deg) is the local NED origin when given."""
+    """The contents of dive.toml. `origin_lat_lon` (deg) is the local NED origin when given; `start_time_source`
+    says where `start_time_s` came from (an importer's note: "gps", "log clock", "file time"), None if not said;
+    `water_density_kg_m3` turns pressure into depth."""
 
     name: str
     start_time_s: float
@@ -68,6 +74,8 @@ class DiveInfo:
     origin_lat_lon: tuple[float, float] | None = None
     sensors: dict[str, Mount] = field(default_factory=dict)
     sonar_log_start_time_s: float | None = None
+    water_density_kg_m3: float = 1025.0
+    start_time_source: str | None = None
 
     @property
     def sonar_log_start(self) -> float:
@@ -121,9 +129,14 @@ def read_dive_info(folder: str | os.PathLike) -> DiveInfo:
     name = doc.get("name", Path(folder).resolve().name)
     sound_speed = SOUND_SPEED_M_S.check(_number(doc, "sound_speed_m_s", str(path), 1500.0),
                                         f"{path}: sound_speed_m_s (in water)")
+    density = WATER_DENSITY_KG_M3.check(_number(doc, "water_density_kg_m3", str(path), 1025.0),
+                                        f"{path}: water_density_kg_m3")
+    source = doc.get("start_time_source")
+    if source is not None and not isinstance(source, str):
+        raise ConfigError(f"{path}: start_time_source: expected a string, got {source!r}")
     return DiveInfo(name=str(name), start_time_s=_number(doc, "start_time_s", str(path)),
-                    sound_speed_m_s=sound_speed, origin_lat_lon=_origin(doc.get("origin"), path), sensors=sensors,
-                    sonar_log_start_time_s=log_start)
+                    sound_speed_m_s=sound_speed, water_density_kg_m3=density, start_time_source=source,
+                    origin_lat_lon=_origin(doc.get("origin"), path), sensors=sensors, sonar_log_start_time_s=log_start)
 
 
 def _origin(table, path: Path) -> tuple[float, float] | None:
@@ -144,7 +157,10 @@ def _toml_list(values) -> str:
 def write_dive_info(folder: str | os.PathLike, info: DiveInfo) -> Path:
     """Write `folder/dive.toml` for `info` (the layout read_dive_info reads)."""
     lines = [f'format = "{FORMAT}"', f"name = {info.name!r}".replace("'", '"'),
-             f"start_time_s = {info.start_time_s!r}", f"sound_speed_m_s = {info.sound_speed_m_s!r}"]
+             f"start_time_s = {float(info.start_time_s)!r}", f"sound_speed_m_s = {float(info.sound_speed_m_s)!r}",
+             f"water_density_kg_m3 = {float(info.water_density_kg_m3)!r}"]
+    if info.start_time_source is not None:
+        lines.insert(3, f"start_time_source = {json.dumps(info.start_time_source)}")
     if info.origin_lat_lon is not None:
         lines += ["", "[origin]", f"lat_deg = {info.origin_lat_lon[0]!r}", f"lon_deg = {info.origin_lat_lon[1]!r}"]
     for name, mount in info.sensors.items():

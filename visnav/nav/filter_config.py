@@ -46,6 +46,10 @@ class FilterConfig:
     mag_inclination_deg: float = field(float("nan"), lambda v: not abs(v) > 90, "in [-90, 90] or nan")
     mag_direction_sigma: float = field(0.01, positive)   # per component of the unit field vector
     mag_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)   # hard-iron offset, magnetometer units
+    # the autopilot's heading (nav/attitude.csv, an imported log's) instead of the magnetometer when the dive has
+    # one: the autopilot has calibrated its compass and learnt the vehicle's own field, which raw logs do not give
+    use_attitude: bool = True
+    attitude_heading_sigma_rad: float = field(0.035, positive)
     # GPS fixes by their GGA quality (1 autonomous, also RMC and unknown qualities; 2 DGPS/SBAS; 5 RTK float;
     # 4 RTK fixed; 6, dead reckoning, is not used): correlated part (the filter's GPS error state) and white part
     # of the error, m, both times the fix's HDOP (1 without)

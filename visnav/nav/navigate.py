@@ -4,8 +4,8 @@ The interval between two IMU samples is mechanised with their mean (trapezoidal:
 rates and forces); the aiding reports with times up to the end of the interval are then handled in time
 order: the switch (`aiding.AidingPolicy`) is told about every GPS, DVL and vision report, and the report is
 fused only when it is itself usable and its source is the active one (the DVL also while GPS is active, if
-the DVL is available: GPS gives the position, the DVL the velocity). Depth and magnetometer heading are fused
-in every mode. The state is sampled at `output_rate_hz` (every IMU sample when 0).
+the DVL is available: GPS gives the position, the DVL the velocity). Depth and the heading (the magnetometer's,
+or the autopilot's attitude where a dive has one: `heading_source`) are fused in every mode. The state is sampled at `output_rate_hz` (every IMU sample when 0).
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from visnav.nav.strapdown import NavState, Strapdown, earth_rate_ned, level_atti
 from visnav.nav.streams import Streams
 from visnav.nav.updates import IDENTITY, Lever
 
-_DVL, _VISION, _GPS, _DEPTH, _MAG = range(5)
+_DVL, _VISION, _GPS, _DEPTH, _MAG, _ATTITUDE = range(6)
 
 
 class NavInputError(VisnavError):
@@ -100,10 +100,20 @@ def _still_axes(streams: Streams, sel: np.ndarray, config: FilterConfig) -> np.n
     return still
 
 
+def heading_source(streams: Streams, config: FilterConfig) -> str | None:
+    """Where the heading comes from: "attitude" (the autopilot's, when given and use_attitude), else "mag"
+    (when given and use_mag), else None."""
+    if config.use_attitude and streams.attitude is not None and len(streams.attitude.t_s):
+        return "attitude"
+    if config.use_mag and streams.mag is not None and len(streams.mag.t_s):
+        return "mag"
+    return None
+
+
 def _initial_state(streams: Streams, mounts: dict, config: FilterConfig, notes: list,
                    latitude_deg: float | None = None) -> _Start:
-    """Roll and pitch from the mean specific force of the first init_window_s, yaw from the magnetometer (else
-    0), depth from the first depth reading, velocity from the first valid DVL report. For each gyro axis about
+    """Roll and pitch from the mean specific force of the first init_window_s, yaw from the heading source
+    (`heading_source`; else 0), depth from the first depth reading, velocity from the first valid DVL report. For each gyro axis about
     which the vehicle keeps still over the first `alignment_s` (long enough that a wave's rocking does not
     pass for a bias), the mean rate less the Earth rate is its bias."""
     imu = streams.imu
@@ -111,13 +121,17 @@ def _initial_state(streams: Streams, mounts: dict, config: FilterConfig, notes: 
     sel = imu.t_s < t0 + config.init_window_s
     f_mean = imu.f_b[sel].mean(axis=0)
     R = level_attitude(f_mean)
-    if config.use_mag and streams.mag is not None and len(streams.mag.t_s):
+    source = heading_source(streams, config)
+    if source == "attitude":
+        R = level_attitude(f_mean, float(streams.attitude.value[0]))
+        notes.append("heading from the autopilot's attitude (nav/attitude.csv), not the magnetometer")
+    elif source == "mag":
         first = streams.mag.t_s < streams.mag.t_s[0] + config.init_window_s
         yaw = updates.magnetic_heading(R, streams.mag.m_b[first].mean(axis=0),
                                        math.radians(config.mag_declination_deg), config.mag_offset)
         R = level_attitude(f_mean, yaw)
     else:
-        notes.append("no magnetometer heading (none, or use_mag off): heading 0 at the start defines north")
+        notes.append("no heading (no magnetometer or attitude, or both off): heading 0 at the start defines north")
     p = np.zeros(3)
     if streams.depth is not None and len(streams.depth.t_s):
         p[2] = streams.depth.value[0] - (R @ mounts.get("depth", IDENTITY).l_b)[2]
@@ -161,10 +175,12 @@ def _gps_at_start(streams: Streams, config: FilterConfig) -> int | None:
     return k if k is not None and streams.gps.t_s[k] < streams.imu.t_s[0] + config.init_window_s else None
 
 
-def _events(streams: Streams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Times, stream codes and indices of every aiding report, in time order."""
-    parts = [(s.t_s, code) for s, code in ((streams.dvl, _DVL), (streams.vision, _VISION), (streams.gps, _GPS),
-                                            (streams.depth, _DEPTH), (streams.mag, _MAG)) if s is not None]
+def _events(streams: Streams, heading: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Times, stream codes and indices of every aiding report, in time order (of the `heading` source only)."""
+    aids = [(streams.dvl, _DVL), (streams.vision, _VISION), (streams.gps, _GPS), (streams.depth, _DEPTH),
+            (streams.mag if heading == "mag" else None, _MAG),
+            (streams.attitude if heading == "attitude" else None, _ATTITUDE)]
+    parts = [(s.t_s, code) for s, code in aids if s is not None]
     if not parts:
         return np.zeros(0), np.zeros(0, int), np.zeros(0, int)
     t = np.concatenate([p[0] for p in parts])
@@ -244,6 +260,11 @@ class Navigator:
             h = updates.magnetic_heading(self.kf.nav.R_nb, m_b, math.radians(cfg.mag_declination_deg), cfg.mag_offset)
             m = updates.heading(self.kf, h, cfg.mag_sigma_rad)
             self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def attitude(self, t_s: float, heading_rad: float) -> None:
+        """The autopilot's heading (rad from north towards east)."""
+        m = updates.heading(self.kf, heading_rad, self.config.attitude_heading_sigma_rad, "attitude")
+        self.kf.update(m.kind, m.y, m.H, m.R, t_s)
 
     def dvl(self, t_s: float, v_s, cov, valid: bool, altitude_m: float | None) -> bool:
         """A DVL report (velocity in the DVL frame); True when it was fused."""
@@ -343,6 +364,7 @@ def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = 
     handlers = {
         _DEPTH: lambda i, t: nav.depth(t, float(s.depth.value[i])),
         _MAG: lambda i, t: nav.mag(t, s.mag.m_b[i]),
+        _ATTITUDE: lambda i, t: nav.attitude(t, float(s.attitude.value[i])),
         _DVL: lambda i, t: nav.dvl(t, s.dvl.v_s[i], s.dvl.cov[i], bool(s.dvl.valid[i]),
                                    None if s.dvl.altitude_m is None else float(s.dvl.altitude_m[i])),
         _VISION: lambda i, t: nav.vision(t, s.vision.v_s[i], s.vision.cov[i], bool(s.vision.valid[i]),
@@ -350,7 +372,7 @@ def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = 
         _GPS: lambda i, t: nav.gps(t, s.gps.ne_m[i], bool(s.gps.fix[i]), float(s.gps.sigma_m[i]),
                                    s.gps.quality_at(i)),
     }
-    ev_t, ev_code, ev_idx = _events(streams)
+    ev_t, ev_code, ev_idx = _events(streams, heading_source(streams, config))
     j = int(np.searchsorted(ev_t, imu.t_s[0], side="left"))    # reports before the first sample are skipped
     period = 1.0 / config.output_rate_hz if config.output_rate_hz > 0 else 0.0
     next_out = imu.t_s[0]

@@ -76,10 +76,10 @@ def _rotate(R: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream | None = None) -> NavInput:
     """The streams of a dive folder (see the module text), with `vision` as its vision velocities."""
-    from stereo_rig.dive import depth as depth_mod, imu as imu_mod, mag as mag_mod
+    from stereo_rig.dive import attitude as attitude_mod, depth as depth_mod, imu as imu_mod, mag as mag_mod
     from stereo_rig.dive.dvl import read_dvl_jsonl
     from stereo_rig.dive.gps import read_gps_nmea
-    from stereo_rig.dive.info import DEPTH, DVL, GPS, IMU, MAG, TRUTH, Dive
+    from stereo_rig.dive.info import ATTITUDE, DEPTH, DVL, GPS, IMU, MAG, TRUTH, Dive
 
     dive = Dive(folder)
     info = dive.info
@@ -97,12 +97,16 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
         streams.dvl = dvl_stream(log, config.dvl_sigma_m_s, config.dvl_sigma_floor_m_s)
         streams.skips["dvl"] = log.stats.summary()
     if dive.stream("depth", DEPTH):
-        d = depth_mod.read_depth_csv(dive.path(DEPTH))
+        d = depth_mod.read_depth_csv(dive.path(DEPTH), info.water_density_kg_m3)
         streams.depth, streams.skips["depth"] = ScalarStream(d.t_s, d.depth_m), d.stats.summary()
     if dive.stream("mag", MAG):
         m = mag_mod.read_mag_csv(dive.path(MAG))
         streams.mag = MagStream(m.t_s, _rotate(mounts["mag"].R_bs, m.field))
         streams.skips["mag"] = m.stats.summary()
+    if dive.stream("attitude", ATTITUDE):
+        a = attitude_mod.read_attitude_csv(dive.path(ATTITUDE))
+        streams.attitude = ScalarStream(a.t_s, np.radians(a.rpy_deg[:, 2]))
+        streams.skips["attitude"] = a.stats.summary()
     origin = info.origin_lat_lon
     notes = []
     if dive.stream("gps", GPS):

@@ -61,6 +61,7 @@ class Streams:
     depth: ScalarStream | None = None
     gps: GpsStream | None = None
     mag: MagStream | None = None
+    attitude: ScalarStream | None = None     # the autopilot's heading (rad), from its attitude (nav/attitude.csv)
     skips: dict = field(default_factory=dict)
 
     @property

@@ -105,14 +105,15 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def heading(kf: ErrorStateKF, heading_rad: float, sigma_rad: float) -> Measurement:
-    """Heading measurement (rad from north towards east); exact linearisation in the NED attitude error."""
+def heading(kf: ErrorStateKF, heading_rad: float, sigma_rad: float, kind: str = "mag") -> Measurement:
+    """Heading measurement (rad from north towards east); exact linearisation in the NED attitude error. `kind`
+    names the source in the update counts."""
     R = kf.nav.R_nb
     c = R[0, 0] ** 2 + R[1, 0] ** 2
     H = np.zeros((1, N_STATES))
     H[0, TH] = np.array([-R[0, 0] * R[2, 0], -R[1, 0] * R[2, 0], c]) / c
     y = np.array([wrap_angle(heading_rad - math.atan2(R[1, 0], R[0, 0]))])
-    return Measurement("mag", y, H, np.array([[sigma_rad ** 2]]))
+    return Measurement(kind, y, H, np.array([[sigma_rad ** 2]]))
 
 
 def field_direction(declination_deg: float, inclination_deg: float) -> np.ndarray:

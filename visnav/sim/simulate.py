@@ -171,8 +171,9 @@ def dive_info(s: ScenarioConfig) -> DiveInfo:
     log_start = None
     if s.sonar is not None and s.sonar.log_start_offset_s != 0:
         log_start = s.dive.start_time_s + s.sonar.log_start_offset_s
+    density = s.depth.water_density_kg_m3 if s.depth is not None else DiveInfo.water_density_kg_m3
     return DiveInfo(name=s.dive.name, start_time_s=s.dive.start_time_s, sound_speed_m_s=s.dive.sound_speed_m_s,
-                    origin_lat_lon=origin, sensors={name: cfg.mount for name, cfg in s.sensors().items()},
+                    water_density_kg_m3=density, origin_lat_lon=origin, sensors={name: cfg.mount for name, cfg in s.sensors().items()},
                     sonar_log_start_time_s=log_start)
 
 

@@ -1,0 +1,1 @@
+"""Importers: logs users already have (ArduPilot DataFlash, MAVLink tlog, ...) into dive folders."""
