@@ -24,6 +24,7 @@ from stereo_rig.dive.stream_stats import StreamStats
 COLUMNS = ("t_s", "ax", "ay", "az", "gx", "gy", "gz")
 MAX_RATE_RAD_S = 10.0
 MAX_ACCEL_M_S2 = 160.0
+STRAPDOWN_MIN_RATE_HZ = 20.0   # an IMU sampled slower misses the motion between samples: not integrated
 
 
 @dataclasses.dataclass(eq=False)

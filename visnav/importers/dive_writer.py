@@ -20,11 +20,11 @@ from stereo_rig.core.jsonio import write_json
 from stereo_rig.core.trajectory import Trajectory, write_tum
 from stereo_rig.dive import attitude, depth, dvl, gps, imu, info, mag
 from stereo_rig.dive.dvl import velocity_message
+from stereo_rig.dive.imu import STRAPDOWN_MIN_RATE_HZ
 
 log = logging.getLogger(__name__)
 MANIFEST = "import.json"
 REFERENCE = "reference/autopilot.tum"
-STRAPDOWN_MIN_HZ = 20.0        # below this an IMU's samples miss the motion between them: no strapdown
 FOM_AT_ZERO_CONFIDENCE_M_S = 0.4
 
 
@@ -160,9 +160,9 @@ def _rates(s: ImportedStreams) -> dict:
 def slow_imu_note(s: ImportedStreams) -> str | None:
     """A note when the IMU is too slow for strapdown integration (what navigation does instead)."""
     rate = s.imu.rate_hz()
-    if len(s.imu) < 2 or rate >= STRAPDOWN_MIN_HZ:
+    if len(s.imu) < 2 or rate >= STRAPDOWN_MIN_RATE_HZ:
         return None
-    return (f"IMU at {rate:.1f} Hz, below the {STRAPDOWN_MIN_HZ:.0f} Hz strapdown needs: navigation of this dive "
+    return (f"IMU at {rate:.1f} Hz, below the {STRAPDOWN_MIN_RATE_HZ:.0f} Hz strapdown needs: navigation of this dive "
             "uses the autopilot's attitude (nav/attitude.csv), depth and velocity reports instead")
 
 

@@ -123,7 +123,7 @@ def _initial_state(streams: Streams, mounts: dict, config: FilterConfig, notes: 
     R = level_attitude(f_mean)
     source = heading_source(streams, config)
     if source == "attitude":
-        R = level_attitude(f_mean, float(streams.attitude.value[0]))
+        R = level_attitude(f_mean, float(streams.attitude.rpy_rad[0, 2]))
         notes.append("heading from the autopilot's attitude (nav/attitude.csv), not the magnetometer")
     elif source == "mag":
         first = streams.mag.t_s < streams.mag.t_s[0] + config.init_window_s
@@ -364,7 +364,7 @@ def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = 
     handlers = {
         _DEPTH: lambda i, t: nav.depth(t, float(s.depth.value[i])),
         _MAG: lambda i, t: nav.mag(t, s.mag.m_b[i]),
-        _ATTITUDE: lambda i, t: nav.attitude(t, float(s.attitude.value[i])),
+        _ATTITUDE: lambda i, t: nav.attitude(t, float(s.attitude.rpy_rad[i, 2])),
         _DVL: lambda i, t: nav.dvl(t, s.dvl.v_s[i], s.dvl.cov[i], bool(s.dvl.valid[i]),
                                    None if s.dvl.altitude_m is None else float(s.dvl.altitude_m[i])),
         _VISION: lambda i, t: nav.vision(t, s.vision.v_s[i], s.vision.cov[i], bool(s.vision.valid[i]),

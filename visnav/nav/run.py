@@ -24,7 +24,7 @@ import numpy as np
 
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import NavInputError, NavResult, navigate
-from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
+from visnav.nav.streams import AttitudeStream, GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import geodetic_to_ned
 from stereo_rig.core.jsonio import write_json
@@ -105,7 +105,7 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
         streams.skips["mag"] = m.stats.summary()
     if dive.stream("attitude", ATTITUDE):
         a = attitude_mod.read_attitude_csv(dive.path(ATTITUDE))
-        streams.attitude = ScalarStream(a.t_s, np.radians(a.rpy_deg[:, 2]))
+        streams.attitude = AttitudeStream(a.t_s, np.radians(a.rpy_deg))
         streams.skips["attitude"] = a.stats.summary()
     origin = info.origin_lat_lon
     notes = []
@@ -234,12 +234,36 @@ def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return values[:, 0], values[:, 1:]
 
 
+def imu_rate_hz(streams: Streams) -> float:
+    """The IMU's median sample rate (Hz)."""
+    dt = np.diff(streams.imu.t_s)
+    return float(1.0 / np.median(dt)) if len(dt) else 0.0
+
+
+def navigate_input(nav_input: NavInput, config: FilterConfig, mode: str) -> NavResult:
+    """The INS over the streams; where the IMU is slower than strapdown allows (STRAPDOWN_MIN_RATE_HZ), dead
+    reckoning on the autopilot's attitude when the dive has one, else an error saying what is missing."""
+    from stereo_rig.dive.imu import STRAPDOWN_MIN_RATE_HZ
+
+    streams, rate = nav_input.streams, imu_rate_hz(nav_input.streams)
+    if rate >= STRAPDOWN_MIN_RATE_HZ:
+        return navigate(streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
+    if streams.attitude is None:
+        raise NavInputError(f"the IMU runs at {rate:.1f} Hz, too slow for strapdown (at least "
+                            f"{STRAPDOWN_MIN_RATE_HZ:.0f} Hz), and the dive has no attitude stream (nav/attitude.csv) "
+                            "to dead-reckon on")
+    from visnav.nav.dead_reckoning import dead_reckon
+
+    nav_input.notes.append(f"IMU at {rate:.1f} Hz: below {STRAPDOWN_MIN_RATE_HZ:.0f} Hz, not integrated")
+    return dead_reckon(streams, nav_input.mounts, config, mode)
+
+
 def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None,
             vision: VelocityStream | None = None, report_dir=None) -> tuple[NavResult, NavInput]:
     """Read, navigate, write; with `report_dir`, the report too."""
     config = config or FilterConfig()
     nav_input = load_input(folder, config, vision)
-    result = navigate(nav_input.streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
+    result = navigate_input(nav_input, config, mode)
     write_outputs(out, result, nav_input)
     if report_dir is not None:
         from visnav.nav.report import write_report

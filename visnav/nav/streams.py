@@ -53,6 +53,13 @@ class MagStream:
 
 
 @dataclass
+class AttitudeStream:
+    """The autopilot's attitude of the body in NED (an imported log's nav/attitude.csv)."""
+    t_s: np.ndarray
+    rpy_rad: np.ndarray      # (N, 3) roll, pitch, yaw: R_nb = Rz(yaw) Ry(pitch) Rx(roll)
+
+
+@dataclass
 class Streams:
     """Every input of one run; all but the IMU optional. `skips` holds the readers' bad-input summaries."""
     imu: ImuStream
@@ -61,7 +68,7 @@ class Streams:
     depth: ScalarStream | None = None
     gps: GpsStream | None = None
     mag: MagStream | None = None
-    attitude: ScalarStream | None = None     # the autopilot's heading (rad), from its attitude (nav/attitude.csv)
+    attitude: AttitudeStream | None = None
     skips: dict = field(default_factory=dict)
 
     @property
