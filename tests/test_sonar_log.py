@@ -2,6 +2,7 @@
 `visnav sonar export` to CSV (and a fan image) with its skip report."""
 import csv
 import struct
+import unicodedata
 
 import numpy as np
 import pytest
@@ -10,8 +11,9 @@ from visnav.cli import main
 from visnav.sonar import protocol as P
 from visnav.sonar.device import range_m
 from visnav.sonar.fan import fan_image
-from visnav.sonar.viewer_log import (ScanLineReader, ViewerLogError, ViewerLogReader, ViewerLogWriter,
-                                     format_timestamp, parse_timestamp, read_viewer_log)
+from visnav.sonar.viewer_log import (MAGIC, ZERO_DIGITS, ScanLineReader, ViewerLogError, ViewerLogHeader,
+                                     ViewerLogReader, ViewerLogWriter, format_timestamp, parse_timestamp,
+                                     read_viewer_log)
 
 REAL_LOG = "sonar/ping360_viewer_log/ping360_sector.bin"
 
@@ -228,3 +230,141 @@ def test_times_go_on_past_a_day(tmp_path):
             writer.write(t, P.encode_device_data(1, np.ones(5, np.uint8)))
     assert [format_timestamp(t) for t in times][1] == "00:00:00.250"
     assert [r.time_s for r in ViewerLogReader(path)] == times
+
+
+# --- logs from other machines: every digit script, header variant and OS string Ping Viewer writes ---------
+
+PERSIAN, ARABIC_INDIC = "\u06f0", "\u0660"
+ZEROS = {"ascii": "0", "persian": PERSIAN, "arabic-indic": ARABIC_INDIC, "devanagari": "\u0966",
+         "fullwidth": "\uff10"}
+# Header fields as Ping Viewer builds fill them (QSysInfo::prettyProductName and productVersion; the short
+# product types as some builds and tools write them). "windows-2.1.0" has the header of the Persian logs of
+# issue 17, whose first record is at byte 212.
+HEADERS = {
+    "windows-2.1.0": dict(hash="36168c2", date="2022-03-07T11:50:10-03:00", tag="2.1.0",
+                          os_name="Windows 10 Version 2009", os_version="10"),
+    "linux": dict(hash="5c0a4c1", date="2021-02-10T09:12:44+00:00", tag="", os_name="Ubuntu 20.04.2 LTS",
+                  os_version="20.04"),
+    "macos": dict(hash="e1f2a3b", date="2020-06-01T15:00:00-03:00", tag="v2.0.4", os_name="macOS Catalina (10.15)",
+                  os_version="10.15"),
+    "windows": dict(hash="36168c2", date="", tag="", os_name="windows", os_version="10"),
+    "osx": dict(hash="x", date="", tag="", os_name="osx", os_version="10.14"),
+    "non-ascii": dict(hash="36168c2", date="۱۴۰۰-۱۲-۱۶", tag="", os_name="ویندوز ۱۰", os_version="۱۰"),
+}
+TIMES = [0.0, 0.001, 2.14, 59.999, 61.5, 3599.25, 3600 * 13 + 0.007]
+
+
+def messages():
+    """Scan lines with distinct payloads and one other message, as (time_s, frame bytes)."""
+    frames = [P.encode_device_data(a, np.arange(a, a + 40, dtype=np.uint8)) for a in range(10, 80, 10)]
+    frames[3] = P.encode_motor_off()
+    return list(zip(TIMES, frames))
+
+
+def write_log(path, zero="0", header="windows-2.1.0", items=None):
+    with ViewerLogWriter(path, zero_digit=zero, flush_each=False, **HEADERS[header]) as writer:
+        for t, frame in items if items is not None else messages():
+            writer.write(t, frame)
+    return path
+
+
+@pytest.mark.parametrize("header", sorted(HEADERS))
+@pytest.mark.parametrize("script", sorted(ZEROS))
+def test_every_digit_script_and_header_is_read(tmp_path, script, header):
+    zero = ZEROS[script]
+    path = write_log(tmp_path / "log.bin", zero, header)
+    expected = independent_records(path.read_bytes())
+    for _, _, _, stamp in expected:                       # the file holds that script's digits, as Qt 5 writes
+        assert {ord(c) - unicodedata.decimal(c) for c in stamp if c not in ":."} == {ord(zero)}
+    for chunk in (64, 1 << 20):
+        reader = ViewerLogReader(path, chunk_bytes=chunk)
+        records = list(reader)
+        assert reader.issues == []
+        assert [r.offset for r in records] == [s for s, _, _, _ in expected]
+        assert [r.frame.to_bytes() for r in records] == [frame for _, frame in messages()]
+        assert [r.time_s for r in records] == pytest.approx(TIMES, abs=5e-4)
+    assert reader.header == ViewerLogHeader(**HEADERS[header])
+    if header == "windows-2.1.0":
+        assert records[0].offset == 212
+
+
+def test_a_null_header_string_reads_as_empty(tmp_path):
+    """Qt writes a null QString as length 0xFFFFFFFF (an unset tag in some builds)."""
+    path = write_log(tmp_path / "log.bin", PERSIAN, "linux")
+    raw = path.read_bytes()
+    h = HEADERS["linux"]
+    tag_at = 4 + 2 * len(MAGIC) + 4 + 4 + 2 * len(h["hash"]) + 4 + 2 * len(h["date"])
+    assert raw[tag_at:tag_at + 4] == bytes(4)
+    path.write_bytes(raw[:tag_at] + b"\xff\xff\xff\xff" + raw[tag_at + 4:])
+    reader = ViewerLogReader(path)
+    assert reader.header.tag == "" and reader.header.os_name == h["os_name"]
+    assert len(list(reader)) == len(TIMES) and reader.issues == []
+
+
+@pytest.mark.parametrize("zero", [PERSIAN, ARABIC_INDIC])
+@pytest.mark.parametrize("chunk", [64, 1 << 20])
+def test_damage_in_a_persian_digit_log_is_skipped_and_counted(tmp_path, zero, chunk):
+    items = [(0.125 * k, P.encode_device_data(k % 400, np.full(300, k % 256, np.uint8))) for k in range(60)]
+    raw = write_log(tmp_path / "clean.bin", zero, "windows-2.1.0", items).read_bytes()
+    expected = independent_records(raw)
+    data, mid = damage(raw, expected)
+    # a record start in that script whose message is junk: found, rejected, and reading resumes after it
+    fake = struct.pack(">I", 24) + format_timestamp(1.0, zero).encode("utf-16-be") + struct.pack(">I", 5) + b"junk!"
+    at = expected[40][0]                                  # between records 39 and 40, before the garbage
+    data = data[:at] + fake + data[at:]
+    bad = tmp_path / "damaged.bin"
+    bad.write_bytes(data)
+    reader = ViewerLogReader(bad, chunk_bytes=chunk)
+    got = list(reader)
+    shift = lambda off: off + (len(fake) if off >= at else 0) + (50 if off >= mid else 0)
+    kept = [k for k in range(len(expected)) if k not in (10, 30, len(expected) - 1)]
+    assert [r.offset for r in got] == [shift(expected[k][0]) for k in kept]
+    assert [r.time_s for r in got] == [items[k][0] for k in kept]
+    assert [r.frame.to_bytes() for r in got] == [items[k][1] for k in kept]
+    kinds = {(i.kind, i.offset) for i in reader.issues}
+    assert ("bad checksum", expected[10][0]) in kinds and ("garbage", mid + len(fake)) in kinds
+    assert ("no frame start", at) in kinds and any(i.offset == expected[30][0] for i in reader.issues)
+    assert ("truncated", shift(expected[-1][0])) in kinds
+    used = sum(r.frame.offset - r.offset + len(r.frame.payload) + 10 for r in got)
+    assert used + sum(i.size for i in reader.issues) == bad.stat().st_size - reader._data_offset
+
+
+def test_timestamps_in_other_scripts():
+    assert format_timestamp(3600 * 13 + 62.14, PERSIAN) == "۱۳:۰۱:۰۲.۱۴۰"
+    assert format_timestamp(2.5, ARABIC_INDIC) == "٠٠:٠٠:٠٢.٥٠٠"
+    assert parse_timestamp("۱۳:۰۱:۰۲.۱۴۰") == pytest.approx(3600 * 13 + 62.14)
+    assert parse_timestamp("٠٠:٠٠:٠٢.٥٠٠") == 2.5
+    for zero in ZERO_DIGITS:
+        assert parse_timestamp(format_timestamp(45296.789, zero)) == pytest.approx(45296.789)
+    assert len(ZERO_DIGITS) > 30 and {"0", PERSIAN, ARABIC_INDIC, "\uff10"} <= set(ZERO_DIGITS)
+    for text in ("1:00:00.000", "00:00:00,000", "۰۰:۰۰:۰۰.۰۰", "aa:bb:cc.ddd"):
+        with pytest.raises(ValueError):
+            parse_timestamp(text)
+    with pytest.raises(ViewerLogError, match="zero digit '1'"):
+        format_timestamp(1.0, "1")
+    with pytest.raises(ViewerLogError, match="zero digit"):
+        ViewerLogWriter("/nonexistent/x.bin", zero_digit="x")
+
+
+def test_a_log_without_header_is_a_clear_error(tmp_path):
+    path = tmp_path / "old.bin"
+    frame = P.encode_motor_off()
+    path.write_bytes(struct.pack(">I", 24) + "12:30:01.250".encode("utf-16-be") + struct.pack(">I", len(frame)) + frame)
+    with pytest.raises(ViewerLogError, match="old.bin: starts with a record") as err:
+        ViewerLogReader(path)
+    assert "older than the log header" in str(err.value)
+
+
+def test_export_cli_on_a_persian_digit_log(tmp_path, capsys):
+    """`visnav sonar export` on a Persian-digit log writes the same rows as on its ASCII twin."""
+    items = [(0.2 * k, P.encode_device_data(k * 3, np.arange(k, k + 50, dtype=np.uint8))) for k in range(30)]
+    rows = {}
+    for script in ("ascii", "persian"):
+        log = write_log(tmp_path / f"{script}.bin", ZEROS[script], "windows-2.1.0", items)
+        assert main(["sonar", "export", str(log), "--csv", str(tmp_path / f"{script}.csv")]) == 0
+        assert "30 scan lines exported" in capsys.readouterr().out
+        rows[script] = read_csv(tmp_path / f"{script}.csv")[1]
+    assert rows["persian"] == rows["ascii"]
+    assert [float(r[0]) for r in rows["persian"]] == pytest.approx([t for t, _ in items], abs=5e-4)
+    assert [int(r[1]) for r in rows["persian"]] == [3 * k for k in range(30)]
+    assert [int(v) for v in rows["persian"][7][8:]] == list(range(7, 57))

@@ -165,6 +165,27 @@ def test_damaged_lines_are_counted_and_the_rest_mapped(tank_dive, tmp_path):
     assert sum(skipped.values()) == 2 and len(info["skipped"]["issues"]) == 2
 
 
+def test_a_persian_digit_log_gives_the_same_map(tank_dive, tmp_path):
+    """The dive's log rewritten as Ping Viewer writes it on a Persian Windows (record times in U+06F0..U+06F9)."""
+    import shutil
+    from visnav.sonar.viewer_log import ScanLineReader
+    dive = tmp_path / "dive"
+    shutil.copytree(tank_dive, dive)
+    lines = list(ScanLineReader(tank_dive / "sonar" / "ping360.bin"))
+    with ViewerLogWriter(dive / "sonar" / "ping360.bin", flush_each=False, zero_digit="\u06f0") as w:
+        for line in lines:
+            w.write(line.time_s, line.data.encode())
+    assert "\u06f0".encode("utf-16-be") in (dive / "sonar" / "ping360.bin").read_bytes()[:400]
+    maps = {}
+    for name, folder in (("ascii", tank_dive), ("persian", dive)):
+        out = tmp_path / f"map-{name}"
+        assert main(["sonar", "map", str(folder), "--trajectory", str(tank_dive.parent / "dr.tum"),
+                     "--out", str(out)]) == 0
+        maps[name] = json.loads((out / "map.json").read_text()), np.load(out / "map.npy")
+    assert maps["persian"][0]["scan_lines"] == maps["ascii"][0]["scan_lines"] == len(lines)
+    assert np.array_equal(maps["persian"][1], maps["ascii"][1], equal_nan=True)
+
+
 def test_a_dive_without_navigation_is_mapped_from_the_sonar_alone(tank_dive, tmp_path, capsys):
     out = tmp_path / "map"
     assert main(["sonar", "map", str(tank_dive), "--out", str(out)]) == 0

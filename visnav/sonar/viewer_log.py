@@ -5,12 +5,18 @@ followed by UTF-16BE text; a QByteArray is a u32 length followed by the bytes. T
 "PingViewer sensor log file", a u32 version (1), five QStrings (Ping Viewer's git hash, git date, tag, OS name,
 OS version) and the sensor as two i32 (protocol 1 = Ping, type 2 = Ping360). Each record is a QString time
 since the log started, "hh:mm:ss.zzz", and a QByteArray holding one Ping protocol message.
+
+Ping Viewer (Qt 5) formats that time with QTime::toString, which uses the system locale's digits: a log recorded
+on a Persian Windows has "۰۰:۰۰:۰۲.۱۴۰" (U+06F0..U+06F9), an Arabic one U+0660..U+0669. Every Qt 5 locale's zero
+digit is one UTF-16 unit, so the reader finds and reads records written with any Unicode decimal digits of the
+BMP (Nd); the separators ':' and '.' are never localised.
 """
 from __future__ import annotations
 
 import platform
 import re
 import struct
+import unicodedata
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -30,9 +36,25 @@ DAY_S = 86400.0
 MAX_MESSAGE_BYTES = 1 << 16                              # a record claiming more is a lying length
 _U32 = struct.Struct(">I")
 _SENSOR = struct.Struct(">ii")
-# A record starts with the QString length 24 and a timestamp hh:mm:ss.zzz in UTF-16BE.
-_RECORD_START = re.compile(rb"\x00\x00\x00\x18" + rb"\x00[0-9]\x00[0-9]\x00:\x00[0-5]\x00[0-9]\x00:"
-                           rb"\x00[0-5]\x00[0-9]\x00\.\x00[0-9]\x00[0-9]\x00[0-9]")
+# The zero of every block of ten decimal digits in the BMP ("0", "٠", "۰", "०", ..., "０").
+ZERO_DIGITS = tuple(chr(c) for c in range(0x10000) if unicodedata.decimal(chr(c), -1) == 0)
+
+
+def _utf16_digit(low: int = 0, high: int = 9) -> bytes:
+    """A bytes regex for one UTF-16BE code unit that is a decimal digit of value low..high, in any script."""
+    units: dict[int, list[int]] = {}
+    for zero in ZERO_DIGITS:
+        for unit in range(ord(zero) + low, ord(zero) + high + 1):
+            units.setdefault(unit >> 8, []).append(unit & 0xFF)
+    return b"(?:" + b"|".join(b"\\x%02x[%s]" % (hi, b"".join(b"\\x%02x" % lo for lo in los))
+                              for hi, los in units.items()) + b")"
+
+
+# A record starts with the QString length 24 and a timestamp hh:mm:ss.zzz in UTF-16BE, in any script's digits.
+_D, _D05, _COLON = _utf16_digit(), _utf16_digit(0, 5), rb"\x00:"
+_RECORD_START = re.compile(rb"\x00\x00\x00\x18" + _D + _D + _COLON + _D05 + _D + _COLON + _D05 + _D + rb"\x00\."
+                           + _D + _D + _D)
+_TIMESTAMP = re.compile(r"(\d\d):(\d\d):(\d\d)\.(\d\d\d)")          # \d: any Unicode decimal digit (Nd)
 
 
 class ViewerLogError(VisnavError):
@@ -61,17 +83,24 @@ class LogRecord:
 
 
 def parse_timestamp(text: str) -> float:
-    """Seconds in "hh:mm:ss.zzz"."""
-    hours, minutes, seconds = text.split(":")
-    return int(hours) * 3600 + int(minutes) * 60 + float(seconds)
+    """Seconds in "hh:mm:ss.zzz", its digits in any script (ValueError if it has another shape)."""
+    match = _TIMESTAMP.fullmatch(text)
+    if match is None:
+        raise ValueError(f"{text!r} is not a time hh:mm:ss.zzz")
+    hours, minutes, seconds, ms = match.groups()                # int() and float() read any script's digits
+    return int(hours) * 3600 + int(minutes) * 60 + float(f"{seconds}.{ms}")
 
 
-def format_timestamp(time_s: float) -> str:
-    """"hh:mm:ss.zzz" of `time_s` >= 0 seconds, to the millisecond (hours wrap at 24, as a Qt QTime)."""
+def format_timestamp(time_s: float, zero_digit: str = "0") -> str:
+    """"hh:mm:ss.zzz" of `time_s` >= 0 seconds, to the millisecond (hours wrap at 24, as a Qt QTime), in the
+    digits that start at `zero_digit` (one of ZERO_DIGITS: "0", Persian "\u06f0", Arabic-Indic "\u0660", ...)."""
     if time_s < 0:
         raise ViewerLogError(f"log time {time_s} s is before the log started")
+    if zero_digit not in ZERO_DIGITS:
+        raise ViewerLogError(f"zero digit {zero_digit!r} is not the zero of a block of decimal digits")
     ms = int(round(time_s * 1000))
-    return f"{ms // 3_600_000 % 24:02d}:{ms // 60_000 % 60:02d}:{ms // 1000 % 60:02d}.{ms % 1000:03d}"
+    text = f"{ms // 3_600_000 % 24:02d}:{ms // 60_000 % 60:02d}:{ms // 1000 % 60:02d}.{ms % 1000:03d}"
+    return text if zero_digit == "0" else text.translate({48 + k: ord(zero_digit) + k for k in range(10)})
 
 
 def _qstring(text: str) -> bytes:
@@ -96,6 +125,9 @@ def _read_qstring(stream: BinaryIO, path: Path, what: str) -> str:
 def read_header(stream: BinaryIO, path: Path) -> ViewerLogHeader:
     """The header at the start of `stream` (left positioned at the first record)."""
     magic = _read_qstring(stream, path, "identification")
+    if _TIMESTAMP.fullmatch(magic):
+        raise ViewerLogError(f"{path}: starts with a record ({magic}), not the header {MAGIC!r}: a log of a Ping "
+                             "Viewer older than the log header (its times are the time of day) is not read")
     if magic != MAGIC:
         raise ViewerLogError(f"{path}: not a Ping Viewer log (it starts with {magic[:40]!r}, not {MAGIC!r})")
     raw = stream.read(4)
@@ -199,15 +231,21 @@ class ViewerLogReader:
 
 class ViewerLogWriter:
     """Writes a Ping Viewer log: the header at once, then one record per `write`, each written with one call
-    and flushed (unless `flush_each` is False), so a log cut by a crash loses at most its last record."""
+    and flushed (unless `flush_each` is False), so a log cut by a crash loses at most its last record.
+    `zero_digit` picks the digits of the record times, as Ping Viewer writes them in that locale ("\u06f0":
+    Persian, "\u0660": Arabic-Indic)."""
 
     def __init__(self, path, *, sensor_type: int = SENSOR_PING360, sensor_protocol: int = PROTOCOL_PING,
                  hash: str = "visnav", date: str | None = None, tag: str = "",
-                 os_name: str | None = None, os_version: str | None = None, flush_each: bool = True):
+                 os_name: str | None = None, os_version: str | None = None, flush_each: bool = True,
+                 zero_digit: str = "0"):
+        format_timestamp(0.0, zero_digit)                    # refuses a zero digit that starts no digits
         self.path = Path(path)
         self.flush_each = flush_each
+        self.zero_digit = zero_digit
         self.records_written = 0
-        self.header = ViewerLogHeader(VERSION, hash, date or datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        self.header = ViewerLogHeader(VERSION, hash, date if date is not None else
+                                      datetime.now(timezone.utc).isoformat(timespec="seconds"),
                                       tag, os_name if os_name is not None else platform.system(),
                                       os_version if os_version is not None else platform.release(),
                                       sensor_protocol, sensor_type)
@@ -220,7 +258,7 @@ class ViewerLogWriter:
 
     def write(self, time_since_start_s: float, message: bytes) -> None:
         """Append one message (a whole Ping frame) stamped `time_since_start_s` seconds after the log started."""
-        self._stream.write(_qstring(format_timestamp(time_since_start_s)) + _U32.pack(len(message)) + bytes(message))
+        self._stream.write(_qstring(format_timestamp(time_since_start_s, self.zero_digit)) + _U32.pack(len(message)) + bytes(message))
         self.records_written += 1
         if self.flush_each:
             self._stream.flush()
