@@ -2,8 +2,9 @@
 
 Frames: camera x right, y down, z forward. `R`, `T` take points from the
 camera-1 (left) frame to the camera-2 (right) frame: X_2 = R @ X_1 + T.
-`T` is in the units of the calibration (metres for KITTI and Middlebury,
-checkerboard squares for the StereoPi set). Pixel sizes are (width, height).
+`T` is in the units of the calibration (metres for KITTI, Middlebury, Kalibr and ROS,
+the square size given to the calibration for OpenCV's files, checkerboard squares for the StereoPi set).
+Pixel sizes are (width, height). The plain-YAML formats of Kalibr and ROS are read in calibration_yaml.py.
 """
 
 import json
@@ -100,26 +101,43 @@ def q_from_projections(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
 
 def load_calibration(path, image_size: tuple[int, int] | None = None) -> StereoCalibration:
     """Read a stereo calibration, recognised by what `path` is: an OpenCV FileStorage file
-    (.yaml/.yml/.xml/.json), a StereoPi folder of .npy arrays, a KITTI calib.txt (or its
-    folder), a Middlebury scene.json (or its folder). `image_size` (width, height) in px
-    is used where the files do not give it. Whatever the format, the values are checked
+    (.yaml/.yml/.xml/.json, also OpenCV's two files intrinsics.yml + extrinsics.yml, given either
+    or their folder), a Kalibr camchain .yaml, a ROS camera_info .yaml of the left or the right camera
+    (its partner found by exchanging left and right in its name; or the folder holding left.yaml and
+    right.yaml, or a list [left, right] of two files), a StereoPi folder of .npy arrays, a KITTI
+    calib.txt (or its folder), a Middlebury scene.json (or its folder). `image_size` (width, height)
+    in px is used where the files do not give it. Whatever the format, the values are checked
     (`check_calibration`)."""
+    if isinstance(path, (list, tuple)):
+        from stereo_rig.calibration_yaml import read_camera_info_pair
+        if len(path) != 2:
+            raise CalibrationError(f"{list(map(str, path))}: give two camera_info files, left and right")
+        calib = read_camera_info_pair(Path(path[0]), Path(path[1]))
+        check_calibration(calib, calib.source)
+        return calib
     calib = _read_calibration(Path(path), image_size)
     check_calibration(calib, str(path))
     return calib
 
 
+_FOLDER_FILES = ("calib.txt", "scene.json", "cam_mats_left.npy", "left.yaml", "intrinsics.yml", "intrinsics.yaml",
+                 "intrinsics.xml", "camchain*.yaml")
+
+
 def _read_calibration(path: Path, image_size: tuple[int, int] | None) -> StereoCalibration:
     if path.is_dir():
-        for name, reader in (("calib.txt", _read_kitti), ("scene.json", _read_middlebury),
-                             ("cam_mats_left.npy", _read_stereopi)):
-            if (path / name).is_file():
-                return reader(path / name, image_size)
-        raise CalibrationError(f"{path}: folder holds no calib.txt, scene.json or cam_mats_left.npy")
+        return _read_folder(path, image_size)
     if not path.is_file():
         raise CalibrationError(f"{path}: no such calibration file or folder")
     if path.name == "scene.json":
         return _read_middlebury(path, image_size)
+    if path.suffix.lower() in (".yaml", ".yml"):
+        from stereo_rig import calibration_yaml as plain      # PyYAML and the Kalibr / ROS readers
+        kind = plain.yaml_kind(path)
+        if kind is not None and kind[0] == "kalibr":
+            return plain.read_kalibr(path, kind[1])
+        if kind is not None:
+            return plain.read_camera_info_pair(*plain.camera_info_partner(path))
     if path.suffix.lower() in (".yaml", ".yml", ".xml", ".json"):
         return _read_filestorage(path, image_size)
     if path.suffix.lower() == ".txt":
@@ -178,7 +196,7 @@ _SHAPES = {"K1": (3, 3), "K2": (3, 3), "R": (3, 3), "T": (3,), "R1": (3, 3), "R2
            "P1": (3, 4), "P2": (3, 4), "Q": (4, 4)}
 
 
-def _build(source: Path, image_size, arrays: dict, rectified_input=False) -> StereoCalibration:
+def build_calibration(source: Path | str, image_size, arrays: dict, rectified_input=False) -> StereoCalibration:
     """Check shapes and finiteness of `arrays` (keys as StereoCalibration) and build one."""
     if image_size is None:
         raise CalibrationError(f"{source}: image size is not in the calibration; pass image_size=(w, h)")
@@ -198,21 +216,47 @@ def _build(source: Path, image_size, arrays: dict, rectified_input=False) -> Ste
     return StereoCalibration(size, rectified_input=rectified_input, source=str(source), **out)
 
 
+def _read_folder(folder: Path, image_size) -> StereoCalibration:
+    """The calibration in `folder`, found by the first of _FOLDER_FILES it holds."""
+    for pattern in _FOLDER_FILES:
+        found = sorted(folder.glob(pattern))
+        if len(found) > 1:
+            raise CalibrationError(f"{folder}: holds several calibrations {[f.name for f in found]}: give one")
+        if found:
+            return _read_calibration(found[0], image_size)
+    raise CalibrationError(f"{folder}: folder holds no calibration (looked for {', '.join(_FOLDER_FILES)})")
+
+
+_TWO_FILES = {"intrinsics": "extrinsics", "extrinsics": "intrinsics"}   # OpenCV's stereo_calib sample output
+
+
 def _read_filestorage(path: Path, image_size) -> StereoCalibration:
-    """OpenCV FileStorage in the project layout or the stereo_calib sample names."""
+    """OpenCV FileStorage in the project layout or the stereo_calib sample names; intrinsics.yml (M1, D1,
+    M2, D2) and extrinsics.yml (R, T, R1, R2, P1, P2, Q), as that sample writes them, are read together."""
+    other = _TWO_FILES.get(path.stem.lower())
+    partner = [p for p in sorted(path.parent.glob(f"{other}.*"), key=lambda p: p.suffix != path.suffix)
+               if p.suffix.lower() in (".yml", ".yaml", ".xml", ".json")] if other else []
+    paths = [path] + partner[:1]
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        if not fs.isOpened():
-            raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file")
-        return _from_filestorage(fs, path, image_size)
+        storages = [cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ) for p in paths]
+        for p, fs in zip(paths, storages):
+            if not fs.isOpened():
+                raise CalibrationError(f"{p}: not a readable OpenCV FileStorage file")
+        return _from_filestorage(storages, " and ".join(map(str, paths)), image_size)
     except (cv2.error, SystemError) as exc:
-        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({type(exc).__name__})")
+        raise CalibrationError(f"{' and '.join(map(str, paths))}: not a readable OpenCV FileStorage file "
+                               f"({type(exc).__name__})")
+    except CalibrationError as exc:
+        if other and not partner:
+            raise CalibrationError(f"{exc}; OpenCV's stereo_calib writes the rest to {other}.yml, "
+                                   "which is not beside it") from None
+        raise
 
 
-def _from_filestorage(fs: cv2.FileStorage, path: Path, image_size) -> StereoCalibration:
-    """Arrays and image size from an open FileStorage; `image_size` when it has none."""
+def _from_filestorage(storages: list, path: str, image_size) -> StereoCalibration:
+    """Arrays and image size from open FileStorages (`path` names them); `image_size` when they have none."""
     def node(*names):
-        return next((fs.getNode(n) for n in names if not fs.getNode(n).empty()), None)
+        return next((fs.getNode(n) for n in names for fs in storages if not fs.getNode(n).empty()), None)
 
     def matrix(key, names, required):
         n = node(*names)
@@ -233,7 +277,7 @@ def _from_filestorage(fs: cv2.FileStorage, path: Path, image_size) -> StereoCali
         values = [size.at(i).real() for i in range(size.size())] if size.isSeq() else size.mat().ravel()
         image_size = tuple(values)[:2]
     rect, medium = node("rectified_input"), node("medium")
-    calib = _build(path, image_size, arrays, bool(rect is not None and rect.real()))
+    calib = build_calibration(path, image_size, arrays, bool(rect is not None and rect.real()))
     calib.medium = medium.string() if medium is not None and medium.isString() else ""
     return calib
 
@@ -257,7 +301,7 @@ def _read_stereopi(path: Path, image_size) -> StereoCalibration:
             arrays[key] = np.load(file, allow_pickle=False)
         except (ValueError, OSError) as exc:
             raise CalibrationError(f"{file}: unreadable .npy ({exc})")
-    calib = _build(folder, image_size, arrays)
+    calib = build_calibration(folder, image_size, arrays)
     if calib.P1 is not None and calib.P2 is not None:
         calib.Q = q_from_projections(calib.P1, calib.P2)
     return calib
@@ -277,8 +321,8 @@ def _read_kitti(path: Path, image_size) -> StereoCalibration:
     if image_size is None:
         images = sorted((path.parent / "image_0").glob("*.png"))
         image_size = _image_size(images[0]) if images else None
-    return _build(path, image_size, {"K1": P0[:, :3], "K2": P1[:, :3], "R": np.eye(3),
-                                     "T": [-baseline, 0.0, 0.0]}, rectified_input=True)
+    return build_calibration(path, image_size, {"K1": P0[:, :3], "K2": P1[:, :3], "R": np.eye(3),
+                                                "T": [-baseline, 0.0, 0.0]}, rectified_input=True)
 
 
 def _read_middlebury(path: Path, image_size) -> StereoCalibration:
@@ -301,8 +345,8 @@ def _read_middlebury(path: Path, image_size) -> StereoCalibration:
         image_size = _image_size(path.parent / scene["left"])
     K1 = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
     K2 = np.array([[f, 0, cx + doffs], [0, f, cy], [0, 0, 1]])
-    return _build(path, image_size, {"K1": K1, "K2": K2, "R": np.eye(3),
-                                     "T": [-baseline_m, 0.0, 0.0]}, rectified_input=True)
+    return build_calibration(path, image_size, {"K1": K1, "K2": K2, "R": np.eye(3),
+                                                "T": [-baseline_m, 0.0, 0.0]}, rectified_input=True)
 
 
 def _image_size(image: Path) -> tuple[int, int]:

@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
+from calib_files import camera_info_docs, kalibr_doc, write_opencv_two_files, write_ros_pair, write_yaml
 from stereo_rig.calibration import (CalibrationError, StereoCalibration, load_calibration,
                                     write_calibration_yaml)
 
@@ -347,3 +348,145 @@ def test_a_calibration_that_cannot_be_a_rig_is_refused_naming_the_file(tmp_path,
         load_calibration(path)
     write_calibration_yaml(synthetic_rig(), path)
     assert load_calibration(path).baseline == pytest.approx(np.linalg.norm([-0.1, 0.002, 0.001]))
+
+
+# --- other tools' formats: Kalibr, ROS camera_info, OpenCV's two files ------------------------------------
+
+def assert_rig(calib, rig, d_len=5):
+    """`calib` read from another format is `rig`: image size, K, D (first d_len), R, T."""
+    assert calib.image_size == rig.image_size and not calib.rectified_input
+    for key in ("K1", "K2", "R", "T"):
+        np.testing.assert_allclose(getattr(calib, key), getattr(rig, key), rtol=1e-9, atol=1e-12, err_msg=key)
+    for key in ("D1", "D2"):
+        np.testing.assert_allclose(getattr(calib, key), getattr(rig, key)[:d_len], atol=1e-15, err_msg=key)
+
+
+def test_kalibr_camchain(tmp_path):
+    rig = synthetic_rig()
+    path = write_yaml(tmp_path / "camchain-stereo.yaml", kalibr_doc(rig))
+    calib = load_calibration(path)
+    assert_rig(calib, rig, d_len=4)
+    assert calib.source == str(path) and calib.R1 is None
+    assert calib.baseline == pytest.approx(rig.baseline)
+    # a dive's calibration.yaml may be a camchain; a folder holding one is read too
+    assert_rig(load_calibration(write_yaml(tmp_path / "dive" / "calibration.yaml", kalibr_doc(rig))), rig, 4)
+    assert_rig(load_calibration(tmp_path), rig, 4)
+    write_yaml(tmp_path / "camchain-imucam-stereo.yaml", kalibr_doc(rig))
+    with pytest.raises(CalibrationError, match="several calibrations"):
+        load_calibration(tmp_path)
+
+
+def test_kalibr_none_distortion_and_other_cameras(tmp_path):
+    rig = synthetic_rig(D1=np.zeros(5), D2=np.zeros(5))
+    doc = kalibr_doc(rig, "none")
+    for cam in ("cam0", "cam1"):
+        doc[cam]["distortion_coeffs"] = []
+    doc["cam2"] = dict(doc["cam0"], camera_model="omni")           # a third camera is ignored
+    calib = load_calibration(write_yaml(tmp_path / "camchain.yaml", doc))
+    assert_rig(calib, rig, d_len=5)
+    np.testing.assert_array_equal(calib.D1, np.zeros(5))
+
+
+@pytest.mark.parametrize("change, words", [
+    (lambda d: d["cam0"].update(distortion_model="equidistant"), "cam0.distortion_model: 'equidistant' is a fisheye"),
+    (lambda d: d["cam1"].update(camera_model="omni"), "cam1.camera_model: 'omni' is not read"),
+    (lambda d: d["cam1"].update(distortion_model="fov"), "cam1.distortion_model: 'fov' is a fisheye"),
+    (lambda d: d.pop("cam1"), "key cam1 missing"),
+    (lambda d: d["cam0"].update(intrinsics=[800, 805, 330]), "cam0.intrinsics: 3 values, expected 4"),
+    (lambda d: d["cam0"].update(distortion_coeffs=[0.1, 0.2]), "cam0.distortion_coeffs: 2 values, expected 4"),
+    (lambda d: d["cam0"].pop("resolution"), "cam0.resolution: None is not a list of numbers"),
+    (lambda d: d["cam1"].update(resolution=[320, 240]), "resolution .640, 480. and cam1 resolution .320, 240. differ"),
+    (lambda d: d["cam1"].update(T_cn_cnm1=d["cam1"]["T_cn_cnm1"][:3]), "cam1.T_cn_cnm1: 12 values, expected 4 x 4"),
+    (lambda d: d["cam1"]["T_cn_cnm1"][3].__setitem__(0, 1.0), r"cam1.T_cn_cnm1: last row \[1.0, 0.0, 0.0, 1.0\]"),
+    (lambda d: d["cam1"]["T_cn_cnm1"][0].__setitem__(0, 2.0), "R is not a rotation matrix"),
+    (lambda d: d["cam0"].update(intrinsics=[800, "x", 1, 2]), "cam0.intrinsics: .* is not a list of numbers"),
+])
+def test_bad_kalibr_files_name_the_file_and_key(tmp_path, change, words):
+    doc = kalibr_doc(synthetic_rig())
+    change(doc)
+    path = write_yaml(tmp_path / "camchain.yaml", doc)
+    with pytest.raises(CalibrationError, match=f"camchain.yaml: .*{words}"):
+        load_calibration(path)
+
+
+@pytest.mark.parametrize("layout", ["parsers", "ros1", "ros2"])
+def test_ros_camera_info_pair(tmp_path, layout):
+    """Both cameras' files with the rectification cv2.stereoRectify gave: the rig comes back from R1, R2, P2."""
+    rig = synthetic_rig().rectify()
+    left, right = write_ros_pair(rig, tmp_path / "ros", layout=layout)
+    for given in (tmp_path / "ros", left, right, [left, right]):
+        calib = load_calibration(given)
+        assert_rig(calib, rig)
+        for key in ("R1", "R2", "P1", "P2", "Q"):
+            np.testing.assert_allclose(getattr(calib, key), getattr(rig, key), atol=1e-9, err_msg=key)
+        assert str(left) in calib.source and str(right) in calib.source
+    names = write_ros_pair(rig, tmp_path / "named", names=("cam_Left_info.yaml", "cam_Right_info.yaml"), layout=layout)
+    assert_rig(load_calibration(names[1]), rig)
+
+
+def test_ros_rational_polynomial_and_vertical_rig(tmp_path):
+    D = np.array([-0.1, 0.02, 0.001, -0.001, 0.0, 0.01, 0.002, 0.0003])
+    R, _ = cv2.Rodrigues(np.array([0.01, -0.02, 0.015]))
+    rig = synthetic_rig(D1=D, D2=D * 0.5, R=R, T=np.array([0.002, -0.12, 0.001])).rectify()
+    assert abs(rig.P2[1, 3]) > abs(rig.P2[0, 3])                        # stereoRectify made it a vertical rig
+    left, right = write_ros_pair(rig, tmp_path)
+    for path in (left, right):
+        text = path.read_text().replace("plumb_bob", "rational_polynomial")
+        path.write_text(text)
+    calib = load_calibration(tmp_path)
+    assert_rig(calib, rig, d_len=8)
+    assert calib.Q is None                                              # Q is for horizontal rigs only
+
+
+@pytest.mark.parametrize("change, which, words", [
+    (lambda d: d.update(distortion_model="equidistant"), 0, "key distortion_model: 'equidistant' is a fisheye"),
+    (lambda d: d.update(distortion_model="tilted"), 1, "key distortion_model: 'tilted' is not read"),
+    (lambda d: d.pop("projection_matrix"), 0, "missing key projection_matrix"),
+    (lambda d: d["camera_matrix"].update(rows=2), 1, "key camera_matrix: rows 2 x cols 3 does not match its 9 values"),
+    (lambda d: d.update(camera_matrix=[1, 2, 3]), 0, "key camera_matrix is not a matrix block"),
+    (lambda d: d["distortion_coefficients"].update(cols=3, data=[0.1, 0.2, 0.3]), 1,
+     "key distortion_coefficients: 3 coefficients, plumb_bob has 4 or 5"),
+    (lambda d: d.update(image_width=320), 1, r"image sizes \(640, 480\) and \(320, 480\) differ"),
+    (lambda d: d.update(image_height="480"), 0, "key image_height: '480' is not a positive number of pixels"),
+    (lambda d: d["projection_matrix"]["data"].__setitem__(3, 0.0), 1, "right.yaml: key projection_matrix has no baseline"),
+    (lambda d: d["projection_matrix"]["data"].__setitem__(0, 0.0), 0, "key projection_matrix: focal lengths 0.0"),
+    (lambda d: d["rectification_matrix"].update(data=[2, 0, 0, 0, 1, 0, 0, 0, 1]), 0, "R is not a rotation matrix"),
+])
+def test_bad_ros_files_name_the_file_and_key(tmp_path, change, which, words):
+    docs = camera_info_docs(synthetic_rig().rectify())
+    change(docs[which])
+    for name, doc in zip(("left.yaml", "right.yaml"), docs):
+        write_yaml(tmp_path / name, doc)
+    with pytest.raises(CalibrationError, match=words) as err:
+        load_calibration(tmp_path / "left.yaml")
+    assert ("left.yaml", "right.yaml")[which] in str(err.value)
+
+
+def test_a_lone_camera_info_is_a_clear_error(tmp_path):
+    docs = camera_info_docs(synthetic_rig().rectify())
+    with pytest.raises(CalibrationError, match="mono.yaml: a ROS camera_info holds one camera; give the folder"):
+        load_calibration(write_yaml(tmp_path / "mono.yaml", docs[0]))
+    with pytest.raises(CalibrationError, match="its partner .*right_cam.yaml is missing"):
+        load_calibration(write_yaml(tmp_path / "left_cam.yaml", docs[0]))
+    (tmp_path / "left.yaml").write_text((tmp_path / "left_cam.yaml").read_text())
+    with pytest.raises(CalibrationError, match="right.yaml is missing"):
+        load_calibration(tmp_path)
+    with pytest.raises(CalibrationError, match="no such camera_info file"):
+        load_calibration([tmp_path / "left.yaml", tmp_path / "nowhere.yaml"])
+    with pytest.raises(CalibrationError, match="not a ROS camera_info"):
+        load_calibration([tmp_path / "left.yaml", write_yaml(tmp_path / "k.yaml", kalibr_doc(synthetic_rig()))])
+
+
+@pytest.mark.parametrize("suffix", [".yml", ".xml"])
+def test_opencv_two_files(tmp_path, suffix):
+    rig = synthetic_rig().rectify()
+    intrinsics, extrinsics = write_opencv_two_files(rig, tmp_path / "cv", suffix)
+    for given in (intrinsics, extrinsics, tmp_path / "cv"):
+        with pytest.raises(CalibrationError, match="image size is not in the calibration") as err:
+            load_calibration(given)
+        assert intrinsics.name in str(err.value) and extrinsics.name in str(err.value)
+        calib = load_calibration(given, image_size=(640, 480))
+        assert_same(calib, rig)
+    extrinsics.unlink()
+    with pytest.raises(CalibrationError, match=f"intrinsics{suffix}: missing key R .*writes the rest to extrinsics"):
+        load_calibration(intrinsics, image_size=(640, 480))

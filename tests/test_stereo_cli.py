@@ -10,7 +10,8 @@ import pytest
 
 from recon.dense import METHODS
 from recon.evaluate import MiddleburyCamera, depth_error_mm, read_ground_truth, read_scene
-from stereo_rig.calibration import StereoCalibration, write_calibration_yaml
+from calib_files import kalibr_doc, write_opencv_two_files, write_ros_pair, write_yaml
+from stereo_rig.calibration import StereoCalibration, load_calibration, write_calibration_yaml
 from visnav.cli import main
 
 SHIFT = 8                          # px, disparity of the synthetic pair
@@ -91,6 +92,23 @@ def test_exchanged_roles_are_swapped_and_the_cloud_stays_in_the_left_inputs_fram
     assert code == 0 and "camera 2 to the left of camera 1" in err
     plain, swapped = read_points(tmp_path / "plain" / "cloud.ply"), read_points(tmp_path / "swapped" / "cloud.ply")
     np.testing.assert_allclose(swapped, plain - [BASELINE, 0, 0], atol=1e-6)   # camera 1 sits B to the right
+
+
+@pytest.mark.parametrize("layout", ["kalibr", "ros", "opencv"])
+def test_other_tools_calibrations_give_the_same_depth(tmp_path, capsys, layout):
+    """The synthetic rig as a Kalibr camchain, a ROS camera_info pair (--calib left.yaml) and OpenCV's two files
+    (--calib extrinsics.yml; the image size comes from the pair)."""
+    left, right = textured_pair(tmp_path / "in")
+    rig = load_calibration(rig_yaml(tmp_path / "rig.yaml")).rectify()
+    calib = {"kalibr": lambda: write_yaml(tmp_path / "camchain-rig.yaml", kalibr_doc(rig)),
+             "ros": lambda: write_ros_pair(rig, tmp_path / "ros")[0],
+             "opencv": lambda: write_opencv_two_files(rig, tmp_path / "cv")[1]}[layout]()
+    code, _, _ = run(capsys, "stereo", left, right, "--calib", calib, "--method", "sgbm", "--max-disparity", 32,
+                     "--out", tmp_path / "o")
+    assert code == 0
+    points = read_points(tmp_path / "o" / "cloud.ply")
+    assert len(points) > 0.3 * SIZE[0] * SIZE[1]
+    assert np.median(points[:, 2]) == pytest.approx(FOCAL * BASELINE / SHIFT, rel=0.03)
 
 
 def test_calibration_of_a_dive_folder_is_found(tmp_path, capsys):

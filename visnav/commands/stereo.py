@@ -60,14 +60,18 @@ def bench_command(args) -> int:
 def add_stereo(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav stereo`."""
     parser.epilog = ("example:\n  visnav stereo ../shared/data/stereo/middlebury/motorcycle --out out/moto\n"
-                     "  visnav stereo left_01.png right_01.png --calib calib_reference --method sgbm --out out/pi")
+                     "  visnav stereo left_01.png right_01.png --calib calib_reference --method sgbm --out out/pi\n"
+                     "  visnav stereo left.png right.png --calib camchain-stereo.yaml --out out/kalibr")
     parser.usage = "visnav stereo (LEFT RIGHT | SCENE_DIR) --out DIR [options]"
     parser.add_argument("inputs", nargs="+", metavar="PATH",
                         help="the left and right images, or one Middlebury scene folder holding scene.json")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder: disparity.npy, cloud.ply, rectification.yaml")
-    parser.add_argument("--calib", metavar="FILE", help="calibration: OpenCV YAML/XML, StereoPi calib_reference "
-                        "folder, KITTI calib.txt, Middlebury scene.json (default: found beside the images)")
+    parser.add_argument("--calib", metavar="FILE", help="calibration: OpenCV YAML/XML (also stereo_calib's "
+                        "intrinsics.yml + extrinsics.yml: either file or their folder), Kalibr camchain.yaml, ROS "
+                        "camera_info left.yaml or right.yaml (the other found by its name) or their folder, StereoPi "
+                        "calib_reference folder, KITTI calib.txt, Middlebury scene.json (default: found beside the "
+                        "images)")
     parser.add_argument("--method", choices=METHODS, default="propagation", help="matching method (default: %(default)s)")
     parser.add_argument("--max-disparity", type=int, metavar="N",
                         help="search disparities 0 <= d < N px (default: a third of the width, rounded up to 16)")
