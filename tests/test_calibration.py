@@ -490,3 +490,23 @@ def test_opencv_two_files(tmp_path, suffix):
     extrinsics.unlink()
     with pytest.raises(CalibrationError, match=f"intrinsics{suffix}: missing key R .*writes the rest to extrinsics"):
         load_calibration(intrinsics, image_size=(640, 480))
+
+
+def test_calib_convert_writes_our_layout(tmp_path, capsys):
+    from visnav.cli import main
+    rig = synthetic_rig().rectify()
+    left, right = write_ros_pair(rig, tmp_path / "ros", names=("l_left.yaml", "l_right.yaml"))
+    out = tmp_path / "dive" / "calibration.yaml"
+    assert main(["calib-convert", str(left), str(right), "--medium", "water", "--out", str(out)]) == 0
+    assert "written to" in capsys.readouterr().out
+    back = load_calibration(out)
+    assert_rig(back, rig) and back.medium == "water"
+    cv_dir = write_opencv_two_files(rig, tmp_path / "cv")[0].parent
+    assert main(["calib-convert", str(cv_dir), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "intrinsics.yml" in err[0] and "image_size" in err[0]
+    assert main(["calib-convert", str(cv_dir), "--image-size", "640x480", "--out", str(out)]) == 0
+    assert_same(load_calibration(out), rig)
+    with pytest.raises(SystemExit) as exit_:
+        main(["calib-convert", str(cv_dir), "--image-size", "640-480", "--out", str(out)])
+    assert exit_.value.code == 1 and "'640-480' is not WIDTHxHEIGHT" in capsys.readouterr().err

@@ -37,6 +37,8 @@ COMMANDS = {
     "sync": ("visnav.commands.sync", "measure the time offset between the two cameras of a rig"),
     "rig-design": ("visnav.commands.rig_design", "rig geometry from the ground sample distance wanted"),
     "calibrate": ("visnav.commands.calibrate", "stereo calibration from checkerboard image pairs"),
+    "calib-convert": ("visnav.commands.calibrate", "another tool's stereo calibration (Kalibr, ROS, OpenCV) as "
+                      "calibration.yaml"),
 }
 
 

@@ -1,4 +1,5 @@
-"""`visnav calibrate`: stereo calibration from checkerboard (or ChArUco) image pairs, with a report."""
+"""`visnav calibrate`: stereo calibration from checkerboard (or ChArUco) image pairs, with a report;
+`visnav calib-convert`: another tool's calibration (Kalibr, ROS, OpenCV's two files) as our calibration.yaml."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +7,7 @@ import logging
 from pathlib import Path
 
 from stereo_rig.calibrate import Board, calibrate_stereo, pair_files, parse_board
-from stereo_rig.calibration import write_calibration_yaml
+from stereo_rig.calibration import CalibrationError, load_calibration, write_calibration_yaml
 from stereo_rig.core.jsonio import write_json
 
 log = logging.getLogger(__name__)
@@ -53,4 +54,47 @@ def add_calibrate(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(run=calibrate_command)
 
 
-PARSERS = {"calibrate": add_calibrate}
+def image_size_arg(text: str) -> tuple[int, int]:
+    """argparse type of WIDTHxHEIGHT in px."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT in pixels, e.g. 1280x720") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be positive")
+    return w, h
+
+
+def convert_command(args: argparse.Namespace) -> int:
+    """Read the calibration in any format load_calibration knows and write it in the project layout."""
+    if len(args.source) > 2:
+        raise CalibrationError(f"{' '.join(args.source)}: give one calibration, or two ROS camera_info files")
+    calib = load_calibration(args.source[0] if len(args.source) == 1 else args.source, args.image_size)
+    if args.medium:
+        calib.medium = args.medium
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    write_calibration_yaml(calib, args.out)
+    w, h = calib.image_size
+    print(f"{calib.source}: {w}x{h} px, fx {calib.K1[0, 0]:.1f} px, baseline {calib.baseline:.4g} "
+          f"(T {calib.T.round(4).tolist()}), written to {args.out}")
+    return 0
+
+
+def add_convert(parser: argparse.ArgumentParser) -> None:
+    """Arguments of `visnav calib-convert`."""
+    parser.epilog = ("example:\n  visnav calib-convert camchain-stereo.yaml --medium water --out dive/calibration.yaml\n"
+                     "  visnav calib-convert ros_calib/left.yaml ros_calib/right.yaml --out dive/calibration.yaml\n"
+                     "  visnav calib-convert stereo_calib_out/ --image-size 1280x720 --out dive/calibration.yaml")
+    parser.add_argument("source", nargs="+", metavar="SOURCE",
+                        help="a calibration file or folder (Kalibr camchain, ROS camera_info left.yaml or right.yaml "
+                             "or their folder, OpenCV's intrinsics.yml/extrinsics.yml or their folder, any format "
+                             "--calib takes), or the left and right ROS camera_info files")
+    parser.add_argument("--out", required=True, metavar="CALIB.yaml", help="the calibration file to write")
+    parser.add_argument("--image-size", type=image_size_arg, metavar="WxH",
+                        help="image size in px, for formats that do not record it (OpenCV's two files, StereoPi)")
+    parser.add_argument("--medium", choices=("water", "air"),
+                        help="record where the calibration was made (other tools' files do not say)")
+    parser.set_defaults(run=convert_command)
+
+
+PARSERS = {"calibrate": add_calibrate, "calib-convert": add_convert}
