@@ -448,7 +448,8 @@ def test_ros_rational_polynomial_and_vertical_rig(tmp_path):
      "key distortion_coefficients: 3 coefficients, plumb_bob has 4 or 5"),
     (lambda d: d.update(image_width=320), 1, r"image sizes \(640, 480\) and \(320, 480\) differ"),
     (lambda d: d.update(image_height="480"), 0, "key image_height: '480' is not a positive number of pixels"),
-    (lambda d: d["projection_matrix"]["data"].__setitem__(3, 0.0), 1, "right.yaml: key projection_matrix has no baseline"),
+    (lambda d: d["projection_matrix"]["data"].__setitem__(3, 0.0), 1,
+     "right.yaml: key projection_matrix has no baseline"),
     (lambda d: d["projection_matrix"]["data"].__setitem__(0, 0.0), 0, "key projection_matrix: focal lengths 0.0"),
     (lambda d: d["rectification_matrix"].update(data=[2, 0, 0, 0, 1, 0, 0, 0, 1]), 0, "R is not a rotation matrix"),
 ])

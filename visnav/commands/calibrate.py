@@ -82,7 +82,8 @@ def convert_command(args: argparse.Namespace) -> int:
 
 def add_convert(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav calib-convert`."""
-    parser.epilog = ("example:\n  visnav calib-convert camchain-stereo.yaml --medium water --out dive/calibration.yaml\n"
+    parser.epilog = ("example:\n"
+                     "  visnav calib-convert camchain-stereo.yaml --medium water --out dive/calibration.yaml\n"
                      "  visnav calib-convert ros_calib/left.yaml ros_calib/right.yaml --out dive/calibration.yaml\n"
                      "  visnav calib-convert stereo_calib_out/ --image-size 1280x720 --out dive/calibration.yaml")
     parser.add_argument("source", nargs="+", metavar="SOURCE",

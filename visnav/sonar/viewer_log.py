@@ -258,7 +258,8 @@ class ViewerLogWriter:
 
     def write(self, time_since_start_s: float, message: bytes) -> None:
         """Append one message (a whole Ping frame) stamped `time_since_start_s` seconds after the log started."""
-        self._stream.write(_qstring(format_timestamp(time_since_start_s, self.zero_digit)) + _U32.pack(len(message)) + bytes(message))
+        stamp = format_timestamp(time_since_start_s, self.zero_digit)
+        self._stream.write(_qstring(stamp) + _U32.pack(len(message)) + bytes(message))
         self.records_written += 1
         if self.flush_each:
             self._stream.flush()
