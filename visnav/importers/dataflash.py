@@ -60,7 +60,7 @@ class _Collector:
         self.params, self.gps_time_base = {}, None
 
     def add(self, m) -> None:
-        kind, t = m.get_type(), getattr(m, "TimeUS", 0) * 1e-6
+        kind, t = m.get_type(), boot_time_s(m)
         instance = getattr(m, "I", 0)
         if kind == "IMU" and instance == 0:
             self.imu.add(t, m.AccX, m.AccY, m.AccZ, m.GyrX, m.GyrY, m.GyrZ)
@@ -88,6 +88,13 @@ class _Collector:
             self.gps_time_base = gps_to_unix_s(m.GWk, m.GMS) - t
         if m.Status >= 3:
             self.gps.append((t, m.Lat, m.Lng, m.Alt, getattr(m, "NSats", 8), getattr(m, "HDop", 1.0)))
+
+
+def boot_time_s(m) -> float:
+    """A record's time since boot (s): TimeUS, or TimeMS in logs before ArduPilot 3.3; NaN without either."""
+    if hasattr(m, "TimeUS"):
+        return m.TimeUS * 1e-6
+    return m.TimeMS * 1e-3 if hasattr(m, "TimeMS") else float("nan")
 
 
 def _time_base(c: _Collector, path: Path, last_t: float) -> tuple[float, str]:
@@ -130,10 +137,11 @@ def read_dataflash(path: str | Path, water_density_kg_m3: float) -> ImportedStre
     reader, c = _open(path), _Collector()
     last_t = 0.0
     while (m := reader.recv_match(type=TYPES)) is not None:
-        if m.get_type() == "BAD_DATA":
-            continue
         c.add(m)
-        last_t = max(last_t, getattr(m, "TimeUS", 0) * 1e-6)
+        last_t = max(last_t, boot_time_s(m)) if m.get_type() != "PARM" else last_t
+    if len(c.imu) and not np.all(np.isfinite(c.imu.t_s)):
+        raise LogImportError(f"{path}: IMU records without TimeUS or TimeMS: a DataFlash version this importer "
+                             "does not know")
     if not len(c.imu):
         raise LogImportError(f"{path}: no IMU records (IMU, instance 0): not an ArduPilot vehicle log, or logging "
                              "of the IMU was off (LOG_BITMASK)")
