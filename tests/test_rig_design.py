@@ -78,6 +78,6 @@ def test_command_without_timing_and_with_bad_input(tmp_path, capsys):
     assert main(["rig-design", "--gsd-mm", "2", "--resolution-px", "1000", "--focal-mm", "5", "--sensor-width-mm", "5",
                  "--json", str(out)]) == 0
     assert "blur_px" not in json.loads(out.read_text())
-    assert main(["rig-design", "--gsd-mm", "-1", "--resolution-px", "1000", "--focal-mm", "5",
-                 "--sensor-width-mm", "5"]) == 1
-    assert "gsd_mm must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["rig-design", "--gsd-mm", "-1", "--resolution-px", "1000", "--focal-mm", "5", "--sensor-width-mm", "5"])
+    assert exit_.value.code == 1 and "argument --gsd-mm: '-1' is not positive" in capsys.readouterr().err

@@ -112,6 +112,8 @@ class Range:
         return bool(above and below)
 
     def __str__(self) -> str:
+        if (self.lo, self.hi) == (-math.inf, math.inf):
+            return "a finite number" if self.lo_open and self.hi_open else "a number"
         if (self.lo, self.hi, self.hi_open) == (0, math.inf, False):
             return "positive" if self.lo_open else "non-negative"
         if self.hi == math.inf:
@@ -143,6 +145,7 @@ positive = Range(0, lo_open=True)
 non_negative = Range(0)
 fraction = Range(0, 1, hi_open=True)
 count = Range(1)                  # a number of things: at least one
+finite = Range(-math.inf, math.inf, lo_open=True, hi_open=True)   # not NaN or infinite
 
 
 def field(default, check=None, why: str = ""):

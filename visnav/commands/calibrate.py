@@ -8,6 +8,7 @@ from pathlib import Path
 
 from stereo_rig.calibrate import Board, calibrate_stereo, pair_files, parse_board
 from stereo_rig.calibration import CalibrationError, load_calibration, write_calibration_yaml
+from stereo_rig.core.config import positive
 from stereo_rig.core.jsonio import write_json
 
 log = logging.getLogger(__name__)
@@ -41,9 +42,9 @@ def add_calibrate(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--right", required=True, metavar="GLOB", help="right images, paired in sorted order")
     parser.add_argument("--board", required=True, metavar="COLSxROWS",
                         help="checkerboard inner corners (ChArUco: squares), columns x rows, e.g. 9x6")
-    parser.add_argument("--square", type=float, required=True,
+    parser.add_argument("--square", type=positive.arg_type(float), required=True,
                         help="square side in the unit the calibration should use (e.g. metres)")
-    parser.add_argument("--charuco-marker", type=float, metavar="SIZE",
+    parser.add_argument("--charuco-marker", type=positive.arg_type(float), metavar="SIZE",
                         help="a ChArUco board with markers of this side (same unit as --square)")
     parser.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco's ArUco dictionary (default: %(default)s)")
     parser.add_argument("--medium", choices=("water", "air"), default="water",

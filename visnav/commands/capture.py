@@ -6,7 +6,7 @@ from pathlib import Path
 
 from stereo_rig.cameras import OpenCVCamera, VideoFileCamera
 from stereo_rig.capture import CaptureConfig, StereoCapture
-from stereo_rig.core.config import ConfigError, load_section, read_toml
+from stereo_rig.core.config import ConfigError, count, load_section, positive, read_toml
 from stereo_rig.core.config_files import configs_dir
 from stereo_rig.core.jsonio import write_json
 from stereo_rig.trigger import SerialTrigger, SoftwareTrigger
@@ -78,9 +78,9 @@ def add_capture(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", metavar="SCENARIO", help="the simulator's cameras for a scenario TOML "
                         "(writes its calibration.yaml too)")
     parser.add_argument("--trigger", metavar="PORT", help="trigger board serial port (default: software trigger)")
-    parser.add_argument("--rate", type=float, metavar="HZ", help="pairs per second (overrides the config)")
-    parser.add_argument("--count", type=int, metavar="N", help="stop after N acquisitions")
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--rate", type=positive.arg_type(float), metavar="HZ", help="pairs per second (overrides the config)")
+    parser.add_argument("--count", type=count.arg_type(int), metavar="N", help="stop after N acquisitions")
+    parser.add_argument("--duration", type=positive.arg_type(float), metavar="S", help="stop after S seconds")
     parser.add_argument("--config", metavar="FILE", help="capture settings TOML (default: configs/capture.toml)")
     parser.add_argument("--json", metavar="FILE", help="write the run's statistics as JSON")
     parser.set_defaults(run=capture_command)

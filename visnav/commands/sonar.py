@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.config import Range, count, finite, positive
+from stereo_rig.dive.info import SOUND_SPEED_M_S as SOUND_SPEED_RANGE
 from visnav.sonar.device import SOUND_SPEED_M_S
 from visnav.sonar.protocol import ParseIssue, count_kinds
 from visnav.sonar.scan_csv import CSV_COLUMNS, csv_header, csv_row
@@ -79,8 +81,8 @@ def add_export(parser: argparse.ArgumentParser) -> None:
                           "--time-offset-s). Damaged records are skipped and reported with their byte offsets.")
     parser.add_argument("log", type=Path, help="Ping Viewer sensor log (.bin)")
     parser.add_argument("--csv", type=Path, required=True, help="CSV to write ('-' for standard output)")
-    parser.add_argument("--sound-speed", type=float, default=SOUND_SPEED_M_S, help="m/s, for range_m (default 1500)")
-    parser.add_argument("--time-offset-s", type=float, default=0.0,
+    parser.add_argument("--sound-speed", type=SOUND_SPEED_RANGE.arg_type(float), default=SOUND_SPEED_M_S, help="m/s, for range_m (default 1500)")
+    parser.add_argument("--time-offset-s", type=finite.arg_type(float), default=0.0,
                         help="added to the time column, e.g. the log's Unix start time (default 0)")
     parser.add_argument("--png", type=Path, help="also draw the fan image of the scan lines (latest per angle)")
     parser.epilog = "example:\n  visnav sonar export ping360.bin --csv ping360.csv --png fan.png"
@@ -137,20 +139,20 @@ def add_live(parser: argparse.ArgumentParser) -> None:
                                        "(a built-in emulated Ping360)")
     parser.add_argument("--log", type=Path, help="Ping Viewer log (.bin) to write")
     parser.add_argument("--csv", type=Path, help="CSV to write")
-    parser.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
-    parser.add_argument("--range", type=float, default=5.0, help="m (default 5)")
-    parser.add_argument("--samples", type=int, default=1200, help="samples per line (default 1200)")
-    parser.add_argument("--sector", type=int, nargs=2, default=(0, 399), metavar=("START", "STOP"),
+    parser.add_argument("--baud", type=count.arg_type(int), default=115200, help="serial baud rate (default 115200)")
+    parser.add_argument("--range", type=positive.arg_type(float), default=5.0, help="m (default 5)")
+    parser.add_argument("--samples", type=count.arg_type(int), default=1200, help="samples per line (default 1200)")
+    parser.add_argument("--sector", type=Range(0, 399).arg_type(int), nargs=2, default=(0, 399), metavar=("START", "STOP"),
                         help="grad, inclusive (default 0 399: full turns)")
-    parser.add_argument("--step", type=int, default=1, help="grad between lines (default 1)")
+    parser.add_argument("--step", type=count.arg_type(int), default=1, help="grad between lines (default 1)")
     parser.add_argument("--gain", type=int, default=0, choices=(0, 1, 2), help="gain setting (default 0, low)")
-    parser.add_argument("--frequency", type=int, default=750, help="transmit frequency kHz (default 750)")
-    parser.add_argument("--sound-speed", type=float, default=SOUND_SPEED_M_S, help="m/s (default 1500)")
-    parser.add_argument("--timeout", type=float, default=1.0, help="s to wait for each reply (default 1)")
+    parser.add_argument("--frequency", type=count.arg_type(int), default=750, help="transmit frequency kHz (default 750)")
+    parser.add_argument("--sound-speed", type=SOUND_SPEED_RANGE.arg_type(float), default=SOUND_SPEED_M_S, help="m/s (default 1500)")
+    parser.add_argument("--timeout", type=positive.arg_type(float), default=1.0, help="s to wait for each reply (default 1)")
     amount = parser.add_mutually_exclusive_group()
-    amount.add_argument("--turns", type=int, default=1, help="full turns or sector sweeps (default 1)")
-    amount.add_argument("--lines", type=int, help="number of scan lines")
-    amount.add_argument("--duration", type=float, help="seconds to acquire")
+    amount.add_argument("--turns", type=count.arg_type(int), default=1, help="full turns or sector sweeps (default 1)")
+    amount.add_argument("--lines", type=count.arg_type(int), help="number of scan lines")
+    amount.add_argument("--duration", type=positive.arg_type(float), help="seconds to acquire")
     parser.epilog = ("example:\n  visnav sonar live /dev/ttyUSB0 --log scan.bin --csv scan.csv --range 10 --turns 2\n"
                      "  visnav sonar live udp:192.168.2.2:9092 --log scan.bin --duration 60\n"
                      "  visnav sonar live emulator --log test.bin --lines 100")

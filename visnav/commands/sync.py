@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereo_rig.core.config import count, finite, non_negative, positive
 from stereo_rig.core.jsonio import write_json
 from stereo_rig.sync import (SyncError, estimate_offset, flash_offset, moving_target_offset, read_video,
                              stereo_residuals, sync_acceptance)
@@ -134,17 +135,17 @@ def add_sync(parser: argparse.ArgumentParser) -> None:
     v.add_argument("left", help="the left camera's video (any format OpenCV reads)")
     v.add_argument("right", help="the right camera's video")
     v.add_argument("--json", metavar="FILE", help="write offset_s, offset_frames, uncertainty_s, confidence and more")
-    v.add_argument("--fps", type=float, help="frame rate when the files do not give it")
-    v.add_argument("--max-lag-s", type=float, default=2.0, help="largest offset searched, s (default: %(default)s)")
-    v.add_argument("--max-frames", type=int, default=3600,
+    v.add_argument("--fps", type=positive.arg_type(float), help="frame rate when the files do not give it")
+    v.add_argument("--max-lag-s", type=positive.arg_type(float), default=2.0, help="largest offset searched, s (default: %(default)s)")
+    v.add_argument("--max-frames", type=count.arg_type(int), default=3600,
                    help="read at most this many frames of each video (default: %(default)s, 2 min at 30 fps)")
     v.add_argument("--geometry", action="store_true",
                    help="check the offset on the stereo geometry (epipolar residuals against the offset tested)")
     v.add_argument("--extract", metavar="STEREO_DIR", help="write synchronised pairs into this dive stereo folder")
-    v.add_argument("--rate-hz", type=float, default=2.0, help="pairs per second to extract (default: %(default)s)")
+    v.add_argument("--rate-hz", type=positive.arg_type(float), default=2.0, help="pairs per second to extract (default: %(default)s)")
     v.add_argument("--mode", choices=("nearest", "interpolate"), default="interpolate",
                    help="right image: nearest frame, or interpolated to the left's time (default: %(default)s)")
-    v.add_argument("--start-time-s", type=float, default=0.0, help="Unix time of the left video's first frame")
+    v.add_argument("--start-time-s", type=non_negative.arg_type(float), default=0.0, help="Unix time of the left video's first frame")
     v.set_defaults(run=video_command)
 
     i = sub.add_parser("images", help="offset from images of a fast-changing target",
@@ -156,10 +157,10 @@ def add_sync(parser: argparse.ArgumentParser) -> None:
     i.add_argument("--right", required=True, metavar="GLOB", help="right images, same count and order")
     i.add_argument("--target", choices=("flash", "moving"), required=True,
                    help="flash: a light switched on during a sequence; moving: a bright target of known image speed")
-    i.add_argument("--fps", type=float, help="frame rate of the sequences (flash)")
-    i.add_argument("--exposure-s", type=float, help="exposure time (flash)")
-    i.add_argument("--velocity-px-s", type=float, nargs=2, metavar=("VX", "VY"), help="target's image velocity (moving)")
-    i.add_argument("--disparity-px", type=float, nargs=2, default=(0.0, 0.0), metavar=("DX", "DY"),
+    i.add_argument("--fps", type=positive.arg_type(float), help="frame rate of the sequences (flash)")
+    i.add_argument("--exposure-s", type=positive.arg_type(float), help="exposure time (flash)")
+    i.add_argument("--velocity-px-s", type=finite.arg_type(float), nargs=2, metavar=("VX", "VY"), help="target's image velocity (moving)")
+    i.add_argument("--disparity-px", type=finite.arg_type(float), nargs=2, default=(0.0, 0.0), metavar=("DX", "DY"),
                    help="target's right-minus-left position when synchronised (moving; default 0 0)")
     i.add_argument("--json", metavar="FILE", help="write the result")
     i.set_defaults(run=images_command)
@@ -168,15 +169,15 @@ def add_sync(parser: argparse.ArgumentParser) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     c.epilog = "example:\n  visnav sync check --offset-s 0.004 --speed-m-s 0.5 --distance-m 2 --focal-px 1250"
     c.add_argument("--measured", metavar="SYNC.json", help="offset_s and uncertainty_s from `visnav sync video`")
-    c.add_argument("--offset-s", type=float, help="measured offset, s")
-    c.add_argument("--uncertainty-s", type=float, default=0.0, help="its 1-sigma, s (default: %(default)s)")
-    c.add_argument("--speed-m-s", type=float, required=True, help="vehicle speed, m/s")
-    c.add_argument("--distance-m", type=float, required=True, help="distance to the scene, m")
-    c.add_argument("--rotation-deg-s", type=float, default=0.0, help="turn rate, deg/s (default: %(default)s)")
-    c.add_argument("--focal-px", type=float, help="focal length in pixels (in water for an underwater rig)")
-    c.add_argument("--resolution-px", type=float, help="image width, px (with --focal-mm, --sensor-width-mm)")
-    c.add_argument("--focal-mm", type=float)
-    c.add_argument("--sensor-width-mm", type=float)
+    c.add_argument("--offset-s", type=finite.arg_type(float), help="measured offset, s")
+    c.add_argument("--uncertainty-s", type=non_negative.arg_type(float), default=0.0, help="its 1-sigma, s (default: %(default)s)")
+    c.add_argument("--speed-m-s", type=non_negative.arg_type(float), required=True, help="vehicle speed, m/s")
+    c.add_argument("--distance-m", type=positive.arg_type(float), required=True, help="distance to the scene, m")
+    c.add_argument("--rotation-deg-s", type=finite.arg_type(float), default=0.0, help="turn rate, deg/s (default: %(default)s)")
+    c.add_argument("--focal-px", type=positive.arg_type(float), help="focal length in pixels (in water for an underwater rig)")
+    c.add_argument("--resolution-px", type=count.arg_type(int), help="image width, px (with --focal-mm, --sensor-width-mm)")
+    c.add_argument("--focal-mm", type=positive.arg_type(float))
+    c.add_argument("--sensor-width-mm", type=positive.arg_type(float))
     c.add_argument("--json", metavar="FILE", help="write the result")
     c.set_defaults(run=check_command)
 

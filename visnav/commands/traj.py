@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.config import count
 from stereo_rig.core.jsonio import json_text, write_json
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,7 @@ def add_traj(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--align", choices=("first", "se3"), default="first",
                         help="first: both relative to their first pose (drift); se3: best rigid fit of the "
                              "positions (default: %(default)s)")
-    parser.add_argument("--delta", type=int, default=1, metavar="N", help="RPE step in poses (default: %(default)s)")
+    parser.add_argument("--delta", type=count.arg_type(int), default=1, metavar="N", help="RPE step in poses (default: %(default)s)")
     parser.set_defaults(run=traj_command)
 
 
