@@ -51,6 +51,15 @@ def test_pairs_bad_input_names_file_and_line(tmp_path):
         read_frames(stereo)
 
 
+def test_a_repeated_pair_index_is_skipped_with_a_warning(tmp_path, caplog):
+    stereo = tmp_path / "stereo"
+    stereo.mkdir()
+    (stereo / "frames.csv").write_text("index,t_left_s,t_right_s,exposure_s\n0,1.0,1.0,0.01\n1,1.1,1.1,0.01\n"
+                                       "1,1.2,1.2,0.01\n2,1.3,1.3,0.01\n")
+    assert [r.index for r in read_frames(stereo)] == [0, 1, 2]
+    assert "frames.csv:4: pair index 1 does not follow 1" in caplog.text
+
+
 def test_rpy_convention():
     # yaw 90 deg: the sensor's x axis points along body y (right)
     assert np.allclose(rpy_to_matrix([0, 0, 90]) @ [1, 0, 0], [0, 1, 0])

@@ -55,3 +55,35 @@ def test_repeated_time_holds_the_pose_and_one_frame_is_an_error():
         run_odometry(1, np.zeros(1), lambda i: i, _measure())
     with pytest.raises(SequenceError, match="could be read"):
         run_odometry(3, np.arange(3.0), lambda i: (_ for _ in ()).throw(FrameError("x")), _measure())
+
+
+@pytest.mark.parametrize("shift_s", [-8.0, 8.0])
+def test_a_timestamp_moved_by_a_clock_glitch_is_skipped_and_never_divides_a_motion(shift_s):
+    t = np.arange(8) * 0.5
+    t[4] += shift_s
+    notes = []
+    r = run_odometry(8, t, lambda i: i, _measure(), report=notes.append)
+    assert r.skipped[0][0] == 4 and "out of line with frames 3 and 5" in r.skipped[0][1]
+    valid = [row for row in r.rows if row.valid]
+    assert all(row.velocity[2] == pytest.approx(1.0) for row in valid)          # 0.5 m per 0.5 s, every one
+    assert any("spans frames 3-5" in row.note for row in valid)
+
+
+def test_an_interval_far_from_the_median_chains_the_pose_but_gives_no_velocity():
+    t = np.r_[np.arange(5) * 0.5, 2.0 + 10.0 + np.arange(5) * 0.5]        # a 10 s pause between frames 4 and 5
+    r = run_odometry(10, t, lambda i: i, _measure())
+    paused = r.rows[4]
+    assert not paused.valid and "is not within 4x of the median" in paused.note and np.all(np.isnan(paused.velocity))
+    assert r.poses[9, 2, 3] == pytest.approx(4.5)                              # the motion itself still chains
+    assert sum(row.valid for row in r.rows) == 8
+
+
+def test_a_gap_in_kitti_numbering_is_a_gap_in_time(tmp_path):
+    from visnav.odometry.sequences import _kitti_times
+    names = ["000000.png", "000001.png", "000004.png"]
+    assert _kitti_times(tmp_path, names) == pytest.approx([0.0, 0.1, 0.4])
+    (tmp_path / "times.txt").write_text("\n".join(f"{0.1037 * i:.4f}" for i in range(6)) + "\n")
+    assert _kitti_times(tmp_path, names) == pytest.approx([0.0, 0.1037, 0.4148])
+    (tmp_path / "times.txt").write_text("0.0\n0.1\n")
+    with pytest.raises(SequenceError, match="2 times for 3 frames"):
+        _kitti_times(tmp_path, names)

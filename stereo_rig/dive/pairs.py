@@ -7,6 +7,7 @@ new session continues the numbering after the last listed pair.
 """
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ import numpy as np
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import FolderLock
 
+log = logging.getLogger(__name__)
 FRAMES_HEADER = "index,t_left_s,t_right_s,exposure_s"
 
 
@@ -50,7 +52,9 @@ def _parse_line(line: str, path: Path, number: int) -> PairRecord:
 
 
 def read_frames(stereo_dir: str | os.PathLike) -> list[PairRecord]:
-    """The pairs listed in `stereo_dir/frames.csv`, in file order. A last line cut mid-write is ignored."""
+    """The pairs listed in `stereo_dir/frames.csv`, in file order. A last line cut mid-write is ignored; a line
+    whose index does not follow the previous one (a repeated pair, two writers) is skipped with a warning: it
+    would pair an image with itself."""
     path = Path(stereo_dir) / "frames.csv"
     if not path.is_file():
         raise PairsError(f"{path}: no such file (a dive's stereo folder needs frames.csv)")
@@ -60,7 +64,18 @@ def read_frames(stereo_dir: str | os.PathLike) -> list[PairRecord]:
         raise PairsError(f"{path}:1: header must be '{FRAMES_HEADER}'")
     if not text.endswith("\n"):
         lines = lines[:-1]  # the recorder was stopped while writing this line
-    return [_parse_line(line, path, n) for n, line in enumerate(lines[1:], start=2) if line.strip()]
+    records, last = [], None
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        record = _parse_line(line, path, n)
+        if last is not None and record.index <= last:
+            log.warning(f"{path}:{n}: pair index {record.index} does not follow {last} (a duplicate, or two writers): "
+                        "line skipped")
+            continue
+        records.append(record)
+        last = record.index
+    return records
 
 
 class PairReader:

@@ -8,6 +8,13 @@ Frames that cannot be read are skipped and reported; the next motion then spans
 the gap. A motion that cannot be measured is replaced by the last valid velocity
 (constant-velocity prediction); its row is invalid and says so, and a note goes to
 `report`. Poses are camera-to-world, frame 0 the identity.
+
+Frame times are checked before they divide a motion: a frame whose time is out of line with both neighbours
+(moved back or forward by a clock glitch) is skipped like an unreadable one, so the motion around it spans
+the two good frames; a frame whose time does not follow the last one is skipped too (never the reference of
+the next); and an interval more than MAX_INTERVAL_RATIO times longer or shorter than the sequence's median
+frame interval (times the frames it spans) still chains the pose but gives no valid velocity: a velocity
+that reaches the navigation filter never comes from an interval it cannot trust.
 """
 from __future__ import annotations
 
@@ -24,6 +31,38 @@ from visnav.odometry.velocity import motion_of, twist
 
 NAN6 = np.full(6, np.nan)
 LOOKAHEAD = 2                          # frames prepared at once in worker threads, beside the motion estimate
+MAX_INTERVAL_RATIO = 4.0               # a frame interval this far from the median one is not trusted
+
+
+def median_interval_s(t_s: np.ndarray) -> float:
+    """The sequence's median frame interval (s) over its increasing steps; NaN when it has none."""
+    dt = np.diff(np.asarray(t_s, float))
+    dt = dt[dt > 0]
+    return float(np.median(dt)) if len(dt) else float("nan")
+
+
+def time_outliers(t_s: np.ndarray) -> np.ndarray:
+    """Frames whose time lies outside the interval of their two neighbours while those two are a plausible
+    two frames apart (a single timestamp moved back or forward); bool (N,)."""
+    t = np.asarray(t_s, float)
+    out = np.zeros(len(t), bool)
+    nominal = median_interval_s(t)
+    if len(t) < 3 or not nominal > 0:
+        return out
+    prev, mid, nxt = t[:-2], t[1:-1], t[2:]
+    span = nxt - prev
+    plausible = (span > 0) & (span <= 2 * MAX_INTERVAL_RATIO * nominal)
+    out[1:-1] = plausible & ((mid < prev) | (mid > nxt))
+    return out
+
+
+def _untrusted_interval(dt: float, frames: int, nominal: float) -> str | None:
+    """Why an interval of dt s over `frames` frame steps cannot divide a motion, or None."""
+    expected = nominal * frames
+    if nominal > 0 and not expected / MAX_INTERVAL_RATIO <= dt <= expected * MAX_INTERVAL_RATIO:
+        return (f"interval {dt:.3f} s over {frames} frame(s) is not within {MAX_INTERVAL_RATIO:g}x of the median "
+                f"{expected:.3f} s: its velocity is not trusted")
+    return None
 
 
 @dataclass
@@ -48,6 +87,7 @@ def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object
     out = OdometryResult(poses, rows)
     velocity = None                    # last valid velocity, for constant-velocity prediction
     last = None                        # (index, prepared frame) of the last readable frame
+    nominal, outliers = median_interval_s(t_s), time_outliers(t_s)
 
     def predict(k: int, reason: str) -> None:
         dt = max(0.0, t_s[k] - t_s[k - 1])
@@ -65,6 +105,9 @@ def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object
                 frame = ahead.popleft().result()
             except FrameError as exc:
                 frame, error = None, str(exc)
+            if frame is not None and outliers[k]:
+                frame, error = None, (f"frame time {t_s[k]:.6f} s is out of line with frames {k - 1} and {k + 1} "
+                                      f"({t_s[k - 1]:.6f}, {t_s[k + 1]:.6f} s)")
             if k + LOOKAHEAD < n_frames:
                 ahead.append(pool.submit(prepare, k + LOOKAHEAD))
             progress(k)
@@ -80,22 +123,28 @@ def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object
                 last = (k, frame)
                 continue
             j, prev = last
-            last = (k, frame)
             dt = t_s[k] - t_s[j]
-            if not dt > 0:
+            if not dt > 0:                 # skipped: the next frame is measured against frame j again
                 out.predicted.append(k)
                 poses[k] = poses[j]
                 rows.append(VelocityRow(float(t_s[k]), NAN6, NAN6, 0, False, 0.0, "constant_velocity",
                                         f"frame time {t_s[k]:.6f} s does not follow {t_s[j]:.6f} s"))
                 report(f"frame {k}: time {t_s[k]:.6f} s does not follow frame {j} ({t_s[j]:.6f} s); pose held")
                 continue
+            last = (k, frame)
             m = measure(prev, frame)
             if not m.valid:
                 predict(k, f"motion not measured: {m.reason or 'invalid'}")
                 continue
+            poses[k] = poses[j] @ m.T_p_c
+            untrusted = _untrusted_interval(dt, k - j, nominal)
+            if untrusted:
+                rows.append(VelocityRow(0.5 * (t_s[k] + t_s[j]), NAN6, NAN6, m.inliers, False, 0.0, "measured",
+                                        untrusted))
+                report(f"frame {k}: {untrusted}")
+                continue
             unobserved = ~np.array(m.observed)
             velocity = np.where(unobserved, np.nan, twist(m.T_p_c, dt))
-            poses[k] = poses[j] @ m.T_p_c
             variance = np.where(unobserved, np.nan, np.diag(m.covariance) / dt ** 2)
             note = f"spans frames {j}-{k}" if j != k - 1 else ""
             rows.append(VelocityRow(0.5 * (t_s[k] + t_s[j]), velocity, variance, m.inliers, True, m.score,

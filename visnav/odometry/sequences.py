@@ -82,7 +82,7 @@ def read_kitti(folder: str | Path) -> StereoSequence:
         raise SequenceError(f"{folder / 'calib.txt'}: missing")
     calib = load_calibration(folder / "calib.txt")
     camera = StereoCamera.from_calibration(calib)
-    t_s = _kitti_times(folder, len(names))
+    t_s = _kitti_times(folder, names)
 
     def load(i):
         paths = [folder / "image_0" / names[i], folder / "image_1" / names[i]]
@@ -90,17 +90,22 @@ def read_kitti(folder: str | Path) -> StereoSequence:
     return StereoSequence(folder.name, camera, t_s, calib, load)
 
 
-def _kitti_times(folder: Path, n: int) -> np.ndarray:
-    """Frame times from times.txt (one per line, s) or at KITTI's 10 Hz."""
+def _kitti_times(folder: Path, names: list[str]) -> np.ndarray:
+    """Frame times from times.txt (one per frame of the sequence, s), else at KITTI's 10 Hz; numbered files
+    (000123.png) take the time of their number, so a gap in the numbering is a gap in time, not consecutive
+    frames."""
+    numbers = [int(Path(n).stem) for n in names] if all(Path(n).stem.isdigit() for n in names) else None
     path = folder / "times.txt"
     if not path.is_file():
-        return np.arange(n) * KITTI_PERIOD_S
+        return (np.array(numbers, float) if numbers else np.arange(len(names))) * KITTI_PERIOD_S
     try:
         t = np.loadtxt(path, ndmin=1, dtype=np.float64)
     except ValueError as exc:
         raise SequenceError(f"{path}: not one time in seconds per line ({exc})")
-    if len(t) != n:
-        raise SequenceError(f"{path}: {len(t)} times for {n} frames in image_0/")
+    if numbers and max(numbers) < len(t):
+        return t[numbers]
+    if len(t) != len(names):
+        raise SequenceError(f"{path}: {len(t)} times for {len(names)} frames in image_0/")
     return t
 
 
