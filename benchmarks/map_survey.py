@@ -265,7 +265,7 @@ def main() -> int:
     result = {"dive": str(dive), "pairs": pairs, "baseline": {**score(base_mesh), "pairs_per_s": base_rate}}
     print(f"baseline SGBM + Open3D TSDF: {result['baseline']}")
     drift_path = work / "drifted.tum"
-    write_tum(drift_path, drifted(truth))
+    write_tum(drift_path, drifted(truth), source="benchmarks/map_survey.py: the true body pose with a 3 % scale drift")
     for name, traj_path, refine in (("truth_refined", truth_path, "icp"), ("truth_unrefined", truth_path, "none"),
                                     ("drift_refined", drift_path, "icp"), ("drift_unrefined", drift_path, "none")):
         doc, mesh, seconds = run_map(dive, work / name, traj_path, refine, config)

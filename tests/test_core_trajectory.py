@@ -37,7 +37,7 @@ def test_trajectory_associate_needs_two_common_times():
 
 def test_tum_round_trip_is_written_atomically(tmp_path):
     path = tmp_path / "t" / "traj.txt"
-    write_tum(path, _turning())
+    write_tum(path, _turning(), source="test: a turning body")
     assert [p.name for p in path.parent.iterdir()] == ["traj.txt"]
     back = read_tum(path)
     np.testing.assert_allclose(back.position_m, _turning().position_m, atol=1e-6)

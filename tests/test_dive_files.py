@@ -97,7 +97,7 @@ def test_trajectory_files_and_interpolation(tmp_path):
     t = np.array([0.0, 1.0, 2.0])
     q = np.array([[0, 0, 0, 1], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)], [0, 0, 1, 0]])
     traj = Trajectory(t, [[0, 0, 0], [1, 0, 0], [1, 1, 0]], q)
-    write_tum(tmp_path / "t.tum", traj)
+    write_tum(tmp_path / "t.tum", traj, source="test")
     back = read_tum(tmp_path / "t.tum")
     assert np.allclose(back.position_m, traj.position_m) and np.allclose(back.quat_xyzw, q)
     mid = traj.at(0.5)

@@ -126,7 +126,7 @@ def test_refinement_takes_out_a_drift(dive, tmp_path):
     truth = read_tum(dive / "truth" / "trajectory.tum")
     p0 = truth.position_m[0]
     drifted = Trajectory(truth.t_s, p0 + 1.03 * (truth.position_m - p0), truth.quat_xyzw)
-    write_tum(tmp_path / "drift.tum", drifted)
+    write_tum(tmp_path / "drift.tum", drifted, source="test: drifted truth")
     assert visnav(["map", str(dive), "--trajectory", str(tmp_path / "drift.tum"), "--out", str(tmp_path / "m")]) == 0
     refined = read_tum(tmp_path / "m" / "trajectory.tum")
     frames = [f["t_s"] for f in json.loads((tmp_path / "m" / "map.json").read_text())["frames"] if f["used"]]
@@ -144,7 +144,8 @@ def test_unusable_inputs_are_skipped_or_refused(dive, tmp_path, capsys):
     (broken / "stereo" / "left" / "000003.png").write_bytes(b"not a png")
     short = read_tum(dive / "truth" / "trajectory.tum")
     inside = short.t_s <= short.t_s[0] + 12.0                  # ends before the last pairs
-    write_tum(tmp_path / "short.tum", Trajectory(short.t_s[inside], short.position_m[inside], short.quat_xyzw[inside]))
+    write_tum(tmp_path / "short.tum", Trajectory(short.t_s[inside], short.position_m[inside], short.quat_xyzw[inside]),
+              source="test: truth cut short")
     assert visnav(["map", str(broken), "--trajectory", str(tmp_path / "short.tum"), "--refine", "none",
                    "--out", str(tmp_path / "m")]) == 0
     doc = json.loads((tmp_path / "m" / "map.json").read_text())

@@ -73,7 +73,7 @@ def processed(tmp_path_factory):
     write_map(out / "sonar", SonarMap(echo, 4.0, -3.0, 0.1))
     write_json({"origin_north_m": 4.0, "origin_east_m": -3.0, "metres_per_pixel": 0.1, "scan_lines": 800},
                out / "sonar/map.json")
-    write_tum(out / "sonar/trajectory.tum", traj)
+    write_tum(out / "sonar/trajectory.tum", traj, source="test: sonar track")
     start = traj.position_m[0]
     mesh = seabed_mesh(start[0], start[1], 20.0)
     write_mesh(mesh, out / "map/mesh.ply")

@@ -121,7 +121,7 @@ def test_conventional_scan_slam_runs_on_the_same_lines(tank_run):
 def tank_dive(tank_run, tmp_path_factory):
     t, truth, dr, lines = tank_run
     folder = write_sonar_dive(tmp_path_factory.mktemp("tank") / "dive", lines, START_S)
-    write_tum(folder.parent / "dr.tum", planar_trajectory(t + START_S, dr))
+    write_tum(folder.parent / "dr.tum", planar_trajectory(t + START_S, dr), source="test: dead reckoning")
     return folder
 
 

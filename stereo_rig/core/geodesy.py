@@ -113,3 +113,26 @@ def from_utm(easting_m, northing_m, epsg: int) -> tuple[np.ndarray, np.ndarray]:
         raise GeodesyError("UTM coordinates: easting and northing must be finite")
     lon, lat = transform(CRS.from_epsg(_check_epsg(epsg)), CRS.from_epsg(4326), e.ravel(), n.ravel())
     return np.reshape(lat, e.shape), np.reshape(lon, e.shape)
+
+
+def ned_to_utm(north_m, east_m, origin_lat_lon, epsg: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Easting, northing (m) in UTM zone `epsg` (default: the origin's, `utm_crs`) of local north/east
+    offsets (m) about the origin."""
+    lat, lon = ned_to_geodetic(north_m, east_m, origin_lat_lon)      # checks the origin first
+    return to_utm(lat, lon, utm_crs(*origin_lat_lon) if epsg is None else epsg)
+
+
+def utm_to_ned(easting_m, northing_m, origin_lat_lon, epsg: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Local north, east (m) about the origin of eastings/northings (m) in UTM zone `epsg` (default: the
+    origin's): the inverse of `ned_to_utm`."""
+    epsg = utm_crs(*origin_lat_lon) if epsg is None else epsg
+    return geodetic_to_ned(*from_utm(easting_m, northing_m, epsg), origin_lat_lon)
+
+
+def crs_doc(epsg: int) -> dict:
+    """A WGS-84 UTM zone described for a JSON document: EPSG code, "EPSG:n", its name and its OGC WKT."""
+    from rasterio.crs import CRS
+
+    epsg = _check_epsg(epsg)
+    name = f"WGS 84 / UTM zone {epsg % 100}{'N' if epsg < 32700 else 'S'}"
+    return {"epsg": epsg, "crs": f"EPSG:{epsg}", "name": name, "wkt": CRS.from_epsg(epsg).to_wkt()}

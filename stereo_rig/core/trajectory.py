@@ -19,6 +19,9 @@ from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 
 
+TUM_COLUMNS = "t_s tx ty tz qx qy qz qw"
+
+
 class TrajectoryError(VisnavError):
     """A trajectory file that cannot be read: the message names the file and line."""
 
@@ -131,11 +134,16 @@ def read_tum(path: str | os.PathLike) -> Trajectory:
     return Trajectory(rows[:, 0], rows[:, 1:4], rows[:, 4:8] / norm[:, None])
 
 
-def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:
-    """Write `traj` as TUM text (times with microsecond precision), atomically."""
+def write_tum(path: str | os.PathLike, traj: Trajectory, *, source: str) -> None:
+    """Write `traj` as TUM text (times with microsecond precision), atomically. The file starts with two
+    comment lines: `# SOURCE` (what wrote it and which frame's pose in which world, e.g. "visnav nav: body FRD
+    pose in the dive's local NED (m)"; the files of several commands share a name) and the column names.
+    `read_tum`, numpy's loadtxt and evo skip them."""
+    if not source.strip() or "\n" in source or "\r" in source:
+        raise TrajectoryError(f"{path}: the TUM source line must be one non-empty line, got {source!r}")
     with atomic_path(path) as temp:
         np.savetxt(temp, np.column_stack([traj.t_s, traj.position_m, traj.quat_xyzw]),
-                   fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
+                   fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4, header=f"{source.strip()}\n{TUM_COLUMNS}")
 
 
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:

@@ -38,10 +38,25 @@ class GpsFix:
     byte_offset: int
 
 
+ESTIMATED_FIX = 6       # GGA quality of a dead-reckoned position: not a fix
+
+
 @dataclasses.dataclass
 class GpsLog:
     fixes: list[GpsFix]
     stats: StreamStats
+
+    @property
+    def position_fixes(self) -> list[GpsFix]:
+        """The fixes positions are taken from: the GGA ones when the log has any (they carry the quality),
+        else all (RMC)."""
+        return [f for f in self.fixes if f.kind == "GGA"] or self.fixes
+
+
+def first_position_fix(fixes: list[GpsFix]) -> GpsFix | None:
+    """The first valid fix that measures a position (not GGA quality 6, a dead-reckoned estimate); None if
+    there is none."""
+    return next((f for f in fixes if f.valid and f.quality != ESTIMATED_FIX), None)
 
 
 class NmeaError(VisnavError):

@@ -11,7 +11,7 @@ import numpy as np
 
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
-from stereo_rig.core.geodesy import ned_to_geodetic, to_utm, utm_crs
+from stereo_rig.core.geodesy import ned_to_utm, utm_crs
 
 SCALE_M = 0.001
 NORMAL_DIMS = ("NormalX", "NormalY", "NormalZ")   # extra bytes, float32: grid east, grid north, up
@@ -30,18 +30,16 @@ def _check_rows(name: str, a, n: int | None = None) -> np.ndarray:
     return a
 
 
-def ned_to_utm(points_ned: np.ndarray, origin_lat_lon) -> tuple[np.ndarray, int]:
+def _points_utm(points_ned: np.ndarray, origin_lat_lon) -> tuple[np.ndarray, int]:
     """(N,3) easting, northing, elevation up (m) in the UTM zone of the origin, and its EPSG code."""
-    lat, lon = ned_to_geodetic(points_ned[:, 0], points_ned[:, 1], origin_lat_lon)
+    e, n = ned_to_utm(points_ned[:, 0], points_ned[:, 1], origin_lat_lon)
     epsg = utm_crs(*origin_lat_lon)
-    e, n = to_utm(lat, lon, epsg)
     return np.column_stack([e, n, -points_ned[:, 2]]), epsg
 
 
 def _grid_normals(normals_ned: np.ndarray, origin_lat_lon, epsg: int) -> np.ndarray:
     """NED normals turned into UTM grid east, north, up (by the grid convergence at the origin)."""
-    lat, lon = ned_to_geodetic([0.0, 100.0], [0.0, 0.0], origin_lat_lon)
-    e, n = to_utm(lat, lon, epsg)
+    e, n = ned_to_utm([0.0, 100.0], [0.0, 0.0], origin_lat_lon, epsg)
     theta = math.atan2(e[1] - e[0], n[1] - n[0])    # bearing of true north on the grid
     c, s = math.cos(theta), math.sin(theta)
     nn, ne, nd = normals_ned.T
@@ -77,7 +75,7 @@ def write_laz(points_ned, colours, normals, origin_lat_lon, path) -> dict:
         raise GeorefError("points_ned: no points")
     if rgb.min() < 0 or rgb.max() > 1:
         raise GeorefError(f"colours: values {rgb.min():g}..{rgb.max():g} outside [0, 1]")
-    xyz, epsg = ned_to_utm(points, origin_lat_lon)
+    xyz, epsg = _points_utm(points, origin_lat_lon)
     las = laspy.LasData(_header(xyz, epsg, normals is not None))
     las.x, las.y, las.z = xyz.T
     las.red, las.green, las.blue = np.round(rgb * 65535).astype(np.uint16).T

@@ -15,20 +15,18 @@ from pathlib import Path
 
 import numpy as np
 
-from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
-from stereo_rig.core.geodesy import from_utm, geodetic_to_ned, ned_to_geodetic, to_utm, utm_crs
+from stereo_rig.core.georaster import Grid, RasterError, write_geotiff as write_geotiff_bands
 from stereo_rig.core.trajectory import Trajectory, TrajectoryError
 
 SOURCE_NONE, SOURCE_STEREO, SOURCE_SONAR = 0, 1, 2
 SOURCE_CODES = {SOURCE_NONE: "none", SOURCE_STEREO: "stereo", SOURCE_SONAR: "sonar only"}
 BANDS = ("elevation_up_m", "sonar_intensity", "source (0 none, 1 stereo, 2 sonar only)")
-MAX_CELLS = 25_000_000
 MIN_SPREAD_M = 0.1   # below this the vehicle has not moved enough to fix the sonar map's rotation
 PREVIEW_MAX_PX = 1500
 
 
-class LayersError(VisnavError):
+class LayersError(RasterError):
     """Inputs that cannot make the layers: the message names which and why."""
 
 
@@ -133,61 +131,6 @@ def register_sonar(sonar_traj: Trajectory, map_traj: Trajectory) -> Rigid2D:
 
 
 @dataclass(frozen=True)
-class Grid:
-    """A north-up raster: cell (row, col) spans x in x0_m + [col, col + 1] cell_m, y in y0_m - [row, row + 1]
-    cell_m; x, y are UTM easting, northing (m) when origin_lat_lon is given, else local NED east, north."""
-
-    x0_m: float
-    y0_m: float
-    cell_m: float
-    rows: int
-    cols: int
-    origin_lat_lon: tuple[float, float] | None = None
-
-    @property
-    def epsg(self) -> int | None:
-        return utm_crs(*self.origin_lat_lon) if self.origin_lat_lon else None
-
-    def transform(self):
-        from affine import Affine
-
-        return Affine(self.cell_m, 0.0, self.x0_m, 0.0, -self.cell_m, self.y0_m)
-
-    def centres_xy(self) -> tuple[np.ndarray, np.ndarray]:
-        """(rows, cols) x, y (m) of the cell centres."""
-        x = self.x0_m + (np.arange(self.cols) + 0.5) * self.cell_m
-        y = self.y0_m - (np.arange(self.rows) + 0.5) * self.cell_m
-        return np.meshgrid(x, y)
-
-    def from_ned(self, north_m, east_m) -> tuple[np.ndarray, np.ndarray]:
-        """Grid x, y (m) of world NED north, east (m)."""
-        if self.origin_lat_lon is None:
-            return np.asarray(east_m, float), np.asarray(north_m, float)
-        return to_utm(*ned_to_geodetic(north_m, east_m, self.origin_lat_lon), self.epsg)
-
-    def to_ned(self, x_m, y_m) -> tuple[np.ndarray, np.ndarray]:
-        """World NED north, east (m) of grid x, y (m)."""
-        if self.origin_lat_lon is None:
-            return np.asarray(y_m, float), np.asarray(x_m, float)
-        return geodetic_to_ned(*from_utm(x_m, y_m, self.epsg), self.origin_lat_lon)
-
-    @classmethod
-    def around(cls, ne: np.ndarray, cell_m: float, origin_lat_lon=None) -> "Grid":
-        """The grid of whole cells (edges on multiples of cell_m) covering NED north/east points (N,2)."""
-        if not (math.isfinite(cell_m) and cell_m > 0):
-            raise LayersError(f"cell_m {cell_m}: must be a positive number of metres")
-        probe = cls(0.0, 0.0, cell_m, 0, 0, origin_lat_lon)
-        x, y = probe.from_ned(ne[:, 0], ne[:, 1])
-        left, right = math.floor(x.min() / cell_m), math.ceil(x.max() / cell_m)   # in cells
-        bottom, top = math.floor(y.min() / cell_m), math.ceil(y.max() / cell_m)
-        rows, cols = max(top - bottom, 1), max(right - left, 1)
-        if rows * cols > MAX_CELLS:
-            raise LayersError(f"cell_m {cell_m}: {rows} x {cols} cells ({cols * cell_m:.0f} x "
-                              f"{rows * cell_m:.0f} m) exceed {MAX_CELLS}; choose larger cells")
-        return cls(left * cell_m, top * cell_m, cell_m, rows, cols, origin_lat_lon)
-
-
-@dataclass(frozen=True)
 class Layers:
     """The bands on `grid`: elevation (up, m) and sonar intensity (NaN where none), source codes (uint8)."""
 
@@ -256,33 +199,12 @@ def build_layers(mesh, track_ne, cell_m: float, *, sonar: SonarGrid | None = Non
     return Layers(grid, elevation.astype(np.float32), intensity.astype(np.float32), source)
 
 
-def _grid_doc(grid: Grid) -> dict:
-    epsg = grid.epsg
-    return {"rows": grid.rows, "cols": grid.cols, "cell_m": grid.cell_m, "transform": list(grid.transform())[:6],
-            "bounds_m": {"x_min": grid.x0_m, "x_max": grid.x0_m + grid.cols * grid.cell_m,
-                         "y_min": grid.y0_m - grid.rows * grid.cell_m, "y_max": grid.y0_m},
-            "crs": f"EPSG:{epsg}" if epsg else None,
-            "frame": (f"WGS 84 / UTM EPSG:{epsg}: x easting, y northing (m), north up" if epsg else
-                      "local grid, no CRS: the dive's world NED seen from above, x east, y north (m), north up")}
-
-
 def write_geotiff(layers: Layers, path: str | Path) -> dict:
     """layers.tif: three float32 bands (BANDS; nodata NaN, source codes as whole numbers), deflated.
     Returns the bands, source codes, grid (transform, bounds, CRS or none) and the area of each source."""
-    import rasterio
-    from rasterio.crs import CRS
-
-    g = layers.grid
-    profile = dict(driver="GTiff", width=g.cols, height=g.rows, count=3, dtype="float32", nodata=np.nan,
-                   crs=CRS.from_epsg(g.epsg) if g.epsg else None, transform=g.transform(),
-                   compress="deflate", predictor=3)
-    doc = _grid_doc(g)
-    with atomic_path(path) as temp, rasterio.open(temp, "w", **profile) as dst:
-        dst.write(np.stack([layers.elevation_up_m, layers.sonar_intensity, layers.source.astype(np.float32)]))
-        for band, name in enumerate(BANDS, start=1):
-            dst.set_band_description(band, name)
-        dst.set_band_unit(1, "metre")
-        dst.update_tags(frame=doc["frame"], source_codes=json.dumps(SOURCE_CODES))
+    doc = write_geotiff_bands(path, layers.grid, [layers.elevation_up_m, layers.sonar_intensity,
+                                                  layers.source.astype(np.float32)], BANDS,
+                              units={1: "metre"}, tags={"source_codes": json.dumps(SOURCE_CODES)})
     return {"path": Path(path).name, "bands": list(BANDS), "source_codes": SOURCE_CODES, "grid": doc,
             "areas_m2": layers.areas_m2()}
 

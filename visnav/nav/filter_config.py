@@ -7,11 +7,11 @@ from typing import NamedTuple
 
 from stereo_rig.core.config import ConfigError, field, load_section, non_negative, positive, read_toml
 from stereo_rig.core.config_files import configs_dir
+from stereo_rig.dive.gps import ESTIMATED_FIX
 from visnav.nav.aiding import AidingConfig
 from visnav.nav.eskf import DvlErrors, ImuNoise
 
 DEFAULT_PATH = configs_dir() / "nav.toml"
-ESTIMATED_FIX = 6       # GGA quality of a dead-reckoned position: not a fix
 
 
 class GpsFixModel(NamedTuple):

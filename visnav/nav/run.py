@@ -28,6 +28,7 @@ from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, St
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import geodetic_to_ned
 from stereo_rig.core.jsonio import write_json
+from stereo_rig.dive.origin import LocalOrigin, origin_of
 from visnav.nav.updates import Lever
 
 STATE_NAMES = ("pn", "pe", "pd", "vn", "ve", "vd", "roll", "pitch", "yaw",
@@ -40,13 +41,17 @@ class NavInput:
     """What a run reads: the streams, the sensor levers, the origin and where truth lies (if any)."""
     streams: Streams
     mounts: dict[str, Lever]
-    origin_lat_lon: tuple[float, float] | None = None
+    origin: LocalOrigin | None = None
     truth_path: Path | None = None
     notes: list[str] = field(default_factory=list)
 
     @property
+    def origin_lat_lon(self) -> tuple[float, float] | None:
+        return None if self.origin is None else self.origin.lat_lon
+
+    @property
     def latitude_deg(self) -> float | None:
-        return None if self.origin_lat_lon is None else self.origin_lat_lon[0]
+        return None if self.origin is None else self.origin.lat_deg
 
 
 def _velocity_stream(t, v, cov, valid, altitude=None, inliers=None) -> VelocityStream:
@@ -103,18 +108,15 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
         m = mag_mod.read_mag_csv(dive.path(MAG))
         streams.mag = MagStream(m.t_s, _rotate(mounts["mag"].R_bs, m.field))
         streams.skips["mag"] = m.stats.summary()
-    origin = info.origin_lat_lon
-    notes = []
-    if dive.stream("gps", GPS):
-        log = read_gps_nmea(dive.path(GPS))
-        streams.skips["gps"] = log.stats.summary()
-        fixes = [f for f in log.fixes if f.kind == "GGA"] or log.fixes     # RMC (quality 1): autonomous
-        valid = [f for f in fixes if f.valid and config.gps_fix_model(f.quality) is not None]
-        if origin is None and valid:
-            origin = (valid[0].lat_deg, valid[0].lon_deg)
-            notes.append(f"origin: first GPS fix {origin[0]:.7f}, {origin[1]:.7f}")
+    gps = read_gps_nmea(dive.path(GPS)) if dive.stream("gps", GPS) else None
+    origin = origin_of(info.origin_lat_lon, gps)
+    notes = [] if origin is None or info.origin_lat_lon else [
+        f"origin: {origin.source}: {origin.lat_deg:.7f}, {origin.lon_deg:.7f}"]
+    if gps is not None:
+        streams.skips["gps"] = gps.stats.summary()
+        fixes = gps.position_fixes                        # RMC (quality 1) when there is no GGA: autonomous
         if origin is not None and fixes:
-            ne = np.array([geodetic_to_ned(f.lat_deg, f.lon_deg, origin) if f.valid else (math.nan, math.nan)
+            ne = np.array([geodetic_to_ned(f.lat_deg, f.lon_deg, origin.lat_lon) if f.valid else (math.nan, math.nan)
                            for f in fixes])
             hdop = np.array([f.hdop if math.isfinite(f.hdop) and f.hdop > 0 else 1.0 for f in fixes])
             streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
@@ -182,6 +184,7 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
             "realtime_factor": round(result.realtime_factor, 1),
             "realtime_factor_cpu": round(result.realtime_factor_cpu, 1),
             "origin_lat_lon_deg": nav_input.origin_lat_lon,
+            "origin": None if nav_input.origin is None else nav_input.origin.as_dict(),
             "timeline": [{"t_s": float(t), "source": s} for t, s in result.timeline],
             "time_per_source_s": {k: round(float(v), 3) for k, v in result.durations_s.items()},
             "accepted_updates": result.accepted, "rejected_updates": result.rejected,

@@ -231,7 +231,8 @@ def write_dive(run: SyntheticRun, folder, name: str = "synthetic", vision_csv: s
     write_depth_csv(folder / paths.DEPTH, s.depth.t_s, s.depth.value, fmt="%.6f")
     write_mag_csv(folder / paths.MAG, s.mag.t_s, s.mag.m_b, fmt="%.6f")
     write_tum(folder / paths.TRUTH, Trajectory(run.truth_t_s, run.truth_p_n,
-                                               Rotation.from_matrix(run.truth_R_nb).as_quat()))
+                                               Rotation.from_matrix(run.truth_R_nb).as_quat()),
+              source="visnav nav synthetic run: true body FRD pose in the run's local NED (m)")
     if s.gps is not None and origin_lat_lon is not None:
         lat, lon = ned_to_geodetic(s.gps.ne_m[:, 0], s.gps.ne_m[:, 1], origin_lat_lon)
         write_gps_nmea(folder / paths.GPS, [(t, gga_sentence(float(t), lat[k], lon[k], quality=int(fix), hdop=1.0))

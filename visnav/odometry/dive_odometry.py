@@ -33,6 +33,10 @@ def dive_odometry(folder: str | Path, report: Callable[[str], None] = lambda s: 
                         np.asarray(t_s, float))
 
 
+BODY_TUM_SOURCE = ("visnav odometry: body FRD pose from stereo visual odometry alone, in a world frame where the "
+                   "body starts at the origin, level, heading north (x north, y east, z down, m)")
+
+
 def body_trajectory(odometry: DiveOdometry, T_body_cam: np.ndarray) -> Trajectory:
     """Body poses T_world_body = T_body_cam P_k T_body_cam^-1 from the camera poses P_k, the camera mounted at
     T_body_cam (rectified left camera in the body frame)."""

@@ -225,7 +225,7 @@ def odometry(run: DiveRun, out: Path) -> dict:
     trajectory they imply, for a dive without inertial navigation)."""
     from stereo_rig.calibration import load_calibration
     from visnav.mapping.poses import T_body_rectified
-    from visnav.odometry.dive_odometry import body_trajectory, dive_odometry
+    from visnav.odometry.dive_odometry import BODY_TUM_SOURCE, body_trajectory, dive_odometry
     from stereo_rig.dive.velocities import write_velocities
     from stereo_rig.core.trajectory import write_kitti_poses, write_tum
 
@@ -238,7 +238,7 @@ def odometry(run: DiveRun, out: Path) -> dict:
     write_velocities(out / "velocities.csv", vo.result.rows)
     calib = load_calibration(run.pairs.path(files.CALIBRATION)).rectify()
     T_bc = T_body_rectified(run.pairs.info.sensors["stereo"].T_body_sensor, calib.R1)
-    write_tum(out / "trajectory.tum", body_trajectory(vo, T_bc))
+    write_tum(out / "trajectory.tum", body_trajectory(vo, T_bc), source=BODY_TUM_SOURCE)
     valid = sum(r.valid for r in vo.result.rows)
     if valid < len(vo.result.rows):
         log.warning(f"{len(vo.result.rows) - valid} of {len(vo.result.rows)} motions not measured "

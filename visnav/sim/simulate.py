@@ -185,7 +185,7 @@ def truth_trajectory(path: VehiclePath, rate_hz: float, start_time_s: float) -> 
 def write_truth(out: Path, world: World, path: VehiclePath, s: ScenarioConfig) -> int:
     """truth/trajectory.tum and the seabed (truth/seabed.npz, .ply); returns the number of poses."""
     traj = truth_trajectory(path, s.dive.truth_rate_hz, s.dive.start_time_s)
-    write_tum(out / dive_paths.TRUTH, traj)
+    write_tum(out / dive_paths.TRUTH, traj, source="visnav sim: true body FRD pose in the dive's local NED (m)")
     world.save_truth(out)
     return len(traj)
 
