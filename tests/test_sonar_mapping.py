@@ -193,3 +193,86 @@ def test_mapping_config_file(tmp_path):
     bad.write_text("[map]\nbogus = 1\n")
     with pytest.raises(ConfigError, match="bogus"):
         load_mapping_config(bad)
+
+
+ORIGIN = (59.9, 1.2)    # UTM zone 31N, 1.8 deg west of its central meridian: the grid turns by about -1.6 deg
+
+
+def _with_origin(tank_dive, folder):
+    import dataclasses
+    import shutil
+
+    from stereo_rig.dive.info import read_dive_info, write_dive_info
+    shutil.copytree(tank_dive, folder)
+    write_dive_info(folder, dataclasses.replace(read_dive_info(folder), origin_lat_lon=ORIGIN))
+    return folder
+
+
+def test_with_an_origin_the_map_is_a_utm_geotiff_and_the_track_geojson_and_gpx(tank_dive, tmp_path):
+    import xml.etree.ElementTree as ET
+
+    import rasterio
+
+    from stereo_rig.core.geodesy import from_utm, geodetic_to_ned, ned_to_utm
+    from visnav.mapping.layers import SonarGrid
+    dive, out = _with_origin(tank_dive, tmp_path / "dive"), tmp_path / "map"
+    assert main(["sonar", "map", str(dive), "--trajectory", str(tank_dive.parent / "dr.tum"), "--out", str(out)]) == 0
+    info = json.loads((out / "map.json").read_text())
+    assert info["georeferenced"] and info["local_reason"] is None
+    assert info["origin"] == {"lat_deg": ORIGIN[0], "lon_deg": ORIGIN[1], "source": "dive.toml [origin]"}
+    assert info["projection"]["epsg"] == 32631 and info["projection"]["name"] == "WGS 84 / UTM zone 31N"
+    assert 'AUTHORITY["EPSG","32631"]' in info["projection"]["wkt"]
+    with rasterio.open(out / "map.tif") as tif:
+        band, T, crs = tif.read(1), tif.transform, tif.crs
+    cell = info["metres_per_pixel"]
+    assert crs.to_epsg() == 32631 and (T.a, T.b, T.d, T.e) == (cell, 0.0, 0.0, -cell)   # north up, metres
+    # Each cell centre of the GeoTIFF, taken back through PROJ and the local tangent plane, holds the local
+    # map's value there: the affine, the axes (east +x, north +y) and the convergence are all right.
+    rows, cols = np.mgrid[0:band.shape[0], 0:band.shape[1]]
+    x, y = T @ (cols + 0.5, rows + 0.5)
+    north, east = geodetic_to_ned(*from_utm(x, y, 32631), ORIGIN)
+    local = SonarGrid.read(out).sample(north, east)
+    seen = np.isfinite(band)
+    assert seen.sum() > 1000 and np.array_equal(seen, np.isfinite(local))
+    assert np.max(np.abs(band[seen] - local[seen])) < 1e-5
+    # The brightest pixel of map.npy lies where its UTM coordinates say, and is bright there.
+    grid = np.load(out / "map.npy")
+    r, c = np.unravel_index(np.nanargmax(grid), grid.shape)
+    e, n = ned_to_utm(info["origin_north_m"] - r * cell, info["origin_east_m"] + c * cell, ORIGIN)
+    col, row = ~T @ (float(e), float(n))
+    assert band[int(row), int(col)] > 0.5 * np.nanmax(grid)
+    # The optimised track beside its TUM, in WGS-84.
+    traj = read_tum(out / "trajectory.tum")
+    first = (out / "trajectory.tum").read_text().splitlines()[0]
+    assert first.startswith("# visnav sonar: ") and "origin lat 59.90000000 lon 1.20000000" in first
+    feature = json.loads((out / "trajectory.geojson").read_text())["features"][0]
+    lon, lat = np.array(feature["geometry"]["coordinates"]).T
+    assert np.allclose(np.column_stack(geodetic_to_ned(lat, lon, ORIGIN)), traj.position_m[:, :2], atol=1e-3)
+    assert np.allclose(feature["properties"]["t_s"], traj.t_s, atol=1e-6)
+    points = ET.parse(out / "trajectory.gpx").getroot().findall(".//{http://www.topografix.com/GPX/1/1}trkpt")
+    assert len(points) == len(traj) and (out / "map_preview.png").stat().st_size > 0
+
+
+def test_without_an_origin_the_geotiff_is_the_local_map_with_no_crs(tank_dive, tmp_path):
+    import rasterio
+
+    out = tmp_path / "map"
+    assert main(["sonar", "map", str(tank_dive), "--trajectory", str(tank_dive.parent / "dr.tum"), "--out", str(out)]) == 0
+    info = json.loads((out / "map.json").read_text())
+    assert not info["georeferenced"] and "no geodetic origin" in info["local_reason"]
+    assert info["origin"] is None and info["projection"] is None and info["geotiff"]["grid"]["crs"] is None
+    with rasterio.open(out / "map.tif") as tif:
+        band, T, crs = tif.read(1), tif.transform, tif.crs
+    cell = info["metres_per_pixel"]
+    assert crs is None and (T.c, T.f) == (info["origin_east_m"] - cell / 2, info["origin_north_m"] + cell / 2)
+    assert np.array_equal(band, np.load(out / "map.npy"), equal_nan=True)       # the pixels as they are
+    assert not (out / "trajectory.geojson").exists() and not (out / "trajectory.gpx").exists()
+    assert "local frame, no geodetic origin" in (out / "trajectory.tum").read_text().splitlines()[0]
+
+
+def test_without_navigation_a_map_with_an_origin_stays_local(tank_dive, tmp_path):
+    dive, out = _with_origin(tank_dive, tmp_path / "dive"), tmp_path / "map"
+    assert main(["sonar", "map", str(dive), "--out", str(out)]) == 0
+    info = json.loads((out / "map.json").read_text())
+    assert not info["georeferenced"] and info["local_reason"].startswith("no navigation")
+    assert not (out / "trajectory.geojson").exists()

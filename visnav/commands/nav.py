@@ -36,16 +36,18 @@ def nav_command(args) -> int:
         return 0
     if args.dive is None:
         args.parser.error("DIVE_DIR is needed (or --live)")
+    from stereo_rig.core.track_files import geo_paths
     from visnav.nav.run import run_nav, side_paths
 
     vision = vision_velocities(Path(args.dive), args.velocities)
-    result, _ = run_nav(args.dive, args.out, args.aiding, config, vision, args.report)
+    result, nav_input = run_nav(args.dive, args.out, args.aiding, config, vision, args.report)
     cov, js = side_paths(Path(args.out))
+    geo = "".join(f", {p.name}" for p in geo_paths(args.out)) if nav_input.origin else ""
     switches = " -> ".join(s for _, s in result.timeline)
     rejected = sum(result.rejected.values())
     log.info(f"{len(result.t_s)} poses over {result.t_s[-1] - result.t_s[0]:.1f} s "
              f"({result.realtime_factor:.0f}x real time), aiding {switches}, {rejected} updates rejected; "
-             f"wrote {args.out}, {cov.name}, {js.name}" + (f", report in {args.report}" if args.report else ""))
+             f"wrote {args.out}{geo}, {cov.name}, {js.name}" + (f", report in {args.report}" if args.report else ""))
     return 0
 
 
@@ -59,7 +61,8 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dive", nargs="?", metavar="DIVE_DIR",
                         help="a dive folder (dive.toml, nav/, stereo/) or a SONIA pool-run folder (DATA_*.mat)")
     parser.add_argument("--out", required=True, metavar="TRAJ.tum",
-                        help="trajectory, TUM text, body in local NED; TRAJ.cov.csv and TRAJ.nav.json beside it")
+                        help="trajectory, TUM text, body in local NED; TRAJ.cov.csv and TRAJ.nav.json beside it, and "
+                             "TRAJ.geojson and TRAJ.gpx (WGS-84) when the dive has an origin ([origin] or a GPS fix)")
     parser.add_argument("--aiding", choices=MODES, default="auto",
                         help="auto: the switching policy; dvl: every source but vision; vision: every source but "
                              "the DVL; none: IMU with depth and heading only (default: %(default)s)")

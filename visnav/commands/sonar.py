@@ -186,13 +186,16 @@ def map_command(args: argparse.Namespace) -> int:
             traj = run.product("nav", "trajectory.tum")
         result = map_sonar(dive, None if traj is None else read_tum(traj), cfg,
                            progress=lambda n: log.debug("%d scan lines mapped", n))
-        info = write_sonar(out, result, cfg)
+        info = write_sonar(out, result, cfg, title=f"Sonar map, dive {dive.info.name}")
     for note in result.notes:
         log.warning(note)
     skipped = sum(v for k, v in result.counts.items() if k != "issues")
     log.info(f"{result.result.lines} scan lines ({skipped} skipped), {info['registrations']} registrations, "
              f"{info['closures_accepted']} closures accepted; {info['seconds_per_scan_line'] * 1e3:.2f} ms per line, "
-             f"{info['realtime_factor']:.0f}x real time; wrote {out}/trajectory.tum, map.png, map.npy, map.json")
+             f"{info['realtime_factor']:.0f}x real time; wrote {out}/trajectory.tum"
+             f"{', trajectory.geojson, trajectory.gpx' if info['georeferenced'] else ''}, map.png, map.npy, map.tif "
+             f"({info['projection']['crs'] if info['georeferenced'] else 'local: ' + info['local_reason']}), "
+             "map_preview.png, map.json")
     return 0
 
 
@@ -201,7 +204,9 @@ def add_map(parser: argparse.ArgumentParser) -> None:
     parser.epilog = ("example:\n  visnav sonar map out/tank/dive --out out/tank/sonar\n"
                      "  visnav sonar map DIVE --trajectory nav.tum --method conventional --out out/scan_slam")
     parser.add_argument("dive", metavar="DIVE_DIR", help="a dive folder with sonar/ping360.bin and dive.toml")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="output folder: trajectory.tum, map.npy, map.png, map.tif (GeoTIFF, UTM when the dive "
+                             "has an origin), map_preview.png, map.json; trajectory.geojson and .gpx with an origin")
     parser.add_argument("--trajectory", metavar="TUM", help="navigation to map with (default: the dive's aided INS, made here into OUT/nav)")
     parser.add_argument("--config", metavar="FILE", help="settings TOML, section [map] (default: configs/sonar.toml)")
     parser.add_argument("--method", choices=("ssf", "conventional"),

@@ -59,6 +59,12 @@ class SonarGrid:
         except KeyError as exc:
             raise LayersError(f"{map_dir}/map.json: no {exc.args[0]}") from None
 
+    def pixel_grid(self) -> Grid:
+        """The local Grid (no origin: x east, y north, m) whose cells are this map's pixels."""
+        rows, cols = self.intensity.shape
+        half = self.metres_per_pixel / 2
+        return Grid(self.origin_east_m - half, self.origin_north_m + half, self.metres_per_pixel, rows, cols)
+
     def seen_corners_ne(self) -> np.ndarray:
         """(4,2) north, east (m) of the corners of the box around the seen pixels; empty when none is."""
         rows, cols = np.nonzero(np.isfinite(self.intensity))
@@ -199,6 +205,18 @@ def build_layers(mesh, track_ne, cell_m: float, *, sonar: SonarGrid | None = Non
     return Layers(grid, elevation.astype(np.float32), intensity.astype(np.float32), source)
 
 
+def sonar_layers(sonar: SonarGrid, grid: Grid) -> Layers:
+    """The sonar map alone on `grid` (whose world NED is the sonar map's): its pixels as they are on its own
+    `pixel_grid`, else its intensity resampled at the cell centres (`SonarGrid.sample`); no elevation, source
+    sonar where seen."""
+    if grid == sonar.pixel_grid():
+        intensity = np.asarray(sonar.intensity, dtype=np.float32)
+    else:
+        intensity = sonar.sample(*grid.to_ned(*grid.centres_xy())).astype(np.float32)
+    source = np.where(np.isfinite(intensity), SOURCE_SONAR, SOURCE_NONE).astype(np.uint8)
+    return Layers(grid, np.full(intensity.shape, np.nan, np.float32), intensity, source)
+
+
 def write_geotiff(layers: Layers, path: str | Path) -> dict:
     """layers.tif: three float32 bands (BANDS; nodata NaN, source codes as whole numbers), deflated.
     Returns the bands, source codes, grid (transform, bounds, CRS or none) and the area of each source."""
@@ -258,9 +276,10 @@ def _picture(layers: Layers) -> np.ndarray:
 
 
 def write_preview(layers: Layers, track_ne, path: str | Path, *, low_visibility=None,
-                  title: str = "Dive map") -> Path:
+                  title: str = "Dive map", sonar_label: str = "sonar intensity: sonar only") -> Path:
     """layers.png: the picture of the layers with the track (N,2) north, east (m) over it, low-visibility
-    points (N,) bool in another colour; axes in grid metres from the dive origin, north up."""
+    points (N,) bool in another colour; axes in grid metres from the dive origin, north up, a scale bar;
+    the sonar's colour bar labelled `sonar_label`."""
     from matplotlib.cm import ScalarMappable
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
@@ -296,8 +315,7 @@ def write_preview(layers: Layers, track_ne, path: str | Path, *, low_visibility=
         fig.colorbar(ScalarMappable(Normalize(z.min(), max(z.max(), z.min() + 1e-3)), "viridis"), ax=ax,
                      shrink=0.6, label="seabed elevation, up (m): stereo")
     if (layers.source == SOURCE_SONAR).any():
-        fig.colorbar(ScalarMappable(Normalize(0, 1), "gray"), ax=ax, shrink=0.6,
-                     label="sonar intensity: sonar only")
+        fig.colorbar(ScalarMappable(Normalize(0, 1), "gray"), ax=ax, shrink=0.6, label=sonar_label)
     with atomic_path(path) as temp:
         fig.savefig(temp, dpi=120)
     return Path(path)

@@ -8,7 +8,8 @@ Inputs, guessed from the folder's contents:
 The IMU's mount rotates its samples into the body frame (the body origin is taken at the IMU).
 Local NED origin: dive.toml's [origin], else the first GPS fix, else the start position (north = east = 0).
 
-Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default):
+Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default;
+with an origin also TRAJ.geojson and TRAJ.gpx, the track in WGS-84 latitude and longitude):
 TRAJ.cov.csv (one-sigma of the 24 error states and the position covariance's off-diagonal terms per line)
 and TRAJ.nav.json (aiding timeline, time per source, accepted and rejected update counts, readers' skips,
 processing time); `read_sigma_csv` reads the one-sigmas back.
@@ -34,6 +35,7 @@ from visnav.nav.updates import Lever
 STATE_NAMES = ("pn", "pe", "pd", "vn", "ve", "vd", "roll", "pitch", "yaw",
                "bax", "bay", "baz", "bgx", "bgy", "bgz", "dvl_scale", "dvl_mis_roll", "dvl_mis_pitch", "dvl_mis_yaw",
                "dvl_bias_x", "dvl_bias_y", "dvl_bias_z", "gps_err_n", "gps_err_e")
+TUM_SOURCE = "visnav nav: body FRD pose (T_world_body) in the dive's local NED (x north, y east, z down, m)"
 
 
 @dataclass
@@ -194,12 +196,15 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
 
 
 def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
-    """TRAJ.tum, TRAJ.cov.csv and TRAJ.nav.json; returns their paths."""
-    from stereo_rig.core.trajectory import Trajectory, write_tum
+    """TRAJ.tum (and, with an origin, TRAJ.geojson and TRAJ.gpx: stereo_rig.core.track_files), TRAJ.cov.csv
+    and TRAJ.nav.json; returns their paths."""
+    from stereo_rig.core.track_files import write_trajectory
+    from stereo_rig.core.trajectory import Trajectory
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_tum(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw))
+    tracks = write_trajectory(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw), TUM_SOURCE,
+                              nav_input.origin_lat_lon)
     cov_path, json_path = side_paths(out)
     with atomic_path(cov_path) as temp, temp.open("w", newline="") as f:
         w = csv.writer(f)
@@ -207,7 +212,7 @@ def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> li
         for t, sd, c in zip(result.t_s, result.sigma, result.cov_p):
             w.writerow([f"{t:.6f}"] + [f"{x:.6g}" for x in sd] + [f"{c[0, 1]:.6g}", f"{c[0, 2]:.6g}", f"{c[1, 2]:.6g}"])
     write_json(summary(result, nav_input), json_path, indent=1)
-    return [out, cov_path, json_path]
+    return tracks + [cov_path, json_path]
 
 
 def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

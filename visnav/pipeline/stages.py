@@ -277,8 +277,8 @@ def _no_sonar(run: DiveRun) -> str | None:
 
 
 def sonar(run: DiveRun, out: Path) -> dict:
-    """The sonar map along the nav stage's trajectory (held still without one): map.npy, map.png, map.json,
-    trajectory.tum, registrations.csv."""
+    """The sonar map along the nav stage's trajectory (held still without one): map.npy, map.png, map.tif,
+    map_preview.png, map.json, trajectory.tum (.geojson, .gpx with an origin), registrations.csv."""
     from visnav.sonar.map_dive import map_sonar, write_sonar
     from stereo_rig.core.trajectory import read_tum
 
@@ -287,8 +287,9 @@ def sonar(run: DiveRun, out: Path) -> dict:
     result = map_sonar(run.dive, read_tum(traj_path) if traj_path else None, run.configs.sonar, progress=update)
     for note in result.notes:
         log.warning(note)
-    info = write_sonar(out, result, run.configs.sonar)
-    return {"scan_lines": info["scan_lines"], "closures_accepted": info["closures_accepted"]}
+    info = write_sonar(out, result, run.configs.sonar, title=f"Sonar map, dive {run.dive.info.name}")
+    return {"scan_lines": info["scan_lines"], "closures_accepted": info["closures_accepted"],
+            "georeferenced": info["georeferenced"]}
 
 
 # --- map -------------------------------------------------------------------------------------------------

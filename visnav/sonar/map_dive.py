@@ -6,8 +6,11 @@ computed here. Each scan line's beam is the sensor's x axis turned by the head a
 axis, projected on the horizontal plane of the body. A dive without navigation is mapped with the vehicle
 held still, the scan registrations alone then giving its motion (reported). `write_sonar` writes
 DIR/trajectory.tum (the optimised poses of the graph's nodes: horizontal position and yaw from the graph;
-depth, roll and pitch from the navigation), DIR/map.png, DIR/map.npy, DIR/map.json and DIR/registrations.csv
-(one row per registration attempted).
+depth, roll and pitch from the navigation; with a geodetic origin also DIR/trajectory.geojson and .gpx),
+DIR/map.png, DIR/map.npy, DIR/map.tif and DIR/map_preview.png (visnav.sonar.map_georef), DIR/map.json and
+DIR/registrations.csv (one row per registration attempted). The navigation is taken to be in the dive's
+local NED about its origin (stereo_rig.dive.origin), as `visnav nav` writes it; without navigation, or
+without an origin, the map is local.
 """
 from __future__ import annotations
 
@@ -29,9 +32,14 @@ from stereo_rig.core.errors import VisnavError
 from visnav.sonar.mapping import MappingConfig, MappingResult, SonarMapper
 from stereo_rig.core.jsonio import write_json
 from visnav.sonar.scan_formation import SonarMap
-from stereo_rig.core.trajectory import Trajectory, write_tum
+from stereo_rig.core.track_files import write_trajectory
+from stereo_rig.core.trajectory import Trajectory
+from stereo_rig.dive.origin import LocalOrigin, local_origin
+from visnav.mapping.layers import SonarGrid
 
 DEFAULT_CONFIG = configs_dir() / "sonar.toml"
+TUM_SOURCE = ("visnav sonar: body FRD pose (T_world_body) of the sonar pose graph's nodes in the dive's local NED "
+              "(x north, y east, z down, m)")
 MAP_FRAME = ("world NED seen from above: rows run north to south, columns west to east; pixel (row, col) "
              "is centred at north = origin_north_m - row * metres_per_pixel, east = origin_east_m + col * "
              "metres_per_pixel; values are mean echo strength above the threshold (0..1), NaN unseen")
@@ -157,12 +165,14 @@ def summary(result: MappingResult, m: SonarMap, counts: dict, notes: list[str], 
 @dataclass
 class SonarRun:
     """A dive's sonar mapping: the graph's result, its map, the optimised trajectory, the reader's skips by
-    kind and notes for the user."""
+    kind, notes for the user, and the geodetic origin of its world (None: local, `local_reason` says why)."""
     result: MappingResult
     map: SonarMap
     trajectory: Trajectory
     counts: dict
     notes: list[str] = field(default_factory=list)
+    origin: LocalOrigin | None = None
+    local_reason: str | None = None
 
 
 def map_sonar(dive: Dive, traj: Trajectory | None, cfg: MappingConfig,
@@ -173,15 +183,25 @@ def map_sonar(dive: Dive, traj: Trajectory | None, cfg: MappingConfig,
     counts: dict = {}
     result = run_mapping(read_lines(dive, traj, counts), traj, dive.info.sensors.get("sonar", Mount()), cfg,
                          progress=progress)
-    return SonarRun(result, result.sonar_map(cfg.map_cell_m), optimised_trajectory(result, traj), counts, notes)
+    origin = local_origin(dive) if traj is not None else None
+    reason = None if origin is not None else (
+        "no navigation: the map's world starts at the vehicle's first pose, not at a known place" if traj is None
+        else "the dive has no geodetic origin ([origin] in dive.toml, or a GPS position fix)")
+    return SonarRun(result, result.sonar_map(cfg.map_cell_m), optimised_trajectory(result, traj), counts, notes,
+                    origin, reason)
 
 
-def write_sonar(out: Path, run: SonarRun, cfg: MappingConfig) -> dict:
-    """trajectory.tum, map.npy, map.png, registrations.csv and map.json (last) in `out`; returns map.json."""
+def write_sonar(out: Path, run: SonarRun, cfg: MappingConfig, title: str = "Sonar map") -> dict:
+    """trajectory.tum (.geojson, .gpx), map.npy, map.png, map.tif, map_preview.png, registrations.csv and
+    map.json (last) in `out`; returns map.json."""
+    from visnav.sonar.map_georef import write_georeferenced
+
     out.mkdir(parents=True, exist_ok=True)
-    write_tum(out / "trajectory.tum", run.trajectory)
+    write_trajectory(out / "trajectory.tum", run.trajectory, TUM_SOURCE, None if run.origin is None else run.origin.lat_lon)
     write_map(out, run.map)
+    grid = SonarGrid(run.map.mean, run.map.north0_m, run.map.east0_m, run.map.cell_m)
+    georef = write_georeferenced(out, grid, run.trajectory.position_m[:, :2], run.origin, run.local_reason, title)
     write_diagnostics(out / "registrations.csv", run.result.diagnostics)
-    info = summary(run.result, run.map, run.counts, run.notes, cfg)
+    info = {**summary(run.result, run.map, run.counts, run.notes, cfg), **georef}
     write_json(info, out / "map.json")
     return info
