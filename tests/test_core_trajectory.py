@@ -41,3 +41,21 @@ def test_tum_round_trip_is_written_atomically(tmp_path):
     assert [p.name for p in path.parent.iterdir()] == ["traj.txt"]
     back = read_tum(path)
     np.testing.assert_allclose(back.position_m, _turning().position_m, atol=1e-6)
+
+
+def test_tum_starts_with_its_source_and_still_reads_with_numpy_and_read_tum(tmp_path):
+    path = tmp_path / "traj.tum"
+    write_tum(path, _turning(), source="visnav nav: body FRD pose in the dive's local NED (m)")
+    lines = path.read_text().splitlines()
+    assert lines[0] == "# visnav nav: body FRD pose in the dive's local NED (m)"
+    assert lines[1] == "# t_s tx ty tz qx qy qz qw" and not lines[2].startswith("#")
+    rows = np.loadtxt(path)                                      # as the checks and evo read it
+    np.testing.assert_allclose(rows[:, 1:4], read_tum(path).position_m)
+    assert len(rows) == len(_turning())
+
+
+@pytest.mark.parametrize("source", ["", "  ", "two\nlines"])
+def test_tum_source_must_be_one_line(tmp_path, source):
+    with pytest.raises(TrajectoryError, match="source line must be one non-empty line"):
+        write_tum(tmp_path / "t.tum", _turning(), source=source)
+    assert not (tmp_path / "t.tum").exists()

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from stereo_rig.core.geodesy import (WGS84_A_M, WGS84_E2, GeodesyError, from_utm, geodetic_to_ned,
-                                     ned_to_geodetic, to_utm, utm_crs, utm_zone)
+from stereo_rig.core.geodesy import (WGS84_A_M, WGS84_E2, GeodesyError, crs_doc, from_utm, geodetic_to_ned,
+                                     ned_to_geodetic, ned_to_utm, to_utm, utm_crs, utm_to_ned, utm_zone)
 
 ORIGIN = (43.69, 7.29)
 
@@ -64,6 +64,27 @@ def test_to_utm_agrees_with_an_independent_series_and_inverts():
     assert 362000 < float(e) < 362400 and 4838700 < float(n) < 4839000
     lat, lon = from_utm(e, n, 32632)
     assert float(lat) == pytest.approx(43.69, abs=1e-9) and float(lon) == pytest.approx(7.29, abs=1e-9)
+
+
+def test_local_ned_to_utm_at_the_origin_is_snyders_and_inverts():
+    e, n = ned_to_utm(0.0, 0.0, ORIGIN)                       # the origin's own zone, 32N
+    e_ref, n_ref = snyder_utm(*ORIGIN, 32)
+    assert abs(float(e) - e_ref) < 0.01 and abs(float(n) - n_ref) < 0.01
+    rng = np.random.default_rng(2)
+    north, east = rng.uniform(-2000, 2000, 100), rng.uniform(-2000, 2000, 100)
+    e, n = ned_to_utm(north, east, ORIGIN)
+    # 100 m north is mostly +y (times the scale factor, under 1 here), leaning east on the grid by the convergence:
+    # west of the central meridian (9 E) the meridians lean towards it
+    de, dn = (np.asarray(v) - float(w) for v, w in zip(ned_to_utm(100.0, 0.0, ORIGIN), ned_to_utm(0.0, 0.0, ORIGIN)))
+    assert 99.9 < float(dn) < 100.0 and 1.0 < float(de) < 3.0
+    n2, e2 = utm_to_ned(e, n, ORIGIN)
+    assert np.max(np.abs(n2 - north)) < 1e-6 and np.max(np.abs(e2 - east)) < 1e-6
+
+
+def test_crs_doc_names_the_zone_and_holds_its_wkt():
+    doc = crs_doc(32734)
+    assert doc["crs"] == "EPSG:32734" and doc["name"] == "WGS 84 / UTM zone 34S"
+    assert 'AUTHORITY["EPSG","32734"]' in doc["wkt"] and '"false_northing",10000000' in doc["wkt"]
 
 
 def test_to_utm_keeps_the_shape_of_arrays():

@@ -94,7 +94,10 @@ def test_map_writes_every_product_in_the_dive_frame(dive, mapped):
     with rasterio.open(mapped / "layers.tif") as tif:
         assert tif.count == 3 and tif.crs is not None
     doc = json.loads((mapped / "map.json").read_text())
-    assert doc["origin"] == {"lat_deg": 43.69, "lon_deg": 7.29}
+    assert doc["origin"] == {"lat_deg": 43.69, "lon_deg": 7.29, "source": "dive.toml [origin]"}
+    assert doc["projection"]["epsg"] == 32632 and "UTM zone 32N" in doc["projection"]["wkt"]
+    assert (mapped / "trajectory.tum").read_text().startswith("# visnav map: ")
+    assert (mapped / "trajectory.geojson").stat().st_size > 0 and (mapped / "trajectory.gpx").stat().st_size > 0
     assert doc["vertices"] == len(mesh.vertices) and doc["points"] == len(cloud.points)
     assert doc["pairs_fused"] + doc["pairs_skipped"] == doc["pairs"] == 17
     assert (mapped / "layers.png").stat().st_size > 0

@@ -27,6 +27,8 @@ def test_cli_writes_trajectory_covariance_timeline_and_report(dive, tmp_path):
                  "--report", str(tmp_path / "rep")]) == 0
     traj, truth = read_tum(out), read_tum(dive / "truth/trajectory.tum")
     duration = truth.t_s[-1] - truth.t_s[0]
+    assert not (tmp_path / "nav.geojson").exists() and not (tmp_path / "nav.gpx").exists()    # no origin
+    assert "local frame, no geodetic origin" in out.read_text().splitlines()[0]
     assert abs(len(traj) - (duration * 10 + 1)) <= 2                       # 10 Hz output
     end = truth.at(traj.t_s[-1:]).position_m[0]
     assert np.linalg.norm(traj.position_m[-1, :2] - end[:2]) < 0.005 * path_length_m(truth.position_m)
@@ -111,6 +113,41 @@ def test_gps_at_the_surface_sets_the_origin_then_dvl_takes_over(tmp_path):
     offset = truth[0, :2]                                       # the first fix is the origin: truth starts here
     end_err = np.linalg.norm(traj.position_m[-1, :2] - (truth[-1, :2] - offset))
     assert end_err < 3 * 0.5 + 0.05 * path_length_m(truth)
+
+
+def test_with_an_origin_the_track_is_also_geojson_and_gpx_in_wgs84(tmp_path):
+    """The origin is the first GPS fix of nav/gps.nmea; GeoJSON and GPX beside the TUM hold the TUM's poses
+    at the latitudes and longitudes of the local tangent plane about it, with their times."""
+    import xml.etree.ElementTree as ET
+    from datetime import datetime, timezone
+
+    from stereo_rig.core.geodesy import geodetic_to_ned
+    from stereo_rig.dive.gps import read_gps_nmea
+    t = np.linspace(0, 30, 7)
+    motion = Motion(t, np.stack([0.3 * t, -0.2 * t, np.zeros(7)], 1), np.zeros((7, 3)), degree=3)
+    run = simulate(motion, 10.0, SensorGrade(gps_sigma_m=0.5), seed=7, sensors=("dvl", "depth", "mag", "gps"))
+    folder = write_dive(run, tmp_path / "surface", vision_csv=None, origin_lat_lon=(-33.9, 151.3))
+    assert main(["nav", str(folder), "--out", str(tmp_path / "s.tum")]) == 0
+    first_fix = next(f for f in read_gps_nmea(folder / "nav/gps.nmea").fixes if f.valid)
+    summary = json.loads((tmp_path / "s.nav.json").read_text())
+    assert summary["origin"]["lat_deg"] == first_fix.lat_deg and summary["origin"]["source"].startswith("first GPS")
+    origin = (first_fix.lat_deg, first_fix.lon_deg)
+    traj = read_tum(tmp_path / "s.tum")
+    assert (tmp_path / "s.tum").read_text().startswith("# visnav nav: body FRD pose")
+    feature = json.loads((tmp_path / "s.geojson").read_text())["features"][0]
+    assert feature["geometry"]["type"] == "LineString"
+    lon, lat = np.array(feature["geometry"]["coordinates"]).T
+    assert np.all(lat < -33.8) and np.all(lon > 151.2)                       # south and east: signs kept
+    assert np.abs(np.column_stack(geodetic_to_ned(lat, lon, origin)) - traj.position_m[:, :2]).max() < 1e-3
+    assert np.allclose(feature["properties"]["t_s"], traj.t_s, atol=1e-6)
+    ns = {"g": "http://www.topografix.com/GPX/1/1"}
+    points = ET.parse(tmp_path / "s.gpx").getroot().findall("g:trk/g:trkseg/g:trkpt", ns)
+    assert len(points) == len(traj)
+    when = [datetime.fromisoformat(p.find("g:time", ns).text.replace("Z", "+00:00")) for p in points]
+    assert all(w.tzinfo == timezone.utc for w in when)
+    assert np.allclose([w.timestamp() for w in when], traj.t_s, atol=1e-3)
+    assert np.allclose([float(p.find("g:ele", ns).text) for p in points], -traj.position_m[:, 2], atol=1e-3)
+    assert np.allclose([float(p.get("lat")) for p in points], lat, atol=1e-8)
 
 
 def test_onboard_filter_imports_no_heavy_library(dive, tmp_path):

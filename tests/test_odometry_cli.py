@@ -82,3 +82,32 @@ def test_bad_sequences_give_clear_errors(shared_data, tmp_path, capsys, case, me
     assert "visnav odometry: error:" in err and message in err
     if case == "all_mismatched":
         assert "1216x370" in err
+
+
+def test_tum_beside_kitti_has_the_frame_times_and_the_same_poses(shared_data, tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from stereo_rig.core.trajectory import read_tum
+    seq = _kitti_copy(shared_data, tmp_path)
+    times = 1000.0 + np.array([0.0, 0.11, 0.19, 0.32, 0.40])       # not the 10 Hz default
+    np.savetxt(seq / "times.txt", times)
+    out, tum = tmp_path / "poses.txt", tmp_path / "poses.tum"
+    assert main(["odometry", str(seq), "--out", str(out), "--tum", str(tum)]) == 0
+    kitti = np.loadtxt(out).reshape(-1, 3, 4)
+    first = tum.read_text().splitlines()[0]
+    assert first.startswith("# visnav odometry: rectified left camera pose")
+    traj, rows = read_tum(tum), np.loadtxt(tum)                    # evo and numpy skip the comment lines
+    assert np.allclose(traj.t_s, times, atol=1e-6) and rows.shape == (5, 8)
+    assert np.allclose(traj.position_m, kitti[:, :, 3], atol=1e-6)
+    assert np.allclose(Rotation.from_quat(traj.quat_xyzw).as_matrix(), kitti[:, :, :3], atol=1e-6)
+
+
+def test_tum_leaves_out_frames_whose_time_does_not_follow(tmp_path, caplog):
+    from stereo_rig.core.trajectory import read_tum
+    from visnav.commands.odometry import write_tum_poses
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    poses[:, 2, 3] = np.arange(5.0)
+    write_tum_poses(tmp_path / "p.tum", [0.0, 0.1, 0.1, 0.05, 0.3], poses)
+    traj = read_tum(tmp_path / "p.tum")
+    assert np.allclose(traj.t_s, [0.0, 0.1, 0.3]) and np.allclose(traj.position_m[:, 2], [0.0, 1.0, 4.0])
+    assert "2 frames left out" in caplog.text

@@ -24,6 +24,24 @@ def _progress(n: int, every_s: float = 5.0):
     return show
 
 
+TUM_SOURCE = ("visnav odometry: rectified left camera pose (T_world_camera; camera x right, y down, z forward) in "
+              "the first frame's camera frame (m), the poses of the KITTI --out")
+
+
+def write_tum_poses(path, t_s, poses) -> None:
+    """The KITTI poses (N,4,4) at the frame times `t_s` (s) as TUM; a frame whose time does not follow every
+    earlier one (its pose held, docs/odometry.md) is left out, with a warning."""
+    import numpy as np
+
+    from stereo_rig.core.trajectory import Trajectory, write_tum
+
+    t_s = np.asarray(t_s, dtype=float)
+    keep = t_s > np.maximum.accumulate(np.concatenate([[-np.inf], t_s[:-1]]))
+    if not keep.all():
+        log.warning(f"{path}: {int((~keep).sum())} frames left out: their times do not follow the earlier ones")
+    write_tum(path, Trajectory.from_poses(t_s[keep], np.asarray(poses)[keep]), source=TUM_SOURCE)
+
+
 def odometry_command(args) -> int:
     from stereo_rig.dive.velocities import write_velocities
     from visnav.odometry.pipeline import run_odometry
@@ -48,12 +66,15 @@ def odometry_command(args) -> int:
     result = run_odometry(n, t_s, prepare, measured, report=log.info, progress=_progress(n))
     seconds = time.perf_counter() - start
     write_kitti_poses(args.out, result.poses)
+    if args.tum:
+        write_tum_poses(args.tum, t_s, result.poses)
     if args.velocities:
         write_velocities(args.velocities, result.rows)
     valid = sum(r.valid for r in result.rows)
     log.info(f"{n} frames in {seconds:.1f} s ({(n - 1) / seconds:.1f} pairs/s); {valid}/{len(result.rows)} motions "
              f"measured, {len(result.predicted)} poses predicted at constant velocity, {len(result.skipped)} frames "
-             f"skipped; poses -> {args.out}" + (f", velocities -> {args.velocities}" if args.velocities else ""))
+             f"skipped; poses -> {args.out}" + (f", {args.tum}" if args.tum else "")
+             + (f", velocities -> {args.velocities}" if args.velocities else ""))
     if offset:
         log.info(f"disparity offset of the stereo pair: {offset[-1].value_px:+.3f} +- {offset[-1].sigma_px:.3f} px, "
                  f"estimated from the motion in {len(offset)} pairs (docs/odometry.md)")
@@ -66,7 +87,7 @@ def odometry_command(args) -> int:
 def add_odometry(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav odometry`."""
     parser.epilog = ("example:\n  visnav odometry ../shared/data/vo/kitti_seq_a --format kitti --out out/poses.txt "
-                     "--velocities out/vel.csv\n"
+                     "--tum out/poses.tum --velocities out/vel.csv\n"
                      "  visnav odometry DIVE --format dive --mode planar --out out/poses.txt --velocities out/vel.csv")
     parser.add_argument("sequence", metavar="SEQUENCE", help="a KITTI odometry folder (image_0/, image_1/, calib.txt) "
                         "or a dive folder (stereo/, calibration.yaml)")
@@ -76,6 +97,9 @@ def add_odometry(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("stereo", "planar"), default="stereo",
                         help="stereo: 6-DoF from both cameras; planar: left camera looking down, altitude from "
                              "the dive's DVL (vx, vy, yaw rate) (default: %(default)s)")
+    parser.add_argument("--tum", metavar="POSES.tum",
+                        help="also write the same poses with their frame times as TUM text (KITTI: times.txt, else "
+                             "10 Hz from 0 s; dive: the pairs' Unix times), e.g. for evo against the truth")
     parser.add_argument("--velocities", metavar="VEL.csv", help="also write one velocity row per frame pair "
                         "(camera frame; columns in docs/odometry.md)")
     parser.add_argument("--features", choices=("sift", "harris"), default="sift",

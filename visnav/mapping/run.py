@@ -29,11 +29,16 @@ from visnav.mapping.frames import PairSource, frame_results
 from stereo_rig.core.jsonio import write_json
 from visnav.mapping.outputs import low_visibility_spans, write_cloud, write_mesh
 from visnav.mapping.poses import T_body_rectified, camera_pose, corrected_trajectory, covered
-from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum
+from stereo_rig.core.geodesy import crs_doc, utm_crs
+from stereo_rig.core.track_files import write_trajectory
+from stereo_rig.core.trajectory import Trajectory, read_tum
+from stereo_rig.dive.origin import LocalOrigin, local_origin
 from visnav.parallel import Workers, open_workers
 
 log = logging.getLogger("visnav.map")
 REFINERS = ("icp", "colmap", "none")
+TUM_SOURCE = ("visnav map: body FRD pose (T_world_body) refined at the fused pairs, in the dive's local NED "
+              "(x north, y east, z down, m)")
 
 
 class MapInputError(VisnavError):
@@ -165,11 +170,13 @@ def _finish(staged: _Staged, config: MapConfig) -> dict:
     staged.spool.cleanup()
     fused = fused_map(staged.posed, pieces, time.perf_counter() - staged.fusion_started)
     refined = _refined_trajectory(traj, fused)
-    doc = map_document(dive, request, config, fused, staged.source)
-    _write(request.out, fused, refined, doc, dive.info.origin_lat_lon)
+    origin = local_origin(dive)
+    doc = map_document(dive, request, config, fused, staged.source, origin)
+    _write(request.out, fused, refined, doc, None if origin is None else origin.lat_lon)
     sonar = _sonar(request.sonar, refined)
     doc["coverage"] = coverage(fused, sonar, refined)
-    doc["layers"] = _write_layers(request.out, dive, fused, refined, sonar, doc["low_visibility"], config)
+    doc["layers"] = _write_layers(request.out, dive, fused, refined, sonar, doc["low_visibility"], config,
+                                  None if origin is None else origin.lat_lon)
     if sonar is not None:
         doc["sonar"] = {"scan_lines": sonar.lines, "T_map_sonar": sonar.T_map_sonar.as_dict()}
     doc["seconds"] = round(time.perf_counter() - staged.started, 2)
@@ -210,7 +217,8 @@ def _uncovered_source(t_s: float, sonar, refined: Trajectory) -> str:
     return "sonar" if seen.all() else "none"
 
 
-def _write_layers(out: Path, dive: Dive, fused: FusedMap, refined: Trajectory, sonar, spans, config) -> dict:
+def _write_layers(out: Path, dive: Dive, fused: FusedMap, refined: Trajectory, sonar, spans, config,
+                  origin_lat_lon) -> dict:
     """layers.tif and layers.png: seabed elevation from the mesh, the sonar's intensity, the source per cell."""
     from visnav.mapping.layers import write_layers
 
@@ -221,7 +229,7 @@ def _write_layers(out: Path, dive: Dive, fused: FusedMap, refined: Trajectory, s
     return write_layers(out, fused.mesh if len(fused.mesh.vertices) else None, track, config.layers.cell_m,
                         sonar=None if sonar is None else sonar.grid,
                         T_map_sonar=None if sonar is None else sonar.T_map_sonar, low_visibility=low,
-                        origin_lat_lon=dive.info.origin_lat_lon, title=f"Dive {dive.info.name}")
+                        origin_lat_lon=origin_lat_lon, title=f"Dive {dive.info.name}")
 
 
 def _progress(done: int, total: int) -> None:
@@ -239,17 +247,19 @@ def _refined_trajectory(traj: Trajectory, fused: FusedMap) -> Trajectory:
     return corrected_trajectory(traj, t_s, before, after)
 
 
-def map_document(dive: Dive, request: MapRequest, config: MapConfig, fused: FusedMap, source: str) -> dict:
-    """map.json: frame, origin, voxel, pairs fused and skipped with reasons, counts, low-visibility spans."""
+def map_document(dive: Dive, request: MapRequest, config: MapConfig, fused: FusedMap, source: str,
+                 origin: LocalOrigin | None) -> dict:
+    """map.json: frame, origin and projection, voxel, pairs fused and skipped with reasons, counts,
+    low-visibility spans."""
     frames = fused.frames
     t_s = np.array([f.t_s for f in frames])
     unusable = np.array([(f.visibility is not None and not f.visibility.usable) or f.reason.startswith("no match")
                          for f in frames])
-    origin = dive.info.origin_lat_lon
     spans = low_visibility_spans(t_s, unusable)
     return {
         "frame": "local NED of the dive (x north, y east, z down), metres",
-        "origin": None if origin is None else {"lat_deg": origin[0], "lon_deg": origin[1]},
+        "origin": None if origin is None else origin.as_dict(),
+        "projection": None if origin is None else crs_doc(utm_crs(*origin.lat_lon)),
         "voxel_m": config.fusion.voxel_m,
         "method": request.method, "refine": request.refine, "device": request.device,
         "trajectory_source": source,
@@ -264,7 +274,7 @@ def map_document(dive: Dive, request: MapRequest, config: MapConfig, fused: Fuse
 
 
 def _write(out: Path, fused: FusedMap, refined: Trajectory, doc: dict, origin) -> None:
-    """mesh.ply, cloud.ply, cloud.laz (with an origin) and trajectory.tum."""
+    """mesh.ply, cloud.ply, cloud.laz (with an origin), trajectory.tum (and with an origin .geojson, .gpx)."""
     if len(fused.mesh.vertices):
         write_mesh(fused.mesh, out / "mesh.ply")
     cloud = fused.cloud
@@ -276,4 +286,4 @@ def _write(out: Path, fused: FusedMap, refined: Trajectory, doc: dict, origin) -
             doc["laz"] = write_laz(np.asarray(cloud.points), np.asarray(cloud.colors),
                                    np.asarray(cloud.normals) if cloud.has_normals() else None, origin,
                                    out / "cloud.laz")
-    write_tum(out / "trajectory.tum", refined)
+    write_trajectory(out / "trajectory.tum", refined, TUM_SOURCE, origin)
