@@ -276,3 +276,20 @@ def test_without_navigation_a_map_with_an_origin_stays_local(tank_dive, tmp_path
     info = json.loads((out / "map.json").read_text())
     assert not info["georeferenced"] and info["local_reason"].startswith("no navigation")
     assert not (out / "trajectory.geojson").exists()
+
+
+def test_a_utm_grid_too_large_for_the_map_cell_takes_a_whole_multiple_of_it(monkeypatch):
+    from stereo_rig.core import georaster
+    from stereo_rig.dive.origin import LocalOrigin
+    from visnav.mapping.layers import SonarGrid
+    from visnav.sonar.map_georef import raster_grid
+
+    sonar = SonarGrid(np.ones((200, 300)), 10.0, -5.0, 0.05)          # 10 m x 15 m at 5 cm
+    origin = LocalOrigin(*ORIGIN, "test")
+    fine = raster_grid(sonar, np.zeros((1, 2)), origin)
+    assert fine.cell_m == 0.05 and fine.rows * fine.cols > 60000
+    monkeypatch.setattr(georaster, "MAX_CELLS", 5000)
+    coarse = raster_grid(sonar, np.zeros((1, 2)), origin)
+    factor = coarse.cell_m / 0.05
+    assert factor == pytest.approx(round(factor)) and round(factor) > 1 and coarse.rows * coarse.cols <= 5000
+    assert coarse.rows * coarse.cols > 5000 / 4                    # not coarser than needed

@@ -61,7 +61,8 @@ def add_map(parser: argparse.ArgumentParser) -> None:
                     "[--scheduler ADDRESS]")
     parser.add_argument("dive", metavar="DIVE_DIR", help="a dive folder with stereo pairs and calibration.yaml")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output folder: mesh.ply, cloud.ply, cloud.laz, trajectory.tum, map.json")
+                        help="output folder: mesh.ply, cloud.ply, cloud.laz (UTM), trajectory.tum (.geojson, .gpx with "
+                             "the dive's origin), layers.tif, layers.png, map.json")
     parser.add_argument("--trajectory", metavar="TRAJ.tum", help="body poses in the dive's local NED (TUM), e.g. "
                         "from `visnav nav` (default: the dive's aided INS, else visual odometry alone, made here "
                         "into DIR/odometry and DIR/nav)")

@@ -3,7 +3,8 @@
 Inputs are the earlier stages' products, never computed here: the body trajectory (TUM, local NED) and,
 when the dive has one, the sonar stage's map (its folder). The pairs' depth and the tiles' fusion run on an
 executor (visnav/parallel.py: local worker processes or a Dask cluster); the refinement of each dive's
-poses runs here, in order.
+poses runs here, in order. The trajectory's world is taken to be the dive's local NED about its geodetic
+origin (stereo_rig.dive.origin), which georeferences cloud.laz, layers.tif and the trajectory's GeoJSON/GPX.
 """
 from __future__ import annotations
 

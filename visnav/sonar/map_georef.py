@@ -3,20 +3,22 @@ of them.
 
 With a geodetic origin (stereo_rig.dive.origin: dive.toml's [origin], else the first GPS fix) and a
 navigation to map along, the map's world is the dive's local NED about that origin: map.tif is then the
-map resampled (bilinear over seen pixels) onto a north-up grid of the same cell size in the WGS-84 UTM zone
-of the origin, edges on whole cells, with its CRS. Otherwise the map is local, and map.tif holds map.npy's
-pixels as they are, on a grid of local metres (x east, y north) with no CRS, as `visnav map`'s layers.tif
-does without an origin. map_preview.png draws the map with the optimised track, axes in metres from the
-origin (grid metres in UTM) and a scale bar.
+map resampled (bilinear over seen pixels) onto a north-up grid of the same cell size (coarser by a whole
+factor where it would pass georaster.MAX_CELLS) in the WGS-84 UTM zone of the origin, edges on whole cells,
+with its CRS. Otherwise the map is local, and map.tif holds map.npy's pixels as they are, on a grid of local
+metres (x east, y north) with no CRS, as `visnav map`'s layers.tif does without an origin. map_preview.png
+draws the map with the optimised track, axes in metres from the origin (grid metres in UTM) and a scale bar.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from stereo_rig.core.geodesy import crs_doc
+from stereo_rig.core import georaster
 from stereo_rig.core.georaster import Grid, write_geotiff
 from stereo_rig.dive.origin import LocalOrigin
 from visnav.mapping.layers import SonarGrid, sonar_layers, write_preview
@@ -27,12 +29,16 @@ PREVIEW_STRETCH_PERCENTILE = 99.5      # as map.png
 
 
 def raster_grid(sonar: SonarGrid, track_ne: np.ndarray, origin: LocalOrigin | None) -> Grid:
-    """The GeoTIFF's grid: the map's own pixels without an origin; with one, whole UTM cells of the map's
-    cell size covering the seen pixels and the track (N,2 north, east m)."""
+    """The GeoTIFF's grid: the map's own pixels without an origin; with one, whole UTM cells covering the seen
+    pixels and the track (N,2 north, east m), of the map's cell size, or the smallest whole multiple of it
+    that keeps the grid within georaster.MAX_CELLS (the turn onto the UTM grid widens the box a little)."""
     if origin is None:
         return sonar.pixel_grid()
     extent = np.concatenate([sonar.seen_corners_ne(), track_ne])
-    return Grid.around(extent, sonar.metres_per_pixel, origin.lat_lon)
+    cell = sonar.metres_per_pixel
+    rows, cols = (np.ptp(extent, axis=0) * 1.1 + 2 * cell) / cell
+    factor = max(1, math.ceil(math.sqrt(rows * cols / georaster.MAX_CELLS)))
+    return Grid.around(extent, cell * factor, origin.lat_lon)
 
 
 def write_georeferenced(out: Path, sonar: SonarGrid, track_ne: np.ndarray, origin: LocalOrigin | None,
