@@ -256,8 +256,8 @@ def test_with_an_origin_the_map_is_a_utm_geotiff_and_the_track_geojson_and_gpx(t
 def test_without_an_origin_the_geotiff_is_the_local_map_with_no_crs(tank_dive, tmp_path):
     import rasterio
 
-    out = tmp_path / "map"
-    assert main(["sonar", "map", str(tank_dive), "--trajectory", str(tank_dive.parent / "dr.tum"), "--out", str(out)]) == 0
+    out, dr = tmp_path / "map", str(tank_dive.parent / "dr.tum")
+    assert main(["sonar", "map", str(tank_dive), "--trajectory", dr, "--out", str(out)]) == 0
     info = json.loads((out / "map.json").read_text())
     assert not info["georeferenced"] and "no geodetic origin" in info["local_reason"]
     assert info["origin"] is None and info["projection"] is None and info["geotiff"]["grid"]["crs"] is None

@@ -59,7 +59,8 @@ def test_traj_command_kitti_and_tum(tmp_path, capsys):
     assert k["end_error_percent"] == pytest.approx(1.0) and k["poses"] == 11
     t = np.arange(11) * 0.1
     write_tum(tmp_path / "ref.tum", Trajectory.from_poses(t, ref), source="test: reference")
-    write_tum(tmp_path / "est.tum", Trajectory.from_poses(t[1:-1] + 0.05, est[1:-1]), source="test: estimate")   # between reference times
+    write_tum(tmp_path / "est.tum", Trajectory.from_poses(t[1:-1] + 0.05, est[1:-1]),   # between reference times
+              source="test: estimate")
     assert main(["traj", str(tmp_path / "est.tum"), str(tmp_path / "ref.tum"), "--format", "tum",
                  "--json", str(tmp_path / "t.json")]) == 0
     j = json.loads((tmp_path / "t.json").read_text())

@@ -93,4 +93,5 @@ def write_trajectory(path: str | os.PathLike, traj: Trajectory, source: str,
     lat0, lon0 = origin_lat_lon
     write_tum(path, traj, source=f"{source}; origin lat {lat0:.8f} lon {lon0:.8f} deg (WGS-84)")
     geojson, gpx = geo_paths(path)
-    return [Path(path), write_geojson(geojson, traj, origin_lat_lon, source), write_gpx(gpx, traj, origin_lat_lon, source)]
+    return [Path(path), write_geojson(geojson, traj, origin_lat_lon, source),
+            write_gpx(gpx, traj, origin_lat_lon, source)]

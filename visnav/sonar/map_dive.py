@@ -197,7 +197,8 @@ def write_sonar(out: Path, run: SonarRun, cfg: MappingConfig, title: str = "Sona
     from visnav.sonar.map_georef import write_georeferenced
 
     out.mkdir(parents=True, exist_ok=True)
-    write_trajectory(out / "trajectory.tum", run.trajectory, TUM_SOURCE, None if run.origin is None else run.origin.lat_lon)
+    write_trajectory(out / "trajectory.tum", run.trajectory, TUM_SOURCE,
+                     None if run.origin is None else run.origin.lat_lon)
     write_map(out, run.map)
     grid = SonarGrid(run.map.mean, run.map.north0_m, run.map.east0_m, run.map.cell_m)
     georef = write_georeferenced(out, grid, run.trajectory.position_m[:, :2], run.origin, run.local_reason, title)

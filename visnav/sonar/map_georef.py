@@ -52,7 +52,8 @@ def write_georeferenced(out: Path, sonar: SonarGrid, track_ne: np.ndarray, origi
     top = float(np.percentile(layers.sonar_intensity[seen], PREVIEW_STRETCH_PERCENTILE)) if seen.any() else 1.0
     stretched = np.clip(layers.sonar_intensity / max(top, 1e-6), 0, 1)
     write_preview(replace(layers, sonar_intensity=stretched), track_ne, out / PREVIEW,
-                  title=title, sonar_label=f"sonar intensity / {top:.3g} (its {PREVIEW_STRETCH_PERCENTILE}th percentile)")
+                  title=title,
+                  sonar_label=f"sonar intensity / {top:.3g} (its {PREVIEW_STRETCH_PERCENTILE}th percentile)")
     return {"georeferenced": origin is not None, "local_reason": None if origin is not None else local_reason,
             "origin": None if origin is None else origin.as_dict(),
             "projection": None if origin is None else crs_doc(grid.epsg),
