@@ -7,6 +7,7 @@ used by the recorders, the device replays, the simulator and every stage.
 - `imu`, `depth`, `mag`: nav/imu.csv, nav/depth.csv, nav/mag.csv (on `csv_table`);
 - `dvl`: nav/dvl.jsonl, Water Linked A50 JSON reports (the JSON line parser);
 - `gps`: nav/gps.nmea, NMEA GGA/RMC sentences (the sentence parser);
+- `origin`: the geodetic origin of the local NED ([origin] in dive.toml, else the first GPS fix);
 - `events`: truth/events.csv of a simulated dive;
 - `stream_stats`: what a reader skipped and where, and the line splitter the readers share.
 
