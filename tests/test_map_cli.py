@@ -94,7 +94,10 @@ def test_map_writes_every_product_in_the_dive_frame(dive, mapped):
     with rasterio.open(mapped / "layers.tif") as tif:
         assert tif.count == 3 and tif.crs is not None
     doc = json.loads((mapped / "map.json").read_text())
-    assert doc["origin"] == {"lat_deg": 43.69, "lon_deg": 7.29}
+    assert doc["origin"] == {"lat_deg": 43.69, "lon_deg": 7.29, "source": "dive.toml [origin]"}
+    assert doc["projection"]["epsg"] == 32632 and "UTM zone 32N" in doc["projection"]["wkt"]
+    assert (mapped / "trajectory.tum").read_text().startswith("# visnav map: ")
+    assert (mapped / "trajectory.geojson").stat().st_size > 0 and (mapped / "trajectory.gpx").stat().st_size > 0
     assert doc["vertices"] == len(mesh.vertices) and doc["points"] == len(cloud.points)
     assert doc["pairs_fused"] + doc["pairs_skipped"] == doc["pairs"] == 17
     assert (mapped / "layers.png").stat().st_size > 0
@@ -126,7 +129,7 @@ def test_refinement_takes_out_a_drift(dive, tmp_path):
     truth = read_tum(dive / "truth" / "trajectory.tum")
     p0 = truth.position_m[0]
     drifted = Trajectory(truth.t_s, p0 + 1.03 * (truth.position_m - p0), truth.quat_xyzw)
-    write_tum(tmp_path / "drift.tum", drifted)
+    write_tum(tmp_path / "drift.tum", drifted, source="test: drifted truth")
     assert visnav(["map", str(dive), "--trajectory", str(tmp_path / "drift.tum"), "--out", str(tmp_path / "m")]) == 0
     refined = read_tum(tmp_path / "m" / "trajectory.tum")
     frames = [f["t_s"] for f in json.loads((tmp_path / "m" / "map.json").read_text())["frames"] if f["used"]]
@@ -144,7 +147,8 @@ def test_unusable_inputs_are_skipped_or_refused(dive, tmp_path, capsys):
     (broken / "stereo" / "left" / "000003.png").write_bytes(b"not a png")
     short = read_tum(dive / "truth" / "trajectory.tum")
     inside = short.t_s <= short.t_s[0] + 12.0                  # ends before the last pairs
-    write_tum(tmp_path / "short.tum", Trajectory(short.t_s[inside], short.position_m[inside], short.quat_xyzw[inside]))
+    write_tum(tmp_path / "short.tum", Trajectory(short.t_s[inside], short.position_m[inside], short.quat_xyzw[inside]),
+              source="test: truth cut short")
     assert visnav(["map", str(broken), "--trajectory", str(tmp_path / "short.tum"), "--refine", "none",
                    "--out", str(tmp_path / "m")]) == 0
     doc = json.loads((tmp_path / "m" / "map.json").read_text())

@@ -145,7 +145,8 @@ def _write_streams(out: Path, s: ImportedStreams) -> dict[str, info.Mount]:
         dvl.write_dvl_jsonl(out / info.DVL, sorted(s.dvl, key=lambda m: m["host_time_s"]))
         sensors["dvl"] = info.Mount()
     if s.reference is not None and len(s.reference):
-        write_tum(out / REFERENCE, s.reference)
+        write_tum(out / REFERENCE, s.reference, source=f"visnav import: {s.kind} {s.source.name}, the autopilot's "
+                                                       "own pose estimate (a reference, not truth)")
     return sensors
 
 

@@ -8,7 +8,8 @@ Inputs, guessed from the folder's contents:
 The IMU's mount rotates its samples into the body frame (the body origin is taken at the IMU).
 Local NED origin: dive.toml's [origin], else the first GPS fix, else the start position (north = east = 0).
 
-Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default):
+Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default;
+with an origin also TRAJ.geojson and TRAJ.gpx, the track in WGS-84 latitude and longitude):
 TRAJ.cov.csv (one-sigma of the 24 error states and the position covariance's off-diagonal terms per line)
 and TRAJ.nav.json (aiding timeline, time per source, accepted and rejected update counts, readers' skips,
 processing time); `read_sigma_csv` reads the one-sigmas back.
@@ -28,11 +29,13 @@ from visnav.nav.streams import AttitudeStream, GpsStream, ImuStream, MagStream, 
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.geodesy import geodetic_to_ned
 from stereo_rig.core.jsonio import write_json
+from stereo_rig.dive.origin import LocalOrigin, origin_of
 from visnav.nav.updates import Lever
 
 STATE_NAMES = ("pn", "pe", "pd", "vn", "ve", "vd", "roll", "pitch", "yaw",
                "bax", "bay", "baz", "bgx", "bgy", "bgz", "dvl_scale", "dvl_mis_roll", "dvl_mis_pitch", "dvl_mis_yaw",
                "dvl_bias_x", "dvl_bias_y", "dvl_bias_z", "gps_err_n", "gps_err_e")
+TUM_SOURCE = "visnav nav: body FRD pose (T_world_body) in the dive's local NED (x north, y east, z down, m)"
 
 
 @dataclass
@@ -40,13 +43,17 @@ class NavInput:
     """What a run reads: the streams, the sensor levers, the origin and where truth lies (if any)."""
     streams: Streams
     mounts: dict[str, Lever]
-    origin_lat_lon: tuple[float, float] | None = None
+    origin: LocalOrigin | None = None
     truth_path: Path | None = None
     notes: list[str] = field(default_factory=list)
 
     @property
+    def origin_lat_lon(self) -> tuple[float, float] | None:
+        return None if self.origin is None else self.origin.lat_lon
+
+    @property
     def latitude_deg(self) -> float | None:
-        return None if self.origin_lat_lon is None else self.origin_lat_lon[0]
+        return None if self.origin is None else self.origin.lat_deg
 
 
 def _velocity_stream(t, v, cov, valid, altitude=None, inliers=None) -> VelocityStream:
@@ -107,18 +114,15 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
         a = attitude_mod.read_attitude_csv(dive.path(ATTITUDE))
         streams.attitude = AttitudeStream(a.t_s, np.radians(a.rpy_deg))
         streams.skips["attitude"] = a.stats.summary()
-    origin = info.origin_lat_lon
-    notes = []
-    if dive.stream("gps", GPS):
-        log = read_gps_nmea(dive.path(GPS))
-        streams.skips["gps"] = log.stats.summary()
-        fixes = [f for f in log.fixes if f.kind == "GGA"] or log.fixes     # RMC (quality 1): autonomous
-        valid = [f for f in fixes if f.valid and config.gps_fix_model(f.quality) is not None]
-        if origin is None and valid:
-            origin = (valid[0].lat_deg, valid[0].lon_deg)
-            notes.append(f"origin: first GPS fix {origin[0]:.7f}, {origin[1]:.7f}")
+    gps = read_gps_nmea(dive.path(GPS)) if dive.stream("gps", GPS) else None
+    origin = origin_of(info.origin_lat_lon, gps)
+    notes = [] if origin is None or info.origin_lat_lon else [
+        f"origin: {origin.source}: {origin.lat_deg:.7f}, {origin.lon_deg:.7f}"]
+    if gps is not None:
+        streams.skips["gps"] = gps.stats.summary()
+        fixes = gps.position_fixes                        # RMC (quality 1) when there is no GGA: autonomous
         if origin is not None and fixes:
-            ne = np.array([geodetic_to_ned(f.lat_deg, f.lon_deg, origin) if f.valid else (math.nan, math.nan)
+            ne = np.array([geodetic_to_ned(f.lat_deg, f.lon_deg, origin.lat_lon) if f.valid else (math.nan, math.nan)
                            for f in fixes])
             hdop = np.array([f.hdop if math.isfinite(f.hdop) and f.hdop > 0 else 1.0 for f in fixes])
             streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
@@ -186,6 +190,7 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
             "realtime_factor": round(result.realtime_factor, 1),
             "realtime_factor_cpu": round(result.realtime_factor_cpu, 1),
             "origin_lat_lon_deg": nav_input.origin_lat_lon,
+            "origin": None if nav_input.origin is None else nav_input.origin.as_dict(),
             "timeline": [{"t_s": float(t), "source": s} for t, s in result.timeline],
             "time_per_source_s": {k: round(float(v), 3) for k, v in result.durations_s.items()},
             "accepted_updates": result.accepted, "rejected_updates": result.rejected,
@@ -195,12 +200,15 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
 
 
 def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
-    """TRAJ.tum, TRAJ.cov.csv and TRAJ.nav.json; returns their paths."""
-    from stereo_rig.core.trajectory import Trajectory, write_tum
+    """TRAJ.tum (and, with an origin, TRAJ.geojson and TRAJ.gpx: stereo_rig.core.track_files), TRAJ.cov.csv
+    and TRAJ.nav.json; returns their paths."""
+    from stereo_rig.core.track_files import write_trajectory
+    from stereo_rig.core.trajectory import Trajectory
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_tum(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw))
+    tracks = write_trajectory(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw), TUM_SOURCE,
+                              nav_input.origin_lat_lon)
     cov_path, json_path = side_paths(out)
     with atomic_path(cov_path) as temp, temp.open("w", newline="") as f:
         w = csv.writer(f)
@@ -208,7 +216,7 @@ def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> li
         for t, sd, c in zip(result.t_s, result.sigma, result.cov_p):
             w.writerow([f"{t:.6f}"] + [f"{x:.6g}" for x in sd] + [f"{c[0, 1]:.6g}", f"{c[0, 2]:.6g}", f"{c[1, 2]:.6g}"])
     write_json(summary(result, nav_input), json_path, indent=1)
-    return [out, cov_path, json_path]
+    return tracks + [cov_path, json_path]
 
 
 def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

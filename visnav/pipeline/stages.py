@@ -225,7 +225,7 @@ def odometry(run: DiveRun, out: Path) -> dict:
     trajectory they imply, for a dive without inertial navigation)."""
     from stereo_rig.calibration import load_calibration
     from visnav.mapping.poses import T_body_rectified
-    from visnav.odometry.dive_odometry import body_trajectory, dive_odometry
+    from visnav.odometry.dive_odometry import BODY_TUM_SOURCE, body_trajectory, dive_odometry
     from stereo_rig.dive.velocities import write_velocities
     from stereo_rig.core.trajectory import write_kitti_poses, write_tum
 
@@ -238,7 +238,7 @@ def odometry(run: DiveRun, out: Path) -> dict:
     write_velocities(out / "velocities.csv", vo.result.rows)
     calib = load_calibration(run.pairs.path(files.CALIBRATION)).rectify()
     T_bc = T_body_rectified(run.pairs.info.sensors["stereo"].T_body_sensor, calib.R1)
-    write_tum(out / "trajectory.tum", body_trajectory(vo, T_bc))
+    write_tum(out / "trajectory.tum", body_trajectory(vo, T_bc), source=BODY_TUM_SOURCE)
     valid = sum(r.valid for r in vo.result.rows)
     if valid < len(vo.result.rows):
         log.warning(f"{len(vo.result.rows) - valid} of {len(vo.result.rows)} motions not measured "
@@ -277,8 +277,8 @@ def _no_sonar(run: DiveRun) -> str | None:
 
 
 def sonar(run: DiveRun, out: Path) -> dict:
-    """The sonar map along the nav stage's trajectory (held still without one): map.npy, map.png, map.json,
-    trajectory.tum, registrations.csv."""
+    """The sonar map along the nav stage's trajectory (held still without one): map.npy, map.png, map.tif,
+    map_preview.png, map.json, trajectory.tum (.geojson, .gpx with an origin), registrations.csv."""
     from visnav.sonar.map_dive import map_sonar, write_sonar
     from stereo_rig.core.trajectory import read_tum
 
@@ -287,8 +287,9 @@ def sonar(run: DiveRun, out: Path) -> dict:
     result = map_sonar(run.dive, read_tum(traj_path) if traj_path else None, run.configs.sonar, progress=update)
     for note in result.notes:
         log.warning(note)
-    info = write_sonar(out, result, run.configs.sonar)
-    return {"scan_lines": info["scan_lines"], "closures_accepted": info["closures_accepted"]}
+    info = write_sonar(out, result, run.configs.sonar, title=f"Sonar map, dive {run.dive.info.name}")
+    return {"scan_lines": info["scan_lines"], "closures_accepted": info["closures_accepted"],
+            "georeferenced": info["georeferenced"]}
 
 
 # --- map -------------------------------------------------------------------------------------------------
