@@ -142,3 +142,18 @@ def test_a_second_writer_of_a_stereo_folder_is_refused_and_the_first_keeps_writi
         assert second.write(image(5), image(6), 12.0, 12.0, 0.001) == 2
     assert [r.index for r in read_frames(tmp_path / "stereo")] == [0, 1, 2]
     assert (tmp_path / "stereo" / ".lock").read_text() == ""
+
+
+def test_a_dive_whose_writer_was_interrupted_is_refused_and_named(tmp_path):
+    from stereo_rig.dive.manifest import IncompleteDiveError, write_manifest, writing_dive
+    info = DiveInfo("d", 1.0)
+    with pytest.raises(RuntimeError):
+        with writing_dive(tmp_path / "d", "visnav sim"):
+            write_dive_info(tmp_path / "d", info)
+            raise RuntimeError("killed")
+    with pytest.raises(IncompleteDiveError, match=r"an incomplete dive \(visnav sim \(process \d+\) stopped"):
+        Dive(tmp_path / "d")
+    with writing_dive(tmp_path / "d", "visnav sim"):
+        write_dive_info(tmp_path / "d", info)
+        write_manifest(tmp_path / "d", "visnav sim", {"counts": {}})
+    assert Dive(tmp_path / "d").info == info and not (tmp_path / "d" / ".partial").exists()

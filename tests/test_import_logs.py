@@ -71,7 +71,7 @@ def test_dataflash_dvl_reports_are_the_deltas_over_their_dt(pier):
 def test_dataflash_dive_says_where_its_times_come_from(pier):
     _, out = pier
     info = Dive(out).info
-    manifest = json.loads((out / "import.json").read_text())
+    manifest = json.loads((out / "manifest.json").read_text())
     assert info.start_time_source.startswith("file time")                  # no GPS fix in this log
     assert manifest["samples"]["attitude"] == len(read_attitude_csv(out / "nav/attitude.csv"))
     assert set(info.sensors) == {"imu", "depth", "attitude", "mag", "dvl"}
@@ -136,7 +136,7 @@ def test_tlog_import_converts_units_and_maps_boot_time_to_unix_time(tmp_path):
     assert np.radians(att.rpy_deg[-1, 2]) == pytest.approx(0.1 * 149 / 50, abs=1e-4)
     dvl = read_dvl_jsonl(out / "nav/dvl.jsonl")
     assert len(dvl.velocity) == 30 and dvl.velocity_m_s[0] == pytest.approx([0.2, 0, 0])   # 2 cm over 0.1 s
-    manifest = json.loads((out / "import.json").read_text())
+    manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["skipped"].get("bad_data", 0) >= 1
     assert any("IMU at 50.0 Hz" in n for n in manifest["notes"]) is False
 
@@ -146,7 +146,7 @@ def test_tlog_with_a_slow_imu_says_so(tmp_path):
     _write_tlog(log, seconds=10, rate_hz=2.0)
     out = tmp_path / "dive"
     assert main(["import", "tlog", str(log), "--out", str(out)]) == 0
-    notes = json.loads((out / "import.json").read_text())["notes"]
+    notes = json.loads((out / "manifest.json").read_text())["notes"]
     assert any("IMU at 2.0 Hz, below the 20 Hz strapdown needs" in n for n in notes)
 
 
@@ -164,7 +164,7 @@ def test_shared_tlog_skips_bad_frames_and_keeps_the_imu(shared_data, tmp_path):
     log = shared_data / "ardusub/surface_small/small.tlog"
     out = tmp_path / "dive"
     assert main(["import", "tlog", str(log), "--out", str(out)]) == 0
-    manifest = json.loads((out / "import.json").read_text())
+    manifest = json.loads((out / "manifest.json").read_text())
     n_raw = len(_records(log, ["RAW_IMU"]))
     assert manifest["samples"]["imu"] >= 0.9 * n_raw
     assert manifest["skipped"]["bad_data"] == 4

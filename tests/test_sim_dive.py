@@ -57,7 +57,7 @@ def dive(tmp_path_factory, scenario):
 
 
 def test_the_dive_folder_is_complete_and_dive_toml_has_the_mounts(dive, scenario):
-    for rel in ("dive.toml", "calibration.yaml", "stereo/frames.csv", "nav/imu.csv", "nav/dvl.jsonl", "nav/depth.csv",
+    for rel in ("dive.toml", "manifest.json", "calibration.yaml", "stereo/frames.csv", "nav/imu.csv", "nav/dvl.jsonl", "nav/depth.csv",
                 "nav/gps.nmea", "nav/mag.csv", "sonar/ping360.bin", "truth/trajectory.tum", "truth/events.csv",
                 "truth/seabed.npz", "truth/seabed.ply"):
         assert (dive / rel).is_file(), rel
@@ -67,6 +67,7 @@ def test_the_dive_folder_is_complete_and_dive_toml_has_the_mounts(dive, scenario
     assert info.sensors["stereo"].rotation_rpy_deg == (0.0, 0.0, 90.0)
     assert info.origin_lat_lon == (43.69, 7.29)
     assert info.sonar_log_start_time_s == pytest.approx(scenario.dive.start_time_s + 2.0)
+    assert not (dive / ".partial").exists()
 
 
 def test_readers_get_back_what_the_simulator_sampled(dive, scenario):
@@ -181,6 +182,23 @@ def test_sim_refuses_a_folder_holding_other_files(capsys, tmp_path):
     assert code == 1 and "not empty" in err
     code, _, err = run(capsys, "sim", good, "--out", tmp_path, "--overwrite")
     assert code == 1 and "not a dive folder" in err and (tmp_path / "notes.txt").exists()
+
+
+def test_an_interrupted_simulation_is_refused_by_readers_and_written_again(tmp_path, scenario, monkeypatch):
+    from stereo_rig.dive.info import Dive
+    from stereo_rig.dive.manifest import IncompleteDiveError
+    from visnav.sim import simulate as sim_module
+
+    def killed(*args):
+        raise KeyboardInterrupt
+    monkeypatch.setitem(sim_module.WRITERS, "mag", killed)
+    with pytest.raises(KeyboardInterrupt):
+        simulate(scenario, tmp_path / "d", progress=Progress(enabled=False))
+    with pytest.raises(IncompleteDiveError, match="visnav sim"):
+        Dive(tmp_path / "d")
+    monkeypatch.undo()
+    simulate(scenario, tmp_path / "d", progress=Progress(enabled=False))       # no --overwrite needed
+    assert Dive(tmp_path / "d").info.name == "small" and (tmp_path / "d" / "nav/mag.csv").exists()
 
 
 def test_sim_command_writes_a_dive(tmp_path):

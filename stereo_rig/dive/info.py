@@ -17,6 +17,7 @@ import numpy as np
 from stereo_rig.core.config import ConfigError, Range, read_toml
 from stereo_rig.core.files import write_text_atomic
 from stereo_rig.core.rotations import euler_matrix
+from stereo_rig.dive.manifest import check_complete
 
 log = logging.getLogger(__name__)
 FORMAT = "dive/1"
@@ -178,6 +179,7 @@ class Dive:
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise ConfigError(f"{self.folder}: no such dive folder")
+        check_complete(self.folder)
         self.info = read_dive_info(self.folder)
 
     def path(self, rel: str) -> Path:

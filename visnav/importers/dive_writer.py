@@ -1,9 +1,8 @@
 """The streams an importer took from a log, and their writing as a dive folder (docs/dive-format.md).
 
 Every importer fills one `ImportedStreams` (times in Unix seconds, the dive format's units and frames) and calls
-`write_dive`. Each file goes through the dive format's own writer (atomic); `import.json`, the dive's manifest
-(source, counts, rates, notes and skipped records), is written last, so a folder without it is an import that
-did not finish. Only streams with samples get a file and a `[sensors.NAME]` table.
+`write_dive`. Each file goes through the dive format's own writer (atomic); `manifest.json` (source, counts,
+rates, notes and skipped records) is written last, under the completion rule of stereo_rig/dive/manifest.py. Only streams with samples get a file and a `[sensors.NAME]` table.
 """
 from __future__ import annotations
 
@@ -16,14 +15,13 @@ import numpy as np
 
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import FolderLock
-from stereo_rig.core.jsonio import write_json
+from stereo_rig.dive.manifest import partial_writer, write_manifest, writing_dive
 from stereo_rig.core.trajectory import Trajectory, write_tum
 from stereo_rig.dive import attitude, depth, dvl, gps, imu, info, mag
 from stereo_rig.dive.dvl import velocity_message
 from stereo_rig.dive.imu import STRAPDOWN_MIN_RATE_HZ
 
 log = logging.getLogger(__name__)
-MANIFEST = "import.json"
 REFERENCE = "reference/autopilot.tum"
 FOM_AT_ZERO_CONFIDENCE_M_S = 0.4
 
@@ -168,12 +166,14 @@ def slow_imu_note(s: ImportedStreams) -> str | None:
 
 
 def write_dive(out: str | Path, s: ImportedStreams) -> dict:
-    """Write the dive folder `out` from `s` (refusing a folder that already holds a dive); the manifest dict."""
+    """Write the dive folder `out` from `s` (refusing a folder that already holds a complete dive; an import that
+    was interrupted is written again); the manifest dict."""
     out = Path(out)
-    if (out / "dive.toml").exists():
+    if (out / "dive.toml").exists() and partial_writer(out) is None:
         raise LogImportError(f"{out}: already holds a dive (dive.toml): give an empty or new folder")
-    (out / "nav").mkdir(parents=True, exist_ok=True)
-    with FolderLock(out):
+    writer = f"visnav import {s.kind}"
+    out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out), writing_dive(out, writer):
         note = slow_imu_note(s)
         if note:
             s.notes.append(note)
@@ -183,10 +183,10 @@ def write_dive(out: str | Path, s: ImportedStreams) -> dict:
         info.write_dive_info(out, info.DiveInfo(
             name=out.resolve().name, start_time_s=start, water_density_kg_m3=s.water_density_kg_m3,
             start_time_source=s.start_time_source, origin_lat_lon=s.origin_lat_lon, sensors=sensors))
-        manifest = {"source": str(s.source), "kind": s.kind, "start_time_s": start,
+        manifest = {"source": str(s.source), "start_time_s": start,
                     "start_time_source": s.start_time_source, "water_density_kg_m3": s.water_density_kg_m3,
                     **_rates(s), "dvl_derived": any(m.get("derived") for m in s.dvl),
                     "reference": REFERENCE if s.reference is not None and len(s.reference) else None,
                     "skipped": dict(sorted(s.skipped.items())), "notes": s.notes}
-        write_json(manifest, out / MANIFEST)
+        write_manifest(out, writer, manifest)
     return manifest

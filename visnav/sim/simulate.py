@@ -23,6 +23,7 @@ from stereo_rig.dive.events import write_events
 from stereo_rig.dive.imu import write_imu_csv
 from stereo_rig.dive.info import DiveInfo, write_dive_info
 from stereo_rig.dive.mag import write_mag_csv
+from stereo_rig.dive.manifest import PARTIAL, partial_writer, write_manifest, writing_dive
 from stereo_rig.dive.pairs import PairWriter
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.trajectory import Trajectory, write_tum
@@ -37,6 +38,7 @@ from visnav.sim.vehicle import VehiclePath, plan_path
 from visnav.sim.world import World, make_world
 
 log = logging.getLogger(__name__)
+WRITER = "visnav sim"
 STREAMS = ("trajectory", "imu", "dvl", "depth", "gps", "mag", "sonar", "stereo")
 
 
@@ -82,11 +84,15 @@ def rng_for(seed: int, stream: str) -> np.random.Generator:
 
 
 def prepare_folder(out: Path, overwrite: bool) -> None:
-    """Make `out` an empty folder: refuse one holding files unless `overwrite` and it is a dive folder."""
+    """Make `out` an empty folder: refuse one holding files unless `overwrite` and it is a dive folder, or it is
+    a simulation that was interrupted (marked partial by visnav sim: written again)."""
+    interrupted = (partial_writer(out) or "").startswith(WRITER) if out.exists() else False
     if out.exists() and any(out.iterdir()):
-        if not overwrite:
+        if interrupted:
+            log.warning(f"{out}: an interrupted simulation ({PARTIAL} still there): writing it again")
+        elif not overwrite:
             raise SimulationError(f"{out}: folder exists and is not empty (use --overwrite to replace a dive)")
-        if not (out / "dive.toml").is_file():
+        elif not (out / "dive.toml").is_file():
             raise SimulationError(f"{out}: not a dive folder (no dive.toml): refusing to overwrite it")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -102,15 +108,18 @@ def simulate(scenario: ScenarioConfig, out, overwrite: bool = False, progress: P
     world = make_world(scenario.world)
     path = plan_path(scenario.trajectory, world.seabed_depth_m, rng_for(scenario.dive.seed, "trajectory"))
     summary = SimSummary(out, path.duration_s)
-    write_dive_info(out, dive_info(scenario))
-    summary.counts["truth poses"] = write_truth(out, world, path, scenario)
-    events = []
-    for name, writer in WRITERS.items():
-        if getattr(scenario, name) is not None:
-            label, count, more = writer(out, world, path, scenario, progress)
-            summary.counts[label] = count
-            events += more
-    write_events(out / dive_paths.EVENTS, events)
+    with writing_dive(out, WRITER):
+        write_dive_info(out, dive_info(scenario))
+        summary.counts["truth poses"] = write_truth(out, world, path, scenario)
+        events = []
+        for name, writer in WRITERS.items():
+            if getattr(scenario, name) is not None:
+                label, count, more = writer(out, world, path, scenario, progress)
+                summary.counts[label] = count
+                events += more
+        write_events(out / dive_paths.EVENTS, events)
+        write_manifest(out, WRITER, {"scenario": scenario.dive.name, "seed": scenario.dive.seed,
+                                     "duration_s": path.duration_s, "counts": summary.counts})
     summary.seconds = time.perf_counter() - started
     return summary
 
