@@ -51,3 +51,18 @@ def test_planar_scale_follows_altitude_and_needs_it():
     assert m1.T_p_c[0, 3] == pytest.approx(0.05, rel=0.02)
     blind = vo.motion(vo.frame(prev, float("nan")), vo.frame(curr, 2.0))
     assert not blind.valid and "altitude" in blind.reason
+
+
+def test_the_dvl_altitude_is_read_only_from_a_declared_dvl_stream(tmp_path):
+    from stereo_rig.dive.dvl import velocity_message, write_dvl_jsonl
+    from stereo_rig.dive.info import Dive, DiveInfo, Mount, write_dive_info
+    from visnav.odometry.planar import dive_altitude
+    from visnav.odometry.sequences import SequenceError
+    write_dvl_jsonl(tmp_path / "nav/dvl.jsonl", [{**velocity_message(10.0 + k, [0.1, 0, 0], True, 2.0, 0.01),
+                                                  "host_time_s": 10.0 + k} for k in range(3)])
+    write_dive_info(tmp_path, DiveInfo("d", 10.0, sensors={"stereo": Mount((0, 0, 0.3))}))
+    with pytest.raises(SequenceError, match=r"no DVL stream .*\[sensors.dvl\]"):
+        dive_altitude(Dive(tmp_path))
+    write_dive_info(tmp_path, DiveInfo("d", 10.0, sensors={"stereo": Mount((0, 0, 0.3)), "dvl": Mount((0, 0, 0.1))}))
+    t, alt, offset = dive_altitude(Dive(tmp_path))
+    assert len(t) == 3 and alt == pytest.approx(2.0) and offset == pytest.approx(0.2)

@@ -124,16 +124,17 @@ def dive_altitude(dive) -> tuple[np.ndarray, np.ndarray, float]:
     positive when the camera sits lower, from the dive's mounts; 0 when not recorded)."""
     from stereo_rig.dive.dvl import read_dvl_jsonl
     from stereo_rig.dive.info import DVL
-    if not dive.has(DVL):
-        raise SequenceError(f"{dive.path(DVL)}: missing; planar odometry needs the DVL altitude")
-    log = read_dvl_jsonl(dive.path(DVL), start_time_s=dive.info.start_time_s)
+    path = dive.stream("dvl", DVL)
+    if path is None:
+        raise SequenceError(f"{dive.path(DVL)}: no DVL stream (the file, with [sensors.dvl] in dive.toml); planar "
+                            "odometry needs the DVL altitude")
+    log = read_dvl_jsonl(path, start_time_s=dive.info.start_time_s)
     t, alt = log.t_s, log.altitude_m
     ok = np.isfinite(alt) & (alt > 0)
     if ok.sum() < 1:
         raise SequenceError(f"{dive.path(DVL)}: no report with a valid altitude")
-    sensors = dive.info.sensors or {}
-    cam, dvl = sensors.get("stereo"), sensors.get("dvl")
-    offset = float(cam.position_m[2] - dvl.position_m[2]) if cam is not None and dvl is not None else 0.0
+    cam, dvl = dive.info.sensors.get("stereo"), dive.info.sensors["dvl"]
+    offset = float(cam.position_m[2] - dvl.position_m[2]) if cam is not None else 0.0
     return t[ok], alt[ok], offset
 
 
