@@ -87,7 +87,8 @@ def check_disparity_range(max_disparity: int, width: int):
 
 def compute_disparity(left: np.ndarray, right: np.ndarray, method: str, max_disparity: int,
                       config: StereoConfig = StereoConfig(), device: str = "cpu") -> np.ndarray:
-    """Disparity (float32 px, NaN unmatched, x_right = x_left - d) of a rectified grey uint8 pair by `method`.
+    """Disparity (float32 px in (0, max_disparity), NaN unmatched, x_right = x_left - d) of a rectified grey uint8
+    pair by `method`.
 
     With a `device` other than "cpu", propagation's window statistics and seed correlation run on torch there
     (recon/accelerated.py, the `gpu` extra); the disparities are the same."""
@@ -104,7 +105,8 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, method: str, max_disp
     else:
         raise ValueError(f"unknown stereo method {method!r} (known: {', '.join(METHODS)})")
     disparity = np.asarray(disparity, np.float32)
-    disparity[~((disparity >= 0) & (disparity < max_disparity))] = np.nan
+    # 0 is a point at infinity: what SGBM gives a textureless area, never a measurement of a scene in water
+    disparity[~((disparity > 0) & (disparity < max_disparity))] = np.nan
     return disparity
 
 
@@ -121,6 +123,8 @@ def _sgbm(left, right, max_disparity: int, cfg: SgbmConfig) -> np.ndarray:
 
 
 def _quasidense(left, right, cfg: QuasiDenseConfig) -> np.ndarray:
+    if cv2.goodFeaturesToTrack(left, cfg.max_features, 0.01, 5) is None:     # OpenCV's matcher asserts on none
+        return np.full(left.shape, np.nan, np.float32)
     matcher = cv2.stereo.QuasiDenseStereo_create((left.shape[1], left.shape[0]))
     param = matcher.Param
     param.corrWinSizeX = param.corrWinSizeY = cfg.corr_window

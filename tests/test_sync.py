@@ -175,3 +175,11 @@ def test_sync_images_command_counts_pairs_without_a_target(tmp_path, capsys):
     assert "1 without a target" in capsys.readouterr().out
     assert main(["sync", "images", "--left", str(tmp_path / "l_*.png"), "--right", str(tmp_path / "r_[01].png"),
                  "--target", "moving", "--velocity-px-s", "1000", "0"]) == 1
+
+
+def test_sync_check_refuses_an_offset_the_videos_did_not_fix(tmp_path, capsys):
+    measured = tmp_path / "sync.json"
+    measured.write_text(json.dumps({"offset_s": 0.09, "offset_frames": 2.7, "uncertainty_s": 0.0, "confidence": 0.0}))
+    assert main(["sync", "check", "--measured", str(measured), "--speed-m-s", "0.5", "--distance-m", "2",
+                 "--focal-px", "1000"]) == 1
+    assert "confidence 0.00 (< 0.5): the measured offset is not a measurement" in capsys.readouterr().err

@@ -16,6 +16,7 @@ from stereo_rig.core.files import FolderLock
 from stereo_rig.core.jsonio import write_json
 
 log = logging.getLogger(__name__)
+MIN_DENSITY = 0.05          # fewer matched pixels than this: the pair is degenerate (said, not hidden)
 
 
 def resolve_inputs(inputs: list[str], calib_arg: str | None) -> tuple[StereoPair, Path | None]:
@@ -45,6 +46,9 @@ def stereo_command(args) -> int:
     points = "no calibration, no cloud" if result.cloud is None else f"{len(result.cloud)} points in cloud"
     print(f"{args.method}: density {density:.3f}, {points}, {result.seconds:.2f} s "
           f"(max disparity {max_disparity} px) -> {args.out}")
+    if density < MIN_DENSITY:
+        log.warning(f"{args.inputs[0]}: {100 * density:.1f} % of the pixels matched: the pair has almost no usable "
+                    "texture (uniform, dark, turbid or blurred), its disparities are not a measurement of the scene")
     return 0
 
 

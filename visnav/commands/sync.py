@@ -22,6 +22,7 @@ from stereo_rig.sync import (SyncError, estimate_offset, flash_offset, moving_ta
 
 log = logging.getLogger(__name__)
 CONTRACT_KEYS = ("offset_s", "offset_frames", "uncertainty_s", "confidence")
+MIN_CONFIDENCE = 0.5     # below: the videos do not fix the offset (a static scene); `sync check` refuses it
 
 
 def _write_json(path: str | None, data: dict) -> None:
@@ -37,6 +38,9 @@ def video_command(args: argparse.Namespace) -> int:
     out = {k: est.to_dict()[k] for k in CONTRACT_KEYS} | est.to_dict()
     print(f"offset {est.offset_s * 1000:.2f} ms ({est.offset_frames:+.3f} frames at {est.fps:g} fps), "
           f"uncertainty {est.uncertainty_s * 1000:.2f} ms, confidence {est.confidence:.2f}")
+    if est.confidence < MIN_CONFIDENCE:
+        log.warning(f"{args.left}, {args.right}: confidence {est.confidence:.2f}: the videos do not fix the offset "
+                    "(a static scene, or no motion both cameras see): do not trust it")
     if args.geometry:
         geo = stereo_residuals(left, right, est.offset_frames)
         out["geometry"] = geo.to_dict()
@@ -106,8 +110,13 @@ def check_command(args: argparse.Namespace) -> int:
         measured = json.loads(Path(args.measured).read_text())
         try:
             offset, sigma = float(measured["offset_s"]), float(measured.get("uncertainty_s", 0.0))
+            confidence = float(measured.get("confidence", 1.0))
         except (KeyError, TypeError, ValueError) as exc:
             raise SyncError(f"{args.measured}: needs a number offset_s ({exc!r})") from None
+        if not confidence >= MIN_CONFIDENCE:
+            raise SyncError(f"{args.measured}: confidence {confidence:.2f} (< {MIN_CONFIDENCE}): the measured offset is "
+                            "not a measurement (a static scene?): measure again with motion in view, or give "
+                            "--offset-s")
     if offset is None:
         raise SyncError("give --offset-s or --measured OUT.json")
     focal_px = args.focal_px
