@@ -60,8 +60,9 @@ def _angle(value: str, hemisphere: str, degree_digits: int) -> float:
     return -deg if hemisphere in ("S", "W") else deg
 
 
-def parse_sentence(sentence: str) -> dict:
-    """The fields of a GGA or RMC sentence (NmeaError naming the problem otherwise)."""
+def checked_fields(sentence: str) -> list[str]:
+    """The comma-separated fields of any NMEA sentence (talker and type first) once its ``*hh`` checksum is
+    checked (NmeaError naming the problem otherwise)."""
     sentence = sentence.strip()
     if not sentence.startswith("$"):
         raise NmeaError("garbage: no '$' sentence start")
@@ -73,7 +74,12 @@ def parse_sentence(sentence: str) -> dict:
             raise NmeaError(f"bad_checksum: *{checksum}, computed {nmea_checksum(body):02X}")
     except ValueError:
         raise NmeaError(f"bad_checksum: *{checksum} is not hex") from None
-    fields = body.split(",")
+    return body.split(",")
+
+
+def parse_sentence(sentence: str) -> dict:
+    """The fields of a GGA or RMC sentence (NmeaError naming the problem otherwise)."""
+    fields = checked_fields(sentence)
     kind = fields[0][-3:]
     try:
         if kind == "GGA" and len(fields) >= 10:

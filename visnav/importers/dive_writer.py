@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -18,8 +20,10 @@ from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import FolderLock
 from stereo_rig.core.jsonio import write_json
 from stereo_rig.core.trajectory import Trajectory, write_tum
+from stereo_rig.calibration import StereoCalibration, write_calibration_yaml
 from stereo_rig.dive import attitude, depth, dvl, gps, imu, info, mag
 from stereo_rig.dive.dvl import velocity_message
+from stereo_rig.dive.pairs import PairWriter
 
 log = logging.getLogger(__name__)
 MANIFEST = "import.json"
@@ -57,12 +61,25 @@ class Series:
         return float(1.0 / np.median(dt)) if len(dt) else math.nan
 
 
+class PairSource(Protocol):
+    """Stereo pairs read while they are written (a log's images never all in memory): their count, the first
+    pair's time (Unix s), and (left, right, t_left_s, t_right_s) per pair in time order when iterated."""
+
+    def __len__(self) -> int: ...
+
+    def __iter__(self) -> Iterator[tuple[np.ndarray, np.ndarray, float, float]]: ...
+
+    @property
+    def start_time_s(self) -> float: ...
+
+
 @dataclass
 class ImportedStreams:
     """What a log gave: IMU (ax..az m/s^2 specific force, gx..gz rad/s, body FRD), depth (m, down), attitude
     (roll, pitch, yaw deg), magnetometer (body FRD, the log's unit), GPS fixes (GGA sentences), DVL velocity
-    reports (A50 JSON dicts with host_time_s), the autopilot's own pose estimate (`reference`, local NED), and
-    notes for the manifest. `start_time_source` says where the Unix times come from."""
+    reports (A50 JSON dicts with host_time_s), the autopilot's own pose estimate (`reference`, local NED), stereo
+    `pairs` and their `calibration`, and notes for the manifest. `start_time_source` says where the Unix times
+    come from."""
     source: Path
     kind: str
     start_time_source: str
@@ -74,6 +91,8 @@ class ImportedStreams:
     gps: list = field(default_factory=list)           # (t_s, GGA sentence)
     dvl: list = field(default_factory=list)           # velocity_message dicts with host_time_s
     reference: Trajectory | None = None
+    pairs: PairSource | None = None
+    calibration: StereoCalibration | None = None
     origin_lat_lon: tuple[float, float] | None = None
     skipped: dict = field(default_factory=dict)       # reason -> count
     notes: list = field(default_factory=list)
@@ -84,8 +103,9 @@ class ImportedStreams:
     def start_time_s(self) -> float:
         starts = [s.t_s[0] for s in (self.imu, self.depth, self.attitude, self.mag) if len(s)]
         starts += [t for t, _ in self.gps[:1]] + [m["host_time_s"] for m in self.dvl[:1]]
+        starts += [self.pairs.start_time_s] if self.pairs is not None and len(self.pairs) else []
         if not starts:
-            raise LogImportError(f"{self.source}: no IMU, depth, attitude, magnetometer, GPS or DVL record: "
+            raise LogImportError(f"{self.source}: no IMU, depth, attitude, magnetometer, GPS, DVL or stereo record: "
                                f"nothing to import from this {self.kind} log")
         return min(starts)
 
@@ -146,12 +166,25 @@ def _write_streams(out: Path, s: ImportedStreams) -> dict[str, info.Mount]:
         sensors["dvl"] = info.Mount()
     if s.reference is not None and len(s.reference):
         write_tum(out / REFERENCE, s.reference)
+    if s.pairs is not None and len(s.pairs):
+        _write_pairs(out, s.pairs)
+        sensors["stereo"] = info.Mount()
+    if s.calibration is not None:
+        write_calibration_yaml(s.calibration, out / info.CALIBRATION)
     return sensors
+
+
+def _write_pairs(out: Path, pairs: PairSource) -> None:
+    """The pairs into the dive's stereo/ (each pair atomic, frames.csv with exposure 0: not recorded)."""
+    log.info(f"{out / info.STEREO}: writing {len(pairs)} stereo pairs")
+    with PairWriter(out / info.STEREO) as writer:
+        for left, right, t_left_s, t_right_s in pairs:
+            writer.write(left, right, t_left_s, t_right_s, 0.0)
 
 
 def _rates(s: ImportedStreams) -> dict:
     counts = {"imu": len(s.imu), "depth": len(s.depth), "attitude": len(s.attitude), "mag": len(s.mag),
-              "gps": len(s.gps), "dvl": len(s.dvl)}
+              "gps": len(s.gps), "dvl": len(s.dvl), "pairs": len(s.pairs) if s.pairs is not None else 0}
     rates = {name: round(series.rate_hz(), 3) for name, series in
              (("imu", s.imu), ("depth", s.depth), ("attitude", s.attitude), ("mag", s.mag)) if len(series) > 1}
     return {"samples": counts, "rate_hz": {k: v for k, v in rates.items() if math.isfinite(v)}}
@@ -186,6 +219,7 @@ def write_dive(out: str | Path, s: ImportedStreams) -> dict:
                     "start_time_source": s.start_time_source, "water_density_kg_m3": s.water_density_kg_m3,
                     **_rates(s), "dvl_derived": any(m.get("derived") for m in s.dvl),
                     "reference": REFERENCE if s.reference is not None and len(s.reference) else None,
+                    "calibration": info.CALIBRATION if s.calibration is not None else None,
                     "skipped": dict(sorted(s.skipped.items())), "notes": s.notes}
         write_json(manifest, out / MANIFEST)
     return manifest
