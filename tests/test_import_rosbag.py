@@ -181,6 +181,27 @@ def test_images_are_paired_by_stamp_with_their_calibration(imported):
     assert {"stereo", "imu", "depth", "gps", "mag", "attitude"} <= set(Dive(imported).info.sensors)
 
 
+def test_compressed_cameras_are_found_by_name_and_decoded(tmp_path, capsys):
+    bag = _Bag(tmp_path / "bag", 2, "mcap")
+    for k in range(3):
+        t = T0_NS + k * 100_000_000
+        for side, offset in (("left", 0), ("right", 3_000_000)):
+            pixels = np.full((H, W, 3), (10 * k, 20, 200 if side == "left" else 100), np.uint8)
+            data = np.frombuffer(cv2.imencode(".png", pixels)[1].tobytes(), np.uint8)
+            msg = bag.type("sensor_msgs/msg/CompressedImage")(header=bag.header(t + offset), format="png", data=data)
+            bag.write(f"/cam_{side}/image/compressed", msg, t + offset)
+    bag.close()
+    out = tmp_path / "dive"
+    assert main(["import", "rosbag", str(tmp_path / "bag"), "--out", str(out), "--pair-tolerance-s", "0.002"]) == 1
+    assert "no sample to import: stereo: /cam_left/image/compressed and /cam_right/image/compressed; stereo: 0 pairs " \
+           "of 3 left and 3 right images within 0.002 s" in capsys.readouterr().err
+    assert main(["import", "rosbag", str(tmp_path / "bag"), "--out", str(out), "--pair-tolerance-s", "0.004"]) == 0
+    pairs = PairReader(out / "stereo")
+    left, right = pairs.load(2)
+    assert len(pairs) == 3 and left[0, 0].tolist() == [20, 20, 200] and right[0, 0].tolist() == [20, 20, 100]
+    assert not (out / "calibration.yaml").exists()
+
+
 def test_stamps_pair_only_as_each_others_nearest_within_the_tolerance():
     left, right = [0, 100, 200, 300], [101, 103, 260, 299]
     assert match_stamps(left, right, 5) == [(1, 0), (3, 3)]                 # 103 is not 100's nearest, 260 too far
@@ -226,6 +247,7 @@ def test_a50_bag_json_reports_are_written_as_received(shared_data, tmp_path):
     assert dvl.valid.sum() == 1295 and dvl.stats.skipped == 0
     manifest = json.loads((out / "import.json").read_text())
     assert manifest["samples"]["dvl"] == 1423 and any("also /dvl/data" in n for n in manifest["notes"])
+    assert any("clock (time_of_validity) is 103970" in n for n in manifest["notes"])    # the A50's clock unset
 
 
 def test_a50_driver_message_gives_the_same_velocities(shared_data, tmp_path):

@@ -9,6 +9,7 @@ import logging
 from stereo_rig.core.config import ConfigError, positive
 from stereo_rig.core.jsonio import json_text
 from stereo_rig.dive.info import WATER_DENSITY_KG_M3
+from visnav.importers import PAIR_TOLERANCE_S
 
 log = logging.getLogger(__name__)
 
@@ -20,7 +21,7 @@ KINDS = {
                ("left_topic", "right_topic", "topics", "pair_tolerance_s")),
     "nmea": ("visnav.importers.nmea", "read_nmea", "a GPS receiver's plain NMEA 0183 log", ("date",)),
 }
-OPTIONS = {"left_topic": None, "right_topic": None, "topics": None, "pair_tolerance_s": 0.005, "date": None}
+OPTIONS = {"left_topic": None, "right_topic": None, "topics": None, "pair_tolerance_s": PAIR_TOLERANCE_S, "date": None}
 
 
 def _options(args) -> dict:
@@ -71,7 +72,7 @@ def add_import(parser: argparse.ArgumentParser) -> None:
                      "  visnav import nmea receiver.nmea --out out/boat   (docs/importers.md)")
     parser.add_argument("kind", choices=tuple(KINDS), metavar="KIND",
                         help="; ".join(f"{k}: {v[2]}" for k, v in KINDS.items()))
-    parser.add_argument("log", metavar="LOG", help="the log file")
+    parser.add_argument("log", metavar="LOG", help="the log file (a ROS 2 bag: its folder)")
     parser.add_argument("--out", required=True, metavar="DIVE_DIR", help="the dive folder to write (new or empty)")
     parser.add_argument("--water-density", type=WATER_DENSITY_KG_M3.arg_type(float), default=1025.0,
                         metavar="KG_M3", help="water density for pressure to depth, when the log does not say "

@@ -34,6 +34,7 @@ from stereo_rig.core.config import ConfigError
 from stereo_rig.dive.depth import MIN_PRESSURE_PA, pressure_to_depth_m
 from stereo_rig.dive.dvl import Beam, velocity_message
 from stereo_rig.dive.gps import gga_sentence
+from visnav.importers import PAIR_TOLERANCE_S
 from visnav.importers.dive_writer import ImportedStreams, LogImportError, Series
 from visnav.importers.ros_bag_file import deserialize, open_bag, stamp_ns
 from visnav.importers.ros_images import CAMERA_INFO, IMAGE_TYPES, BagPairs, match_stamps, stereo_calibration
@@ -80,8 +81,8 @@ def _camera_topics(topics: dict, left: str | None, right: str | None) -> tuple[t
     """The (left, right) image topics (None without a pair) and the other pairs it could have taken."""
     images = [t for t, i in topics.items() if i.msgtype in IMAGE_TYPES]
     if left or right:
-        if not (left and right):
-            raise ConfigError("--left-topic and --right-topic go together")
+        if not (left and right) or left == right:
+            raise ConfigError(f"--left-topic {left} --right-topic {right}: two different image topics go together")
         for flag, topic in (("left", left), ("right", right)):
             if topic not in images:
                 raise ConfigError(f"--{flag}-topic {topic}: not an image topic of the bag (image topics: "
@@ -300,7 +301,8 @@ def _pairs(path: Path, c: _Collector, plan: _Plan, tolerance_s: float, s: Import
 
 
 def read_rosbag(path: str | Path, water_density_kg_m3: float, left_topic: str | None = None,
-                right_topic: str | None = None, topics=None, pair_tolerance_s: float = 0.005) -> ImportedStreams:
+                right_topic: str | None = None, topics=None,
+                pair_tolerance_s: float = PAIR_TOLERANCE_S) -> ImportedStreams:
     """The streams of a ROS 1 or ROS 2 bag (see the module text). `topics`: {stream: topic} (or pairs)
     overriding the choice for imu, depth, gps, mag, dvl; `pair_tolerance_s`: the largest stamp offset of a stereo
     pair (s)."""
@@ -320,4 +322,7 @@ def read_rosbag(path: str | Path, water_density_kg_m3: float, left_topic: str | 
         s.calibration, note = stereo_calibration(c.infos["left_info"], c.infos["right_info"], str(path))
         s.notes.append(note)
     _notes(c, s)
+    if not (len(s.imu) or len(s.depth) or len(s.mag) or s.gps or s.dvl or s.pairs):
+        raise LogImportError(f"{path}: no sample to import: " + "; ".join(
+            s.notes + [f"skipped: {k} {n}" for k, n in s.skipped.items()]))
     return s
