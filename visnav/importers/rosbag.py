@@ -188,7 +188,7 @@ class _Collector:
         self.s.depth.add(t, pressure_to_depth_m(msg.fluid_pressure, self.s.water_density_kg_m3))
 
     def _gps(self, msg, t: float) -> None:
-        if msg.status.status < 0:
+        if msg.status.status < 0 or not (math.isfinite(msg.latitude) and math.isfinite(msg.longitude)):
             self.s.skip("gps_no_fix")
             return
         self.s.gps.append((t, gga_sentence(t, msg.latitude, msg.longitude, msg.altitude,
@@ -275,9 +275,11 @@ def _dvl_clock_note(reports: list[dict]) -> str | None:
     """A note when the A50's own clock (time_of_validity) is off the bag's receive time by over a second."""
     offsets = [m["host_time_s"] - m["time_of_validity"] * 1e-6 for m in reports
                if isinstance(m.get("time_of_validity"), (int, float)) and m["time_of_validity"] > 0]
-    if not offsets or abs(np.median(offsets)) <= DVL_CLOCK_TOLERANCE_S:
+    offset = float(np.median(offsets)) if offsets else 0.0
+    if abs(offset) <= DVL_CLOCK_TOLERANCE_S:
         return None
-    return (f"dvl: the A50's clock (time_of_validity) is {np.median(offsets):.1f} s behind the bag's receive time "
+    return (f"dvl: the A50's clock (time_of_validity) is {abs(offset):.1f} s {'behind' if offset > 0 else 'ahead of'} "
+            "the bag's receive time "
             "(its clock was not set); the reports are kept as received, and a dive reader takes time_of_validity "
             "first")
 
