@@ -245,6 +245,9 @@ def test_a50_bag_json_reports_are_written_as_received(shared_data, tmp_path):
     assert lines == [json.loads(text) for _, text in records]
     dvl = read_dvl_jsonl(out / "nav/dvl.jsonl")
     assert dvl.valid.sum() == 1295 and dvl.stats.skipped == 0
+    # the A50's clock was never set: the reader times the reports by their receive times, and says so
+    assert dvl.t_s == pytest.approx([t for t, _ in records], abs=1e-6)
+    assert any(n.startswith("time_of_validity -10397") for n in dvl.stats.notes)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["samples"]["dvl"] == 1423 and any("also /dvl/data" in n for n in manifest["notes"])
     assert any("clock (time_of_validity) is 103970" in n for n in manifest["notes"])    # the A50's clock unset

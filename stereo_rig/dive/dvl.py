@@ -8,8 +8,9 @@ frame when a mounting rotation offset is set), fom (m/s), covariance (3x3, (m/s)
 from firmware 2.1, time_of_validity / time_of_transmission (Unix microseconds). Dead-reckoning reports
 (``"type": "position_local"``): ts (Unix s), x, y, z (m), std (m), roll, pitch, yaw (degrees).
 
-Timing of a velocity report: time_of_validity when present (the ping's centre), else the
-``host_time_s`` a recorder added (dive files), else reconstructed: the first report at
+Timing of a velocity report: time_of_validity when present (the ping's centre) and within
+MAX_CLOCK_ERROR_S of the ``host_time_s`` a recorder added (an A50 whose clock was never set is years off:
+then, and without time_of_validity, the host time; said once in the stream's notes), else reconstructed: the first report at
 `start_time_s`, each next one `time` ms after the previous one.
 
 What is never done: an invalid report (velocity_valid false) is kept and flagged ``valid=False`` with NaN
@@ -32,6 +33,7 @@ from stereo_rig.dive.stream_stats import LineBuffer, StreamStats, read_lines
 
 MAX_SPEED_M_S = 5.0       # beyond any A50 velocity (its range is a few m/s): a unit mistake (mm/s, cm/s)
 MAX_ALTITUDE_M = 60.0     # the A50 ranges 0.05-50 m: larger is a unit mistake (cm) or garbage
+MAX_CLOCK_ERROR_S = 5.0   # a time_of_validity this far from the receive time: the DVL's clock was never set
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,8 +156,9 @@ class VelocityFields:
 class _Assembler:
     """Timing, duplicate, order and plausibility checks shared by the JSON and serial parsers."""
 
-    def __init__(self, start_time_s: float, max_speed_m_s: float, max_altitude_m: float):
+    def __init__(self, start_time_s: float, max_speed_m_s: float, max_altitude_m: float, notes: list | None = None):
         self.start_time_s = start_time_s
+        self.notes = [] if notes is None else notes
         self.max_speed_m_s = max_speed_m_s
         self.max_altitude_m = max_altitude_m
         self._clock_s: float | None = None
@@ -174,7 +177,13 @@ class _Assembler:
         since = f.since_last_ms
         if since is not None and not (math.isfinite(since) and since >= 0):
             since = None
-        if f.tov_us is not None and math.isfinite(f.tov_us) and f.tov_us > 0:
+        tov_ok = f.tov_us is not None and math.isfinite(f.tov_us) and f.tov_us > 0
+        if tov_ok and host_time_s is not None and abs(f.tov_us * 1e-6 - host_time_s) > MAX_CLOCK_ERROR_S:
+            tov_ok = False
+            if not any(n.startswith("time_of_validity") for n in self.notes):
+                self.notes.append(f"time_of_validity {f.tov_us * 1e-6 - host_time_s:+.1f} s from the receive time "
+                                  "(the DVL's clock was not set): reports timed by their receive times")
+        if tov_ok:
             t, source = f.tov_us * 1e-6, "validity"
         elif host_time_s is not None:
             t, source = host_time_s, "host"
@@ -293,7 +302,7 @@ class LineParser:
     def __init__(self, source: str | None = None, start_time_s: float = 0.0,
                  max_speed_m_s: float = MAX_SPEED_M_S, max_altitude_m: float = MAX_ALTITUDE_M):
         self.stats = StreamStats(source or self.source)
-        self._asm = _Assembler(start_time_s, max_speed_m_s, max_altitude_m)
+        self._asm = _Assembler(start_time_s, max_speed_m_s, max_altitude_m, self.stats.notes)
         self._buffer = LineBuffer()
 
     def feed(self, chunk: bytes, host_time_s: float | None = None) -> list:
