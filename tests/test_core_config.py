@@ -47,3 +47,17 @@ def test_arg_type_parses_and_bounds():
         parse("x")
     with pytest.raises(argparse.ArgumentTypeError, match="not >= 1"):
         parse("0")
+
+
+def test_a_fixed_length_list_of_the_wrong_length_is_named():
+    import dataclasses as dc
+
+    from stereo_rig.core.config import ConfigError, load_section
+
+    @dc.dataclass(frozen=True)
+    class Mount:
+        misalignment_sigma_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        weights: tuple[float, ...] = ()
+    with pytest.raises(ConfigError, match=r"\[dvl\]\.misalignment_sigma_deg: expected a list of 3, got 2"):
+        load_section(Mount, {"misalignment_sigma_deg": [1, 2]}, "[dvl]")
+    assert load_section(Mount, {"weights": [1, 2, 3, 4]}, "[dvl]").weights == (1.0, 2.0, 3.0, 4.0)

@@ -44,8 +44,11 @@ def _check_value(value, kind, where: str):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
         args = typing.get_args(kind)
-        item = args[0] if args else typing.Any
-        return tuple(_check_value(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+        fixed = origin is tuple and args and args[-1] is not Ellipsis
+        if fixed and len(value) != len(args):
+            raise ConfigError(f"{where}: expected a list of {len(args)}, got {len(value)}: {value!r}")
+        items = args if fixed else [args[0] if args else typing.Any] * len(value)
+        return tuple(_check_value(v, item, f"{where}[{i}]") for i, (v, item) in enumerate(zip(value, items)))
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")

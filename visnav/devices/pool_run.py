@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +55,10 @@ def read_mat_matrix(path, rows: int) -> np.ndarray:
     """The one matrix of a MATLAB file, (rows, N) float; DeviceDataError when absent or misshaped."""
     from scipy.io import loadmat
 
-    data = loadmat(str(path))
+    try:
+        data = loadmat(str(path))
+    except (ValueError, TypeError, OSError, EOFError, zlib.error) as exc:      # scipy's errors on damaged files
+        raise DeviceDataError(f"{path}: not a readable MATLAB file ({type(exc).__name__}: {exc})") from None
     names = [k for k in data if not k.startswith("__")]
     if len(names) != 1:
         raise DeviceDataError(f"{path}: expected one matrix, found {names}")
