@@ -18,7 +18,7 @@ from stereo_rig.dive.mag import read_mag_csv
 from stereo_rig.dive.pairs import PairReader
 from stereo_rig.core.trajectory import read_tum
 from visnav.cli import main
-from visnav.sim.nav_sensors import simulate_dvl, simulate_imu
+from visnav.sim.nav_sensors import simulate_dvl, simulate_imu, site_field_ned_uT
 from visnav.sim.scenario import scenario_from_dict
 from visnav.sim.simulate import Progress, rng_for, simulate
 from visnav.sim.vehicle import plan_path
@@ -88,7 +88,8 @@ def test_readers_get_back_what_the_simulator_sampled(dive, scenario):
     assert depth.pressure_pa is not None
     assert np.median(np.abs(depth.depth_m - np.interp(depth.t_s, truth.t_s, truth.position_m[:, 2]))) < 0.02
     mag = read_mag_csv(dive / "nav/mag.csv")
-    assert np.allclose(np.linalg.norm(mag.field, axis=1), np.linalg.norm(scenario.mag.field_ned_uT), atol=2.0)
+    field = site_field_ned_uT(scenario.mag, scenario.dive.origin_lat_lon_deg, scenario.dive.start_time_s)
+    assert np.allclose(np.linalg.norm(mag.field, axis=1), np.linalg.norm(field), atol=2.0)
 
 
 def test_gps_fixes_only_at_the_surface_and_where_the_vehicle_is(dive, scenario):

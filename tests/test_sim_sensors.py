@@ -275,3 +275,17 @@ def test_ping360_scans_full_turns_or_sweeps_a_sector():
     sector = scan_angles(200, SonarConfig(step_grad=5, sector_grad=(380, 20)))
     assert set(sector) <= set(range(380, 400)) | set(range(0, 21))
     assert {380, 20} <= set(sector) and np.all(np.abs(((np.diff(sector) + 200) % 400) - 200) == 5)
+
+
+def test_magnetometer_sees_the_world_magnetic_model_at_the_origin_by_default():
+    """Nice on 1 January 2026: WMM2025 gives declination 3.15 deg, inclination 59.8 deg, 47.1 uT (NOAA's calculator
+    agrees); a configured field overrides the model, and without an origin the fixed default applies."""
+    from visnav.sim.nav_sensors import DEFAULT_FIELD_NED_UT, site_field_ned_uT
+
+    n, e, d = site_field_ned_uT(MagConfig(), (43.69, 7.29), 1767225600.0)
+    assert np.degrees(np.arctan2(e, n)) == pytest.approx(3.15, abs=0.01)
+    assert np.degrees(np.arctan2(d, np.hypot(n, e))) == pytest.approx(59.78, abs=0.01)
+    assert np.linalg.norm([n, e, d]) == pytest.approx(47.1, abs=0.1)
+    assert np.allclose(site_field_ned_uT(MagConfig(field_ned_uT=(20.0, 0.0, 40.0)), (43.69, 7.29), 1767225600.0),
+                       (20.0, 0.0, 40.0))
+    assert np.allclose(site_field_ned_uT(MagConfig(), (), 1767225600.0), DEFAULT_FIELD_NED_UT)

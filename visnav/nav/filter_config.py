@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
-from typing import NamedTuple
+import math
+from typing import Literal, NamedTuple
 
 from stereo_rig.core.config import ConfigError, field, load_section, non_negative, positive, read_toml
 from stereo_rig.core.config_files import configs_dir
@@ -12,6 +13,17 @@ from visnav.nav.eskf import DvlErrors, ImuNoise
 
 DEFAULT_PATH = configs_dir() / "nav.toml"
 ESTIMATED_FIX = 6       # GGA quality of a dead-reckoned position: not a fix
+
+
+def _auto_or(lo: float, hi: float, nan_ok: bool = False):
+    """A check: "auto", or a number in [lo, hi] (or NaN when `nan_ok`)."""
+    def check(v) -> bool:
+        if v == "auto":
+            return True
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return False
+        return (nan_ok and math.isnan(v)) or lo <= v <= hi
+    return check
 
 
 class GpsFixModel(NamedTuple):
@@ -40,10 +52,15 @@ class FilterConfig:
     vision_sigma_floor_m_s: float = field(0.003, positive)
     use_mag: bool = True
     mag_sigma_rad: float = field(0.03, positive)
-    mag_declination_deg: float = 0.0
-    # the field's inclination (deg, down positive; from a world magnetic model for the site): with it the field's
-    # direction is fused (3 components), without it (NaN) only the tilt-compensated heading
-    mag_inclination_deg: float = field(float("nan"), lambda v: not abs(v) > 90, "in [-90, 90] or nan")
+    # the site's declination (deg, east positive): "auto" from the world magnetic model at the dive's origin and
+    # date (visnav.nav.site_field; 0, magnetometer-relative heading, without an origin), or a number
+    mag_declination_deg: float | str = field("auto", _auto_or(-180, 180), 'a number in [-180, 180] or "auto"')
+    # the field's inclination (deg, down positive): "auto" from the model as above, or a number: with it the
+    # field's direction is fused (3 components), without it (NaN, or "auto" without an origin) only the
+    # tilt-compensated heading
+    mag_inclination_deg: float | str = field("auto", _auto_or(-90, 90, True), 'in [-90, 90], nan or "auto"')
+    # hard and soft iron from the dive's own turns (visnav.nav.mag_calibration), unless mag_offset is given
+    mag_calibration: Literal["auto", "off"] = "auto"
     mag_direction_sigma: float = field(0.01, positive)   # per component of the unit field vector
     mag_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)   # hard-iron offset, magnetometer units
     # GPS fixes by their GGA quality (1 autonomous, also RMC and unknown qualities; 2 DGPS/SBAS; 5 RTK float;

@@ -21,6 +21,7 @@ from visnav.nav import updates
 from visnav.nav.aiding import AidingPolicy, Source, dvl_usable, gps_usable, vision_usable
 from visnav.nav.eskf import BG, GE, P, V, ErrorStateKF, UpdateRecord
 from visnav.nav.filter_config import FilterConfig
+from visnav.nav.site_field import declination_rad, inclination_deg
 from visnav.nav.strapdown import NavState, Strapdown, earth_rate_ned, level_attitude
 from visnav.nav.streams import Streams
 from visnav.nav.updates import IDENTITY, Lever
@@ -114,7 +115,7 @@ def _initial_state(streams: Streams, mounts: dict, config: FilterConfig, notes: 
     if config.use_mag and streams.mag is not None and len(streams.mag.t_s):
         first = streams.mag.t_s < streams.mag.t_s[0] + config.init_window_s
         yaw = updates.magnetic_heading(R, streams.mag.m_b[first].mean(axis=0),
-                                       math.radians(config.mag_declination_deg), config.mag_offset)
+                                       declination_rad(config), config.mag_offset)
         R = level_attitude(f_mean, yaw)
     else:
         notes.append("no magnetometer heading (none, or use_mag off): heading 0 at the start defines north")
@@ -211,8 +212,9 @@ class Navigator:
         self.lever = {name: mounts.get(name, IDENTITY) for name in ("dvl", "stereo", "depth", "gps")}
         self.last_gps_s = kf.t_s if gps_sigma_at_start is not None else -math.inf
         self._last_imu = (float(t0_s), np.asarray(f0_b, float), np.asarray(w0_b, float))
-        self.field_n = None if math.isnan(config.mag_inclination_deg) else \
-            updates.field_direction(config.mag_declination_deg, config.mag_inclination_deg)
+        incl = inclination_deg(config)
+        self.field_n = None if math.isnan(incl) else \
+            updates.field_direction(math.degrees(declination_rad(config)), incl)
         self.out: list[tuple] = []
 
     @property
@@ -241,7 +243,7 @@ class Navigator:
             m = updates.magnetic_field(self.kf, m_b, self.field_n, cfg.mag_direction_sigma, cfg.mag_offset)
             self.kf.update(m.kind, m.y, m.H, m.R, t_s)
         elif cfg.use_mag:
-            h = updates.magnetic_heading(self.kf.nav.R_nb, m_b, math.radians(cfg.mag_declination_deg), cfg.mag_offset)
+            h = updates.magnetic_heading(self.kf.nav.R_nb, m_b, declination_rad(cfg), cfg.mag_offset)
             m = updates.heading(self.kf, h, cfg.mag_sigma_rad)
             self.kf.update(m.kind, m.y, m.H, m.R, t_s)
 

@@ -43,6 +43,9 @@ class NavInput:
     origin_lat_lon: tuple[float, float] | None = None
     truth_path: Path | None = None
     notes: list[str] = field(default_factory=list)
+    start_time_s: float | None = None     # Unix s, the dive's start (the date of the site's magnetic field)
+    origin_from: str = "origin"           # where origin_lat_lon came from
+    magnetic: dict = field(default_factory=dict)   # the field used, the calibration and the check, for the JSON
 
     @property
     def latitude_deg(self) -> float | None:
@@ -104,6 +107,7 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
         streams.mag = MagStream(m.t_s, _rotate(mounts["mag"].R_bs, m.field))
         streams.skips["mag"] = m.stats.summary()
     origin = info.origin_lat_lon
+    origin_from = "dive's origin (dive.toml [origin])"
     notes = []
     if dive.stream("gps", GPS):
         log = read_gps_nmea(dive.path(GPS))
@@ -112,6 +116,7 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
         valid = [f for f in fixes if f.valid and config.gps_fix_model(f.quality) is not None]
         if origin is None and valid:
             origin = (valid[0].lat_deg, valid[0].lon_deg)
+            origin_from = "first GPS fix"
             notes.append(f"origin: first GPS fix {origin[0]:.7f}, {origin[1]:.7f}")
         if origin is not None and fixes:
             ne = np.array([geodetic_to_ned(f.lat_deg, f.lon_deg, origin) if f.valid else (math.nan, math.nan)
@@ -119,7 +124,8 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
             hdop = np.array([f.hdop if math.isfinite(f.hdop) and f.hdop > 0 else 1.0 for f in fixes])
             streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
                                     config.gps_sigma_m * hdop, np.array([f.quality for f in fixes]))
-    return NavInput(streams, mounts, origin, dive.path(TRUTH) if dive.has(TRUTH) else None, notes)
+    return NavInput(streams, mounts, origin, dive.path(TRUTH) if dive.has(TRUTH) else None, notes,
+                    info.start_time_s, origin_from)
 
 
 def vision_file(path: str | Path) -> VelocityStream:
@@ -153,7 +159,7 @@ def load_pool_run(folder: str | Path, config: FilterConfig) -> NavInput:
                       mag=MagStream(run.mag.t_s, run.mag.field),
                       skips={name: s.stats.summary() for name, s in
                              (("imu", run.imu), ("dvl", run.dvl), ("depth", run.depth), ("mag", run.mag))})
-    return NavInput(streams, mounts, None, None, [])
+    return NavInput(streams, mounts, None, None, [], float(run.imu.t_s[0]))
 
 
 def load_input(folder: str | Path, config: FilterConfig, vision: VelocityStream | None = None) -> NavInput:
@@ -187,6 +193,7 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
             "accepted_updates": result.accepted, "rejected_updates": result.rejected,
             "forced_updates": result.forced,
             "final_sigma_m": [round(float(x), 4) for x in result.sigma[-1, :3]],
+            "magnetic": nav_input.magnetic,
             "inputs": nav_input.streams.skips, "notes": nav_input.notes + result.notes}
 
 
@@ -230,12 +237,23 @@ def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return values[:, 0], values[:, 1:]
 
 
+def navigate_input(nav_input: NavInput, config: FilterConfig, mode: str = "auto") -> NavResult:
+    """Navigate what `load_input` read: the site's field and the magnetometer calibration first
+    (visnav.nav.mag_setup), the measured field checked against the model afterwards."""
+    from visnav.nav import mag_setup
+
+    config = mag_setup.prepare(nav_input, config)
+    result = navigate(nav_input.streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
+    mag_setup.check(nav_input, result)
+    return result
+
+
 def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None,
             vision: VelocityStream | None = None, report_dir=None) -> tuple[NavResult, NavInput]:
     """Read, navigate, write; with `report_dir`, the report too."""
     config = config or FilterConfig()
     nav_input = load_input(folder, config, vision)
-    result = navigate(nav_input.streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
+    result = navigate_input(nav_input, config, mode)
     write_outputs(out, result, nav_input)
     if report_dir is not None:
         from visnav.nav.report import write_report

@@ -98,9 +98,11 @@ DEFAULT_MOUNTS = {
 
 
 def simulate(motion: Motion, seabed_depth_m: float, grade: SensorGrade = SensorGrade(), seed: int = 0,
-             t_start_s: float = 1.7e9, mounts: dict | None = None, declination_rad: float = 0.0,
-             sensors=("dvl", "vision", "depth", "mag", "gps")) -> SyntheticRun:
-    """Sample `motion` (its times are seconds from t_start_s) with the sensors of `grade`."""
+             t_start_s: float = 1.7e9, mounts: dict | None = None, field_ned=None,
+             sensors=("dvl", "vision", "depth", "mag", "gps"), dvl_outages=(), mag_hard_iron=(0.0, 0.0, 0.0)) -> SyntheticRun:
+    """Sample `motion` (its times are seconds from t_start_s) with the sensors of `grade`. The magnetometer sees
+    `field_ned` (NED, any unit; default a unit field of inclination 60 deg pointing north) plus `mag_hard_iron`
+    (body); the DVL has no bottom lock inside the (start, end) intervals of `dvl_outages` (s of motion time)."""
     rng = np.random.default_rng(seed)
     mounts = dict(DEFAULT_MOUNTS if mounts is None else mounts)
     g_n = np.array([0.0, 0.0, G_M_S2])
@@ -126,6 +128,8 @@ def simulate(motion: Motion, seabed_depth_m: float, grade: SensorGrade = SensorG
     if "dvl" in sensors:
         t, v_s, cov, alt = velocity_of("dvl", grade.dvl_rate_hz, grade.dvl_sigma_m_s)
         valid = (alt >= grade.dvl_min_altitude_m) & (alt <= grade.dvl_max_altitude_m)
+        for t_a, t_b in dvl_outages:
+            valid &= ~((t >= t_a) & (t < t_b))
         v_s[~valid] = 0.0      # what an A50 without lock reports: zeros that must never be fused
         streams.dvl = VelocityStream(t + t_start_s, v_s, cov, valid, np.where(valid, alt, -1.0))
     if "vision" in sensors:
@@ -141,8 +145,9 @@ def simulate(motion: Motion, seabed_depth_m: float, grade: SensorGrade = SensorG
         t = _times(motion.t0, motion.t1, grade.mag_rate_hz)
         _, _, _, R_, _ = motion.sample(t)
         incl = np.radians(60.0)
-        m_n = Rotation.from_euler("z", declination_rad).apply([np.cos(incl), 0.0, np.sin(incl)])
-        m_b = np.einsum("nji,j->ni", R_, m_n) + rng.normal(0, grade.mag_sigma, (len(t), 3))
+        m_n = np.array([np.cos(incl), 0.0, np.sin(incl)]) if field_ned is None else np.asarray(field_ned, float)
+        m_b = np.einsum("nji,j->ni", R_, m_n) + np.asarray(mag_hard_iron, float) \
+            + rng.normal(0, grade.mag_sigma * np.linalg.norm(m_n), (len(t), 3))
         streams.mag = MagStream(t + t_start_s, m_b)
     if "gps" in sensors:
         t = _times(motion.t0, motion.t1, grade.gps_rate_hz)

@@ -20,7 +20,8 @@ since the dive start; `simulate.py` adds the dive's start time and writes the fi
 - GPS: fixes only while the antenna is out of the water, with a first-order Gauss-Markov position error; the
   receiver's kind is the GGA fix quality it reports (1 GPS, 2 DGPS/SBAS, 4 RTK fixed, 5 RTK float), its
   error `horizontal_noise_m` / `correlation_s` whatever the kind (a survey RTK receiver: 0.02 m, 1 s).
-- magnetometer: a constant world field (NED, uT) in the sensor frame, plus hard-iron offset and noise.
+- magnetometer: a constant world field (NED, uT; by default the World Magnetic Model's at the scenario's origin
+  and date) in the sensor frame, plus hard-iron offset and noise.
 """
 from __future__ import annotations
 
@@ -345,20 +346,39 @@ def simulate_gps(path: VehiclePath, cfg: GpsConfig, rng: np.random.Generator):
 
 # ------------------------------------------------------------------------------------------- magnetometer
 
+DEFAULT_FIELD_NED_UT = (24.0, 0.8, 39.0)     # a mid-latitude field, for scenarios without a geographic origin
+
+
 @dataclass(frozen=True)
 class MagConfig(Mounted):
-    """[mag]: a 3-axis magnetometer in uT."""
+    """[mag]: a 3-axis magnetometer in uT. `field_ned_uT` empty: the World Magnetic Model's field at the
+    scenario's origin and start time (DEFAULT_FIELD_NED_UT without an origin), see `site_field_ned_uT`."""
     rate_hz: float = field(20.0, lambda v: 0 < v <= 200, "in (0, 200] Hz")
-    field_ned_uT: tuple[float, ...] = field((24.0, 0.8, 39.0), _three, "[north, east, down] uT")
+    field_ned_uT: tuple[float, ...] = field((), lambda v: len(v) in (0, 3),
+                                            "[north, east, down] uT, or empty: the model's at the origin")
     noise_uT: float = field(0.3, non_negative, "uT, non-negative")
     hard_iron_uT: tuple[float, ...] = field((0.0, 0.0, 0.0), _three, "[x, y, z] uT")
 
     ERRORS: ClassVar[tuple[str, ...]] = ("noise_uT", "hard_iron_uT")
 
 
-def simulate_mag(path: VehiclePath, cfg: MagConfig, rng: np.random.Generator):
-    """(t_s (N,), field (N,3) uT in the sensor frame)."""
+def site_field_ned_uT(cfg: MagConfig, origin_lat_lon: tuple[float, ...], start_time_s: float) -> np.ndarray:
+    """The world field (NED, uT) the magnetometer sees: the configured one, else the World Magnetic Model's at
+    the origin and date (visnav.nav.site_field), else DEFAULT_FIELD_NED_UT."""
+    if cfg.field_ned_uT:
+        return np.asarray(cfg.field_ned_uT, float)
+    if origin_lat_lon:
+        from visnav.nav.site_field import model_field
+        site = model_field(origin_lat_lon[0], origin_lat_lon[1], start_time_s)
+        if site is not None:
+            return np.asarray(site.ned_nT) / 1000.0
+    return np.asarray(DEFAULT_FIELD_NED_UT, float)
+
+
+def simulate_mag(path: VehiclePath, cfg: MagConfig, rng: np.random.Generator, field_ned_uT=DEFAULT_FIELD_NED_UT):
+    """(t_s (N,), field (N,3) uT in the sensor frame) of the world field `field_ned_uT` (used when the config
+    gives none)."""
     t = sample_times(path.duration_s, cfg.rate_hz)
     _, R_ws = sensor_points(path.state(t), cfg.mount)
-    m = np.einsum("nji,j->ni", R_ws, np.asarray(cfg.field_ned_uT, float))
+    m = np.einsum("nji,j->ni", R_ws, np.asarray(cfg.field_ned_uT or field_ned_uT, float))
     return t, m + np.asarray(cfg.hard_iron_uT, float) + rng.normal(0.0, 1.0, m.shape) * cfg.noise_uT

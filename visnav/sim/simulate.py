@@ -30,7 +30,7 @@ from visnav.sim import nav_files
 from visnav.sim import moving
 from visnav.sim.camera_render import pixel_rays, render_view
 from visnav.sim.nav_sensors import (DvlReports, dvl_beams, sample_times, sensor_points, simulate_depth, simulate_dvl,
-                                    simulate_gps, simulate_imu, simulate_mag)
+                                    simulate_gps, simulate_imu, simulate_mag, site_field_ned_uT)
 from visnav.sim.scenario import ScenarioConfig
 from visnav.sim.sonar_scan import log_date, simulate_sonar
 from visnav.sim.vehicle import VehiclePath, plan_path
@@ -151,7 +151,8 @@ def write_gps(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, pro
 
 def write_mag(out: Path, world: World, path: VehiclePath, s: ScenarioConfig, progress: Progress):
     """nav/mag.csv."""
-    t, m = simulate_mag(path, s.mag, rng_for(s.dive.seed, "mag"))
+    field = site_field_ned_uT(s.mag, s.dive.origin_lat_lon_deg, s.dive.start_time_s)
+    t, m = simulate_mag(path, s.mag, rng_for(s.dive.seed, "mag"), field)
     write_mag_csv(out / dive_paths.MAG, s.dive.start_time_s + t, m)
     return "mag samples", len(t), []
 
