@@ -36,6 +36,7 @@ from stereo_rig.core.jsonio import write_json
 from visnav.nav.evaluate import evaluate, submerged_end_s
 from visnav.nav.filter_config import FilterConfig, load_filter_config
 from visnav.nav.navigate import navigate
+from visnav.nav.run import navigate_input
 from visnav.nav.synthetic import SensorGrade, matched_config, simulate, tank_motion, transect_motion
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,7 +100,7 @@ def dive_pair(folder: Path, nav_input, config: FilterConfig) -> dict:
     from stereo_rig.core.trajectory import read_tum
 
     truth = read_tum(nav_input.truth_path)
-    res = {m: navigate(nav_input.streams, nav_input.mounts, config, m, nav_input.latitude_deg) for m in ("auto", "dvl")}
+    res = {m: navigate_input(nav_input, config, m) for m in ("auto", "dvl")}
     gps = nav_input.streams.gps
     qualities = [] if gps is None else sorted({gps.quality_at(k) for k in np.flatnonzero(gps.fix)})
     return {"dive": str(folder), "gps_fix_qualities": qualities, "vision_reports": 0 if nav_input.streams.vision is None
@@ -156,7 +157,7 @@ def tank(folder: Path | None, config: FilterConfig) -> dict:
         from visnav.nav.run import load_input
         from stereo_rig.core.trajectory import read_tum
         nav_input = load_input(folder, config)
-        res = navigate(nav_input.streams, nav_input.mounts, config, "auto", nav_input.latitude_deg)
+        res = navigate_input(nav_input, config, "auto")
         truth = read_tum(nav_input.truth_path)
         truth_t, truth_p, source = truth.t_s, truth.position_m, str(folder)
     ev = evaluate(res, truth_t, truth_p, align_start=True)
