@@ -20,7 +20,7 @@ def run():
 def test_consistent_on_a_simulated_run(run):
     res = navigate(run.streams, run.mounts, matched_config(), "auto")
     ev = evaluate(res, run.truth_t_s, run.truth_p_n)
-    assert [s for _, s in res.timeline] == ["inertial", "dvl", "vision", "dvl"]
+    assert [s for _, s in res.timeline] == ["dvl", "vision", "dvl"]       # the DVL from its first report
     assert ev["containment_3sigma"]["all_axes"] >= 0.95
     assert 0.3 < ev["nees_mean"] < 6.0
     assert ev["final_error_percent_of_distance"] < 0.5

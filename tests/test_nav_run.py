@@ -34,7 +34,7 @@ def test_cli_writes_trajectory_covariance_timeline_and_report(dive, tmp_path):
     assert cov.shape == (len(traj), 1 + N_STATES + 3) and np.all(cov[:, 1:16] > 0)   # INS states
     assert np.all(cov[:, 1:1 + N_STATES] >= 0)                                             # DVL, GPS: off = 0
     summary = json.loads((tmp_path / "nav.nav.json").read_text())
-    assert [e["source"] for e in summary["timeline"]] == ["inertial", "dvl", "vision", "dvl"]
+    assert [e["source"] for e in summary["timeline"]] == ["dvl", "vision", "dvl"]
     assert summary["accepted_updates"]["vision"] > 0 and "rejected_updates" in summary
     report = json.loads((tmp_path / "rep/report.json").read_text())
     assert report["against_truth"]["containment_3sigma"]["all_axes"] >= 0.95
@@ -105,7 +105,7 @@ def test_gps_at_the_surface_sets_the_origin_then_dvl_takes_over(tmp_path):
     out = tmp_path / "s.tum"
     assert main(["nav", str(folder), "--out", str(out)]) == 0
     summary = json.loads((tmp_path / "s.nav.json").read_text())
-    assert [e["source"] for e in summary["timeline"]][:3] == ["inertial", "gps", "dvl"]
+    assert [e["source"] for e in summary["timeline"]] == ["dvl", "gps", "dvl"]   # DVL from its first report, GPS after rise_s
     assert summary["accepted_updates"]["gps"] >= 1 and summary["origin_lat_lon_deg"] is not None
     traj, truth = read_tum(out), run.truth_p_n
     offset = truth[0, :2]                                       # the first fix is the origin: truth starts here

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from visnav.nav.aiding import switch_delays
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import NavInputError, NavResult, navigate
 from visnav.nav.streams import GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
@@ -189,6 +190,8 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
             "realtime_factor_cpu": round(result.realtime_factor_cpu, 1),
             "origin_lat_lon_deg": nav_input.origin_lat_lon,
             "timeline": [{"t_s": float(t), "source": s} for t, s in result.timeline],
+            # per switch, the time without any fused GPS, DVL or vision update around it
+            "switches": switch_delays(result.timeline, result.records),
             "time_per_source_s": {k: round(float(v), 3) for k, v in result.durations_s.items()},
             "accepted_updates": result.accepted, "rejected_updates": result.rejected,
             "forced_updates": result.forced,
