@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 POOL = ROOT.parent / "shared" / "data" / "nav" / "sonia_pool_2016-03-05_square"
 REFERENCE_CLOSURE_M, REFERENCE_LENGTH_M = 3.1, 21.0       # read off the reference picture (approximate)
 TARGET_RATE = 50.0
+REFERENCE_CSV = ROOT / "benchmarks" / "sonia_pool_reference_path.csv"   # benchmarks/pool_reference_path.py
 
 
 def closure(p_ne: np.ndarray) -> dict:
@@ -56,6 +57,21 @@ def dvl_gyro_dead_reckoning(nav_input) -> np.ndarray:
     return np.array(out)
 
 
+def against_team_path() -> dict:
+    """The default configuration (magnetometer on) against the team's INS path digitised from its picture
+    (benchmarks/sonia_pool_reference_path.csv, x east, y north): horizontal distance from each output sample to
+    the nearest point of that path, and the run's rejected updates; with the issue's figures before this work."""
+    ref = np.loadtxt(REFERENCE_CSV, delimiter=",")
+    with tempfile.TemporaryDirectory() as tmp:
+        result, _ = run_nav(POOL, Path(tmp) / "pool.tum", "auto", load_filter_config(None))
+    off = np.linalg.norm(result.p_n[:, None, [1, 0]] - ref[None, :, :], axis=2).min(axis=1)
+    return {"max_m": float(off.max()), "mean_m": float(off.mean()), "end_m": float(off[-1]),
+            "rejected": result.rejected, "resets": result.resets,
+            "inertial_s": result.durations_s["inertial"],
+            "before": {"rejected": {"dvl": 12, "mag": 1271}, "forced": {"mag": 126, "dvl": 1},
+                       "inertial_at_the_corner_s": 1.9, "overshoot_at_the_corner_m": 3.0}}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "nav_pool.json"))
@@ -78,7 +94,7 @@ def main(argv=None) -> int:
     ours, baseline = closure(result.p_n), closure(dvl_gyro_dead_reckoning(nav_input))
     doc = {"data": str(POOL), "duration_s": duration, "poses": int(len(result.t_s)),
            "timeline": [{"t_s": float(t), "source": s} for t, s in result.timeline],
-           "accepted": result.accepted, "rejected": result.rejected, "forced": result.forced,
+           "accepted": result.accepted, "rejected": result.rejected, "resets": result.resets,
            "filter": ours, "baseline_dvl_gyro_dead_reckoning": baseline,
            "reference_ins_picture": {"start_end_m": REFERENCE_CLOSURE_M, "path_length_m": REFERENCE_LENGTH_M,
                                      "closure_ratio": REFERENCE_CLOSURE_M / REFERENCE_LENGTH_M},
@@ -88,8 +104,10 @@ def main(argv=None) -> int:
                     "filter_cpu": max(r[2].realtime_factor_cpu for r in runs), "target": TARGET_RATE},
            "machine_note": "a shared 2-core machine: CPU-time rates are the stable figure, wall-clock ones vary "
                            "with the other work on it"}
+    doc["default_config_against_team_path"] = against_team_path()
     doc["targets"] = {"runs_through": len(result.t_s) > 0.9 * duration * 10, "closed_loop": ours["closure_ratio"] < 0.1,
-                      "rate_ge_50x_cpu": doc["rate"]["end_to_end_cpu"] >= TARGET_RATE}
+                      "rate_ge_50x_cpu": doc["rate"]["end_to_end_cpu"] >= TARGET_RATE,
+                      "within_0.5_m_of_team_path": doc["default_config_against_team_path"]["max_m"] <= 0.5}
     write_json(doc, args.json, indent=1)
     rate = doc["rate"]
     print(f"pool run: {duration:.1f} s, path {ours['path_length_m']:.1f} m, start-end {ours['start_end_m']:.2f} m "
@@ -99,6 +117,9 @@ def main(argv=None) -> int:
     print(f"rate: end to end {rate['end_to_end_wall']:.0f}x real time wall, {rate['end_to_end_cpu']:.0f}x CPU; "
           f"filter alone {rate['filter_wall']:.0f}x wall, {rate['filter_cpu']:.0f}x CPU (target {TARGET_RATE:.0f}x); "
           f"targets {doc['targets']}")
+    team = doc["default_config_against_team_path"]
+    print(f"default config against the team's path: max {team['max_m']:.2f} m, mean {team['mean_m']:.2f} m, end "
+          f"{team['end_m']:.2f} m; rejected {team['rejected']}, resets {team['resets']}")
     print(f"wrote {args.json}")
     return 0
 

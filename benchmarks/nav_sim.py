@@ -59,7 +59,7 @@ def _pair(res_auto, res_dvl, truth_t, truth_p, align: bool) -> dict:
     for name, res in (("vision_aided", res_auto), ("inertial_through_gap", res_dvl)):
         ev = evaluate(res, truth_t, truth_p, align, submerged_end_s(res))
         out[name] = {**_figures(ev), "time_per_source_s": res.durations_s, "rejected": res.rejected,
-                     "forced": res.forced, "realtime_factor_cpu": round(res.realtime_factor_cpu, 1)}
+                     "resets": res.resets, "realtime_factor_cpu": round(res.realtime_factor_cpu, 1)}
     v, b = out["vision_aided"], out["inertial_through_gap"]
     out["baseline_over_vision_final_error"] = b["final_horizontal_error_m"] / max(v["final_horizontal_error_m"], 1e-9)
     out["targets"] = {

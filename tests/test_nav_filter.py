@@ -28,12 +28,15 @@ def test_consistent_on_a_simulated_run(run):
 
 
 def test_overconfident_filter_fails_the_same_checks(run):
-    """IMU noise 100 times under the truth: the 3-sigma bound stops containing the error."""
+    """IMU noise 100 times under the truth: without resets the 3-sigma bound stops containing the error; with
+    them, the runs of rejected updates that overconfidence causes end in resets."""
     cfg = matched_config()
     cfg = replace(cfg, imu=replace(cfg.imu, accel_noise=cfg.imu.accel_noise / 100, gyro_noise=cfg.imu.gyro_noise / 100,
                                    accel_bias_walk=1e-7, gyro_bias_walk=1e-9))
-    ev = evaluate(navigate(run.streams, run.mounts, cfg, "dvl"), run.truth_t_s, run.truth_p_n)
+    ev = evaluate(navigate(run.streams, run.mounts, replace(cfg, max_consecutive_rejections=0), "dvl"),
+                  run.truth_t_s, run.truth_p_n)
     assert ev["containment_3sigma"]["all_axes"] < 0.95 or ev["nees_mean"] > 6.0
+    assert sum(navigate(run.streams, run.mounts, cfg, "dvl").resets.values()) > 0
 
 
 def test_vision_bridges_the_dvl_gap_better_than_inertial(run):

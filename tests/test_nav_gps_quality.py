@@ -190,7 +190,7 @@ def test_dead_reckoned_fixes_are_refused_and_counted(surface_run, tmp_path):
 
 def test_first_fix_after_the_start_places_an_unknown_start(surface_run):
     """No fix for the first 6 s, then RTK fixes in a frame 40 m north of the start: the start position is
-    unknown among the fixes (not held at the origin), so the first fix is taken, none is rejected or forced,
+    unknown among the fixes (not held at the origin), so the first fix is taken, none is rejected or reset,
     and the position ends at cm in the fixes' frame."""
     from dataclasses import replace
     cfg = matched_config()
@@ -199,7 +199,7 @@ def test_first_fix_after_the_start_places_an_unknown_start(surface_run):
     late = replace(_with_fixes(run, 4, np.array([40.0, 0.0]) + _white(4, len(gps.t_s))).gps,
                    fix=gps.fix & (gps.t_s > gps.t_s[0] + 6.0))
     res = navigate(replace(run.streams, gps=late), run.mounts, cfg)
-    assert "gps" not in res.rejected and "gps" not in res.forced and res.accepted["gps"] >= 5
+    assert "gps" not in res.rejected and "gps" not in res.resets and res.accepted["gps"] >= 5
     assert any("start position is unknown" in n for n in res.notes)
     t_last = gps.t_s[np.flatnonzero(late.fix)[-1]]
     k = int(np.argmin(np.abs(res.t_s - t_last)))

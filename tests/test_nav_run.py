@@ -181,3 +181,19 @@ def test_a_stream_whose_sensor_dive_toml_does_not_declare_is_left_out_with_a_war
     (folder / "dive.toml").write_text(without("sensors.imu"))
     with pytest.raises(ValueError, match=r"no IMU stream .*\[sensors.imu\]"):
         load_input(folder, FilterConfig())
+
+
+def test_pool_run_follows_the_teams_path_with_the_default_config(shared_data, tmp_path):
+    """The default configuration (magnetometer on) on the real pool run: no inertial coast at the corner, few
+    rejections, and the track within 0.5 m of the team's own INS path everywhere (digitised once by
+    benchmarks/pool_reference_path.py; the picture's x is east, y north)."""
+    from pathlib import Path
+    out = tmp_path / "pool.tum"
+    assert main(["nav", str(shared_data / POOL), "--out", str(out)]) == 0
+    summary = json.loads((tmp_path / "pool.nav.json").read_text())
+    assert summary["rejected_updates"].get("dvl", 0) <= 3 and summary["rejected_updates"].get("mag", 0) < 100
+    assert all(s["blind_s"] is None or s["blind_s"] < 1.0 for s in summary["switches"])
+    ref = np.loadtxt(Path(__file__).parents[1] / "benchmarks/sonia_pool_reference_path.csv", delimiter=",")
+    en = read_tum(out).position_m[:, [1, 0]]
+    off = np.linalg.norm(en[:, None, :] - ref[None, :, :], axis=2).min(axis=1)
+    assert off.max() < 0.5

@@ -15,6 +15,11 @@ filterpy's predict/update (Joseph form) carry the covariance; after each accepte
 injected into the nominal state and reset to zero. The covariance is propagated every
 `covariance_period_s` (and before every update) with the transition of the interval, which keeps the
 per-IMU-sample cost to the mechanisation alone.
+A run of `max_consecutive_rejections` rejected updates of one kind ends in a reset, not in a coast: the
+variance of the states that kind measures directly (RESET_STATES: velocity for the DVL and vision, heading
+for the magnetometer...) is raised just enough that the innovation passes the gate, and the update is fused.
+Every change of the covariance other than an update (propagation, reset, re-initialised GPS error) goes
+through `transition`, which an attached `recorder` (visnav.nav.smoother) sees, for the backward pass.
 """
 from __future__ import annotations
 
@@ -32,6 +37,8 @@ from visnav.nav.strapdown import NavState, Strapdown, exp_so3
 P, V, TH, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 SF, MA, BD, GE = slice(15, 16), slice(16, 19), slice(19, 22), slice(22, 24)
 N_STATES = 24
+# the states a run of rejected updates resets, by update kind (the ones its measurement sees directly)
+RESET_STATES = {"dvl": np.r_[3:6], "vision": np.r_[3:6], "mag": np.r_[6:9], "gps": np.r_[0:2], "depth": np.r_[2:3]}
 
 
 @dataclass(frozen=True)
@@ -104,10 +111,11 @@ class ErrorStateKF:
                                          [d.scale_sigma ** 2], np.radians(d.misalignment_sigma_deg) ** 2,
                                          np.full(3, d.bias_sigma_m_s ** 2), np.full(2, gps_sigma_m ** 2)]))
         self.gate_probability = gate_probability
-        # After this many rejections in a row of one kind, its next update is fused regardless: the filter, not
-        # the sensor, is then the likely culprit (after a long inertial gap). 0: never.
+        # After this many rejections in a row of one kind, the filter's belief in what that kind measures is reset
+        # and its next update fused: the filter, not the sensor, is then the likely culprit. 0: never.
         self.max_consecutive_rejections = max_consecutive_rejections
-        self.forced: dict[str, int] = {}
+        self.resets: dict[str, int] = {}
+        self.recorder = None            # sees every transition and correction (visnav.nav.smoother.RtsRecorder)
         self._in_a_row: dict[str, int] = {}
         self.omega_b = np.zeros(3)   # last bias-corrected angular rate (rad/s, body), for lever arms
         self.t_s: float | None = None
@@ -151,11 +159,19 @@ class ErrorStateKF:
         F[TH, BG] = -R
         Fdt = F * dt
         Phi = self._I + Fdt + 0.5 * Fdt @ Fdt
-        _, self.P = kf_predict(self._zero, self.P, F=Phi, Q=self._process_noise(dt))
+        _, P = kf_predict(self._zero, self.P, F=Phi, Q=self._process_noise(dt))
+        self.transition(Phi, P)
         self.dvl_bias *= math.exp(-dt / self.dvl_errors.bias_correlation_s)    # the Gauss-Markov means decay
         self.gps_bias *= math.exp(-dt / self.gps_correlation_s)
         self._acc_dt = 0.0
         self._acc_f_n[:] = 0.0
+
+    def transition(self, Phi: np.ndarray | None, P_next: np.ndarray) -> None:
+        """The error covariance becomes P_next through the error transition Phi (None: identity), with noise
+        P_next - Phi P Phi^T; the recorder, if any, sees it."""
+        if self.recorder is not None:
+            self.recorder.transition(self.P, self._I if Phi is None else Phi, P_next)
+        self.P = P_next
 
     def _process_noise(self, dt: float) -> np.ndarray:
         """Discrete process noise over dt: white densities times dt, and the position's share of the velocity
@@ -183,31 +199,53 @@ class ErrorStateKF:
 
     def update(self, kind: str, y: np.ndarray, H: np.ndarray, R: np.ndarray, t_s: float | None = None) -> bool:
         """Fuse innovation y = z - h(x) with Jacobian H and noise R, after a chi-square test on the
-        normalised innovation squared. Rejected updates are counted per `kind`, and so are the updates forced
-        through after `max_consecutive_rejections`. Returns acceptance."""
+        normalised innovation squared. Rejected updates are counted per `kind`; after
+        `max_consecutive_rejections` in a row the states RESET_STATES[kind] are reset (`reset_for`) and the
+        update is fused (counted in `resets`). Returns acceptance."""
         self.flush()
         y = np.atleast_1d(np.asarray(y, float))
-        S = H @ self.P @ H.T + R
-        nis = float(y @ np.linalg.solve(S, y))
+        nis = self._nis(y, H, R)
         prior_sigma = np.sqrt(np.diag(self.P)[P])
         accepted = bool(np.isfinite(nis) and nis <= self.gate(len(y)))
         limit = self.max_consecutive_rejections
-        if not accepted and np.isfinite(nis) and limit and self._in_a_row.get(kind, 0) >= limit:
-            accepted = True
-            self.forced[kind] = self.forced.get(kind, 0) + 1
+        if not accepted and np.isfinite(nis) and limit and self._in_a_row.get(kind, 0) >= limit \
+                and kind in RESET_STATES:
+            accepted = self.reset_for(RESET_STATES[kind], y, H, R)
+            self.resets[kind] = self.resets.get(kind, 0) + int(accepted)
         self._in_a_row[kind] = 0 if accepted else self._in_a_row.get(kind, 0) + 1
         dp = np.zeros(3)
         if accepted:
-            dx, self.P = kf_update(np.zeros(N_STATES), self.P, y, R, H)
-            self.P = 0.5 * (self.P + self.P.T)
+            dx, P_post = kf_update(np.zeros(N_STATES), self.P, y, R, H)
+            self.P = 0.5 * (P_post + P_post.T)
             dp = dx[P].copy()
             self.inject(dx)
+            if self.recorder is not None:
+                self.recorder.correction(dx)
             self.accepted[kind] = self.accepted.get(kind, 0) + 1
         else:
             self.rejected[kind] = self.rejected.get(kind, 0) + 1
         self.records.append(UpdateRecord(self.t_s if t_s is None else t_s, kind, accepted, nis, len(y), dp,
                                          prior_sigma))
         return accepted
+
+    def _nis(self, y, H, R, P=None) -> float:
+        S = H @ (self.P if P is None else P) @ H.T + R
+        return float(y @ np.linalg.solve(S, y))
+
+    def reset_for(self, states: np.ndarray, y, H, R) -> bool:
+        """Raise the variance of `states` (adding a times the identity there, a the smallest power of 2 times
+        1e-8 that does it) until innovation y passes half the gate: the filter stops believing what the
+        rejected measurements contradict. False when no such a up to 1e8 exists."""
+        D = np.zeros((N_STATES, N_STATES))
+        D[states, states] = 1.0
+        target = 0.5 * self.gate(len(y))
+        a = 1e-8
+        while a <= 1e8:
+            if self._nis(y, H, R, self.P + a * D) <= target:
+                self.transition(None, self.P + a * D)
+                return True
+            a *= 2.0
+        return False
 
     def inject(self, dx: np.ndarray) -> None:
         """Add the estimated error to the nominal state (the error state is then zero)."""

@@ -39,7 +39,7 @@ class FilterConfig:
     """Everything the run needs besides the streams."""
     output_rate_hz: float = field(10.0, non_negative)          # 0: one line per IMU sample
     gate_probability: float = field(0.999, lambda v: 0.5 < v < 1, "in (0.5, 1)")
-    max_consecutive_rejections: int = field(10, non_negative)  # then the next one is fused anyway (0: never)
+    max_consecutive_rejections: int = field(10, non_negative)  # then a reset and the next one fused (0: never)
     init_window_s: float = field(1.0, positive)          # mean specific force for roll and pitch
     alignment_s: float = field(5.0, non_negative)              # still this long at the start: gyro bias (0: off)
     unknown_velocity_m_s: float = field(0.5, positive)   # initial velocity sigma when no aid gives it
@@ -63,6 +63,11 @@ class FilterConfig:
     mag_calibration: Literal["auto", "off"] = "auto"
     mag_direction_sigma: float = field(0.01, positive)   # per component of the unit field vector
     mag_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)   # hard-iron offset, magnetometer units
+    # a sample whose magnitude (against the stream's median) or inclination (against the site's) is off by more
+    # is not fused ("mag_disturbed"): iron nearby bends the field, and its heading with it. 0: no check (the
+    # default: on the SONIA pool run the check, at 0.05 and 3 deg, set the track 6 m off the team's own path)
+    mag_max_magnitude_error: float = field(0.0, non_negative)          # relative, e.g. 0.05
+    mag_max_inclination_error_deg: float = field(0.0, non_negative)    # e.g. 3.0
     # GPS fixes by their GGA quality (1 autonomous, also RMC and unknown qualities; 2 DGPS/SBAS; 5 RTK float;
     # 4 RTK fixed; 6, dead reckoning, is not used): correlated part (the filter's GPS error state) and white part
     # of the error, m, both times the fix's HDOP (1 without)

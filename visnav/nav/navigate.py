@@ -19,9 +19,10 @@ from scipy.spatial.transform import Rotation
 from stereo_rig.core.errors import VisnavError
 from visnav.nav import updates
 from visnav.nav.aiding import AidingPolicy, Source, dvl_usable, gps_usable, vision_usable
-from visnav.nav.eskf import BG, GE, P, V, ErrorStateKF, UpdateRecord
+from visnav.nav.eskf import BG, GE, N_STATES, P, V, ErrorStateKF, UpdateRecord
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.site_field import declination_rad, inclination_deg
+from visnav.nav.smoother import RtsRecorder, Smoothed, smooth
 from visnav.nav.strapdown import NavState, Strapdown, earth_rate_ned, level_attitude
 from visnav.nav.streams import Streams
 from visnav.nav.updates import IDENTITY, Lever
@@ -48,10 +49,11 @@ class NavResult:
     records: list[UpdateRecord]
     accepted: dict[str, int]
     rejected: dict[str, int]
-    forced: dict[str, int]               # fused after max_consecutive_rejections rejections in a row
+    resets: dict[str, int]               # runs of max_consecutive_rejections rejections ended by a reset
     processing_s: float                  # wall-clock seconds of the run
     cpu_s: float                         # CPU seconds of the run (what it costs on a machine shared with others)
     notes: list[str] = field(default_factory=list)
+    smoothed: Smoothed | None = None     # the RTS smoother's trajectory at the same times (navigate(smooth=True))
 
     @property
     def realtime_factor(self) -> float:
@@ -183,7 +185,8 @@ class Navigator:
     def __init__(self, start: _Start, t0_s: float, f0_b, w0_b, mounts: dict,
                  config: FilterConfig, mode: str = "auto", latitude_deg: float | None = None,
                  gps_sigma_at_start: float | None = None, gps_quality_at_start: int = 1,
-                 position_unknown: bool = False):
+                 position_unknown: bool = False, mag_reference: tuple[float, float] | None = None,
+                 smooth: bool = False):
         self.config = config
         strap = Strapdown(latitude_deg, config.gravity_m_s2 or None, config.earth_rate)
         known = np.isfinite(start.gyro_bias)
@@ -215,7 +218,10 @@ class Navigator:
         incl = inclination_deg(config)
         self.field_n = None if math.isnan(incl) else \
             updates.field_direction(math.degrees(declination_rad(config)), incl)
+        self.mag_reference = mag_reference
         self.out: list[tuple] = []
+        if smooth:
+            kf.recorder = RtsRecorder(np.flatnonzero(np.diag(kf.P) > 0))
 
     @property
     def t_s(self) -> float:
@@ -239,6 +245,9 @@ class Navigator:
 
     def mag(self, t_s: float, m_b) -> None:
         cfg = self.config
+        if cfg.use_mag and self.mag_reference is not None and self._mag_disturbed(np.asarray(m_b, float)):
+            self.kf.rejected["mag_disturbed"] = self.kf.rejected.get("mag_disturbed", 0) + 1
+            return
         if cfg.use_mag and self.field_n is not None:
             m = updates.magnetic_field(self.kf, m_b, self.field_n, cfg.mag_direction_sigma, cfg.mag_offset)
             self.kf.update(m.kind, m.y, m.H, m.R, t_s)
@@ -246,6 +255,19 @@ class Navigator:
             h = updates.magnetic_heading(self.kf.nav.R_nb, m_b, declination_rad(cfg), cfg.mag_offset)
             m = updates.heading(self.kf, h, cfg.mag_sigma_rad)
             self.kf.update(m.kind, m.y, m.H, m.R, t_s)
+
+    def _mag_disturbed(self, m_b: np.ndarray) -> bool:
+        """Whether a sample's magnitude or inclination (levelled with the filter's attitude) is off the
+        reference (magnitude, inclination deg) by more than mag_max_magnitude_error (relative) or
+        mag_max_inclination_error_deg: a field bent by iron nearby, whose heading cannot be trusted."""
+        magnitude, incl_ref = self.mag_reference
+        m = m_b - np.asarray(self.config.mag_offset, float)
+        norm = float(np.linalg.norm(m))
+        m_n = self.kf.nav.R_nb @ m
+        incl = math.degrees(math.atan2(m_n[2], math.hypot(m_n[0], m_n[1])))
+        c = self.config
+        return (c.mag_max_magnitude_error > 0 and abs(norm / magnitude - 1.0) > c.mag_max_magnitude_error) or \
+            (c.mag_max_inclination_error_deg > 0 and abs(incl - incl_ref) > c.mag_max_inclination_error_deg)
 
     def dvl(self, t_s: float, v_s, cov, valid: bool, altitude_m: float | None) -> bool:
         """A DVL report (velocity in the DVL frame); True when it was fused."""
@@ -294,9 +316,11 @@ class Navigator:
         kf = self.kf
         kf.flush()
         kf.gps_bias[:] = 0.0
-        kf.P[GE, :] = 0.0
-        kf.P[:, GE] = 0.0
-        kf.P[GE, GE] = np.eye(2) * kf.gps_sigma_m ** 2
+        Phi = np.eye(N_STATES)
+        Phi[GE, GE] = 0.0
+        P_next = Phi @ kf.P @ Phi
+        P_next[GE, GE] = np.eye(2) * kf.gps_sigma_m ** 2
+        kf.transition(Phi, P_next)
         self.gps_kind = kind
 
     def sample(self) -> None:
@@ -305,19 +329,39 @@ class Navigator:
         kf.flush()
         self.policy.active(kf.t_s)
         self.out.append((kf.t_s, kf.nav.p_n.copy(), kf.nav.R_nb.copy(), kf.sigma, kf.P[P, P].copy()))
+        if kf.recorder is not None:
+            kf.recorder.node(kf.nav.p_n, kf.nav.R_nb, kf.P)
 
     def result(self, processing_s: float = 0.0, cpu_s: float = 0.0, notes=()) -> NavResult:
         t, p, R, sig, cov = (np.array(x) for x in zip(*self.out))
         kf, policy = self.kf, self.policy
+        smoothed = None if kf.recorder is None else smooth(kf.recorder, sig)
         return NavResult(t, p, Rotation.from_matrix(R).as_quat(), sig, cov, self.mode,
                          [(tt, s.value) for tt, s in policy.timeline], policy.durations(float(kf.t_s)), kf.records,
-                         dict(kf.accepted), dict(kf.rejected), dict(kf.forced), processing_s, cpu_s, list(notes))
+                         dict(kf.accepted), dict(kf.rejected), dict(kf.resets), processing_s, cpu_s, list(notes),
+                         smoothed)
+
+
+def mag_reference(streams: Streams, config: FilterConfig, R_nb0: np.ndarray) -> tuple[float, float] | None:
+    """(magnitude, inclination deg) a magnetometer sample is checked against: the median magnitude of the
+    stream, and the site's inclination (the model's, when resolved) or the one measured over the first
+    init_window_s with the initial attitude R_nb0. None without a magnetometer or with the check off."""
+    mag = streams.mag
+    if mag is None or len(mag.t_s) == 0 or not config.use_mag or \
+            (config.mag_max_magnitude_error == 0 and config.mag_max_inclination_error_deg == 0):
+        return None
+    m = mag.m_b - np.asarray(config.mag_offset, float)
+    incl = inclination_deg(config)
+    if math.isnan(incl):
+        m_n = R_nb0 @ np.median(m[mag.t_s < mag.t_s[0] + config.init_window_s], axis=0)
+        incl = math.degrees(math.atan2(m_n[2], math.hypot(m_n[0], m_n[1])))
+    return float(np.median(np.linalg.norm(m, axis=1))), incl
 
 
 def start_navigator(streams: Streams, mounts: dict, config: FilterConfig, mode: str = "auto",
-                    latitude_deg: float | None = None, notes: list | None = None) -> Navigator:
+                    latitude_deg: float | None = None, notes: list | None = None, smooth: bool = False) -> Navigator:
     """A Navigator initialised from the first init_window_s of `streams` (see _initial_state), at the first
-    IMU sample."""
+    IMU sample; with `smooth`, recording for the RTS smoother (offline only: it keeps kB per output sample)."""
     notes = [] if notes is None else notes
     start = _initial_state(streams, mounts, config, notes, latitude_deg)
     k = _gps_at_start(streams, config)
@@ -327,12 +371,14 @@ def start_navigator(streams: Streams, mounts: dict, config: FilterConfig, mode: 
         notes.append(f"no GPS fix at the start but later ones: the start position is unknown among them "
                      f"(+- {config.unknown_position_m:g} m horizontally until the first fix)")
     return Navigator(start, imu.t_s[0], imu.f_b[0], imu.w_b[0], mounts, config, mode, latitude_deg,
-                     None if k is None else float(gps.sigma_m[k]), 1 if k is None else gps.quality_at(k), later)
+                     None if k is None else float(gps.sigma_m[k]), 1 if k is None else gps.quality_at(k), later,
+                     mag_reference(streams, config, start.state.R_nb), smooth)
 
 
 def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = FilterConfig(), mode: str = "auto",
-             latitude_deg: float | None = None) -> NavResult:
-    """Run the aided INS over `streams` with the sensor `mounts` (names dvl, stereo, depth, gps)."""
+             latitude_deg: float | None = None, smooth: bool = False) -> NavResult:
+    """Run the aided INS over `streams` with the sensor `mounts` (names dvl, stereo, depth, gps); with `smooth`,
+    the RTS smoother's trajectory too (`NavResult.smoothed`)."""
     started, started_cpu = time.perf_counter(), time.process_time()
     imu = streams.imu
     if len(imu.t_s) < 2:
@@ -340,7 +386,7 @@ def navigate(streams: Streams, mounts: dict[str, Lever], config: FilterConfig = 
     if np.any(np.diff(imu.t_s) <= 0):
         raise NavInputError("IMU times do not increase (the readers should have dropped such samples)")
     notes: list[str] = []
-    nav = start_navigator(streams, mounts, config, mode, latitude_deg, notes)
+    nav = start_navigator(streams, mounts, config, mode, latitude_deg, notes, smooth)
     s = streams
     handlers = {
         _DEPTH: lambda i, t: nav.depth(t, float(s.depth.value[i])),

@@ -194,7 +194,7 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
             "switches": switch_delays(result.timeline, result.records),
             "time_per_source_s": {k: round(float(v), 3) for k, v in result.durations_s.items()},
             "accepted_updates": result.accepted, "rejected_updates": result.rejected,
-            "forced_updates": result.forced,
+            "reset_updates": result.resets,
             "final_sigma_m": [round(float(x), 4) for x in result.sigma[-1, :3]],
             "magnetic": nav_input.magnetic,
             "inputs": nav_input.streams.skips, "notes": nav_input.notes + result.notes}
