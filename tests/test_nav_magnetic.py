@@ -128,3 +128,29 @@ def test_the_default_finds_the_sites_field_and_reports_it(tmp_path):
     zero.write_text('[filter]\nmag_declination_deg = 0.0\nmag_calibration = "off"\n')
     assert main(["nav", str(folder), "--out", str(tmp_path / "zero.tum"), "--config", str(zero)]) == 0
     assert _yaw_error_deg(tmp_path / "zero.tum", run) > 2.0         # declination 0 at a 3.15-degree site
+
+
+def test_the_optional_field_check_refuses_samples_bent_by_iron():
+    """A stretch where the field is bent (its inclination 15 deg off, as near steel): with the check on, those
+    samples are not fused and the heading stays on the gyro; with it off (the default) they pull the heading."""
+    from visnav.nav.navigate import navigate
+    from visnav.nav.synthetic import matched_config, transect_motion
+
+    field_ned = np.asarray(model_field(*NICE, JAN_2026).ned_nT) / 1000.0
+    run = simulate(transect_motion(length_m=40.0, low_share=0.0), 20.0, seed=8, t_start_s=JAN_2026,
+                   field_ned=field_ned, sensors=("dvl", "depth", "mag"))
+    mag = run.streams.mag
+    bent = (mag.t_s - mag.t_s[0] > 30) & (mag.t_s - mag.t_s[0] < 50)
+    mag.m_b[bent] = Rotation.from_euler("y", 15, degrees=True).apply(mag.m_b[bent])
+    base = matched_config(mag_declination_deg=3.146, mag_inclination_deg=59.78)
+    on = navigate(run.streams, run.mounts, replace(base, mag_max_magnitude_error=0.05,
+                                                     mag_max_inclination_error_deg=3.0))
+    off = navigate(run.streams, run.mounts, base)
+    assert on.rejected["mag_disturbed"] >= 0.9 * bent.sum() and "mag_disturbed" not in off.rejected
+
+    def yaw_error(res):                         # largest over the bent stretch and the 10 s after it
+        k = np.searchsorted(run.truth_t_s, res.t_s).clip(0, len(run.truth_t_s) - 1)
+        d = Rotation.from_matrix(run.truth_R_nb[k]).inv() * Rotation.from_quat(res.quat_xyzw)
+        inside = (res.t_s - res.t_s[0] > 30) & (res.t_s - res.t_s[0] < 60)
+        return np.degrees(np.abs(d.as_euler("ZYX")[inside, 0])).max()
+    assert yaw_error(on) < 0.5 and yaw_error(off) > 2.0

@@ -39,12 +39,13 @@ def nav_command(args) -> int:
     from visnav.nav.run import run_nav, side_paths
 
     vision = vision_velocities(Path(args.dive), args.velocities)
-    result, _ = run_nav(args.dive, args.out, args.aiding, config, vision, args.report)
+    result, _ = run_nav(args.dive, args.out, args.aiding, config, vision, args.report, args.smooth)
     cov, js = side_paths(Path(args.out))
     switches = " -> ".join(s for _, s in result.timeline)
     rejected = sum(result.rejected.values())
     log.info(f"{len(result.t_s)} poses over {result.t_s[-1] - result.t_s[0]:.1f} s "
-             f"({result.realtime_factor:.0f}x real time), aiding {switches}, {rejected} updates rejected; "
+             f"({result.realtime_factor:.0f}x real time{', smoothed' if result.smoothed else ''}), aiding {switches}, "
+             f"{rejected} updates rejected; "
              f"wrote {args.out}, {cov.name}, {js.name}" + (f", report in {args.report}" if args.report else ""))
     return 0
 
@@ -52,10 +53,11 @@ def nav_command(args) -> int:
 def add_nav(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav nav`."""
     parser.epilog = ("example:\n  visnav nav out/demo/dive --out out/demo/nav.tum --aiding auto --report out/demo/nav\n"
+                     "  visnav nav out/demo/dive --out out/demo/nav.tum --smooth\n"
                      "  visnav nav ../shared/data/nav/sonia_pool_2016-03-05_square --out out/pool.tum\n"
                      "  visnav nav --live --dvl-tcp 192.168.2.95:16171 --imu-udp 0.0.0.0:14660 "
                      "--mavlink udpout:192.168.2.1:14550 --out out/live.tum")
-    parser.usage = "visnav nav DIVE_DIR --out TRAJ.tum [--aiding auto|dvl|vision|none] [--report DIR]"
+    parser.usage = "visnav nav DIVE_DIR --out TRAJ.tum [--aiding auto|dvl|vision|none] [--smooth] [--report DIR]"
     parser.add_argument("dive", nargs="?", metavar="DIVE_DIR",
                         help="a dive folder (dive.toml, nav/, stereo/) or a SONIA pool-run folder (DATA_*.mat)")
     parser.add_argument("--out", required=True, metavar="TRAJ.tum",
@@ -64,6 +66,10 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
                         help="auto: the switching policy; dvl: every source but vision; vision: every source but "
                              "the DVL; none: IMU with depth and heading only (default: %(default)s)")
     parser.add_argument("--report", metavar="DIR", help="write statistics (report.json) and plots here")
+    parser.add_argument("--smooth", action=argparse.BooleanOptionalAction, default=False,
+                        help="offline: forward filter plus a backward Rauch-Tung-Striebel pass over the whole dive; "
+                             "TRAJ.tum and TRAJ.cov.csv are then the smoother's, TRAJ.filter.tum the filter's "
+                             "(default: off; `visnav process` smooths)")
     parser.add_argument("--velocities", metavar="VEL.csv",
                         help="vision velocities from `visnav odometry --velocities` (default: run the odometry on "
                              "the dive's stereo pairs when it has them)")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -54,6 +54,14 @@ class NavResult:
     cpu_s: float                         # CPU seconds of the run (what it costs on a machine shared with others)
     notes: list[str] = field(default_factory=list)
     smoothed: Smoothed | None = None     # the RTS smoother's trajectory at the same times (navigate(smooth=True))
+
+    def smoothed_result(self) -> "NavResult":
+        """This result with the smoother's positions, attitudes and covariances (the same times, timeline and
+        records); itself when it was not smoothed."""
+        if self.smoothed is None:
+            return self
+        sm = self.smoothed
+        return replace(self, p_n=sm.p_n, quat_xyzw=sm.quat_xyzw, sigma=sm.sigma, cov_p=sm.cov_p, smoothed=None)
 
     @property
     def realtime_factor(self) -> float:

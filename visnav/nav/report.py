@@ -1,5 +1,5 @@
 """`visnav nav --report DIR`: report.json (the run's summary, and figures against truth when the dive has
-truth) and plots: trajectory.png (plan view coloured by the active source), sigma.png (position one-sigma
+truth: the smoother's when smoothed, the forward filter's as against_truth_filter) and plots: trajectory.png (plan view coloured by the active source), sigma.png (position one-sigma
 over time, with the true error when known) and aiding.png (the active source over time).
 
 The figures are built from arrays (`trajectory_figure`, `depth_figure`, `sigma_figure`, `aiding_figure`), so
@@ -34,15 +34,19 @@ def write_report(folder, result: NavResult, nav_input, align_start: bool | None 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     report = summary(result, nav_input)
+    main = result.smoothed_result()          # what TRAJ.tum holds: the smoother's when smoothed
     truth = None
     if nav_input.truth_path is not None:
         from stereo_rig.core.trajectory import read_tum
         traj = read_tum(nav_input.truth_path)
         truth = (traj.t_s, traj.position_m)
         align = nav_input.streams.gps is None if align_start is None else align_start
-        report["against_truth"] = {"start_aligned": bool(align), **evaluate(result, *truth, align_start=align)}
+        report["against_truth"] = {"start_aligned": bool(align), **evaluate(main, *truth, align_start=align)}
+        if result.smoothed is not None:
+            report["against_truth_filter"] = {"start_aligned": bool(align),
+                                              **evaluate(result, *truth, align_start=align)}
     write_json(report, folder / "report.json", indent=1)
-    _plots(folder, result, truth, report.get("against_truth", {}).get("start_aligned", False))
+    _plots(folder, main, truth, report.get("against_truth", {}).get("start_aligned", False))
     return report
 
 

@@ -11,7 +11,8 @@ Local NED origin: dive.toml's [origin], else the first GPS fix, else the start p
 Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/nav.toml, 10 Hz by default):
 TRAJ.cov.csv (one-sigma of the 24 error states and the position covariance's off-diagonal terms per line)
 and TRAJ.nav.json (aiding timeline, time per source, accepted and rejected update counts, readers' skips,
-processing time); `read_sigma_csv` reads the one-sigmas back.
+processing time); `read_sigma_csv` reads the one-sigmas back. Smoothed (`smooth`), TRAJ.tum and TRAJ.cov.csv
+are the RTS smoother's (visnav.nav.smoother) and TRAJ.filter.tum, TRAJ.filter.cov.csv the forward filter's.
 """
 from __future__ import annotations
 
@@ -181,6 +182,12 @@ def side_paths(out: Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".cov.csv"), stem.with_name(stem.name + ".nav.json")
 
 
+def filter_path(out: Path) -> Path:
+    """TRAJ.filter.tum: the forward filter's trajectory beside a smoothed TRAJ.tum."""
+    stem = out.with_suffix("") if out.suffix else out
+    return stem.with_name(stem.name + ".filter.tum")
+
+
 def summary(result: NavResult, nav_input: NavInput) -> dict:
     """The JSON summary of a run (TRAJ.nav.json)."""
     return {"mode": result.mode, "samples": int(len(result.t_s)),
@@ -196,25 +203,40 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
             "accepted_updates": result.accepted, "rejected_updates": result.rejected,
             "reset_updates": result.resets,
             "final_sigma_m": [round(float(x), 4) for x in result.sigma[-1, :3]],
+            # the RTS smoother's trajectory is TRAJ.tum (with TRAJ.cov.csv), the forward filter's TRAJ.filter.tum
+            "smoothed": result.smoothed is not None,
+            "smoothed_max_sigma_m": None if result.smoothed is None else
+            [round(float(x), 4) for x in result.smoothed.sigma[:, :3].max(axis=0)],
+            "filter_max_sigma_m": [round(float(x), 4) for x in result.sigma[:, :3].max(axis=0)],
             "magnetic": nav_input.magnetic,
             "inputs": nav_input.streams.skips, "notes": nav_input.notes + result.notes}
 
 
-def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
-    """TRAJ.tum, TRAJ.cov.csv and TRAJ.nav.json; returns their paths."""
+def _write_trajectory(out: Path, result: NavResult) -> list[Path]:
+    """TRAJ.tum and TRAJ.cov.csv of `result`."""
     from stereo_rig.core.trajectory import Trajectory, write_tum
 
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     write_tum(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw))
-    cov_path, json_path = side_paths(out)
+    cov_path, _ = side_paths(out)
     with atomic_path(cov_path) as temp, temp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t_s"] + [f"sd_{n}" for n in STATE_NAMES] + ["cov_pn_pe", "cov_pn_pd", "cov_pe_pd"])
         for t, sd, c in zip(result.t_s, result.sigma, result.cov_p):
             w.writerow([f"{t:.6f}"] + [f"{x:.6g}" for x in sd] + [f"{c[0, 1]:.6g}", f"{c[0, 2]:.6g}", f"{c[1, 2]:.6g}"])
+    return [out, cov_path]
+
+
+def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
+    """TRAJ.tum, TRAJ.cov.csv and TRAJ.nav.json: the smoother's when `result` was smoothed, with the forward
+    filter's as TRAJ.filter.tum and TRAJ.filter.cov.csv; returns their paths."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = _write_trajectory(out, result.smoothed_result())
+    if result.smoothed is not None:
+        paths += _write_trajectory(filter_path(out), result)
+    json_path = side_paths(out)[1]
     write_json(summary(result, nav_input), json_path, indent=1)
-    return [out, cov_path, json_path]
+    return paths + [json_path]
 
 
 def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -240,23 +262,24 @@ def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return values[:, 0], values[:, 1:]
 
 
-def navigate_input(nav_input: NavInput, config: FilterConfig, mode: str = "auto") -> NavResult:
-    """Navigate what `load_input` read: the site's field and the magnetometer calibration first
-    (visnav.nav.mag_setup), the measured field checked against the model afterwards."""
+def navigate_input(nav_input: NavInput, config: FilterConfig, mode: str = "auto", smooth: bool = False) -> NavResult:
+    """Navigate what `load_input` read (with `smooth`, the RTS smoother too): the site's field and the
+    magnetometer calibration first (visnav.nav.mag_setup), the measured field checked against the model
+    afterwards."""
     from visnav.nav import mag_setup
 
     config = mag_setup.prepare(nav_input, config)
-    result = navigate(nav_input.streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
+    result = navigate(nav_input.streams, nav_input.mounts, config, mode, nav_input.latitude_deg, smooth)
     mag_setup.check(nav_input, result)
     return result
 
 
 def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None,
-            vision: VelocityStream | None = None, report_dir=None) -> tuple[NavResult, NavInput]:
-    """Read, navigate, write; with `report_dir`, the report too."""
+            vision: VelocityStream | None = None, report_dir=None, smooth: bool = False) -> tuple[NavResult, NavInput]:
+    """Read, navigate (with `smooth`, filter and RTS smoother), write; with `report_dir`, the report too."""
     config = config or FilterConfig()
     nav_input = load_input(folder, config, vision)
-    result = navigate_input(nav_input, config, mode)
+    result = navigate_input(nav_input, config, mode, smooth)
     write_outputs(out, result, nav_input)
     if report_dir is not None:
         from visnav.nav.report import write_report

@@ -255,13 +255,15 @@ def _no_imu(run: DiveRun) -> str | None:
 
 
 def nav(run: DiveRun, out: Path) -> dict:
-    """trajectory.tum, trajectory.cov.csv, trajectory.nav.json and the navigation report, aided by the
+    """trajectory.tum (the RTS smoother's: offline, the dive's future is known), trajectory.cov.csv,
+    trajectory.filter.tum (the forward filter's), trajectory.nav.json and the navigation report, aided by the
     odometry's velocities when that stage ran."""
     from visnav.nav.run import run_nav, vision_file
 
     velocities = run.product("odometry", "velocities.csv")
     vision = vision_file(velocities) if velocities is not None else None
-    result, nav_input = run_nav(run.dive.folder, out / "trajectory.tum", "auto", run.configs.nav, vision, out)
+    result, nav_input = run_nav(run.dive.folder, out / "trajectory.tum", "auto", run.configs.nav, vision, out,
+                                smooth=True)
     for note in nav_input.notes + result.notes:
         log.info(note)
     return {"poses": len(result.t_s), "duration_s": float(result.t_s[-1] - result.t_s[0]),
