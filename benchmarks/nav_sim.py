@@ -36,6 +36,7 @@ from stereo_rig.core.jsonio import write_json
 from visnav.nav.evaluate import evaluate, submerged_end_s
 from visnav.nav.filter_config import FilterConfig, load_filter_config
 from visnav.nav.navigate import navigate
+from visnav.nav.run import navigate_input
 from visnav.nav.synthetic import SensorGrade, matched_config, simulate, tank_motion, transect_motion
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,7 +59,7 @@ def _pair(res_auto, res_dvl, truth_t, truth_p, align: bool) -> dict:
     for name, res in (("vision_aided", res_auto), ("inertial_through_gap", res_dvl)):
         ev = evaluate(res, truth_t, truth_p, align, submerged_end_s(res))
         out[name] = {**_figures(ev), "time_per_source_s": res.durations_s, "rejected": res.rejected,
-                     "forced": res.forced, "realtime_factor_cpu": round(res.realtime_factor_cpu, 1)}
+                     "resets": res.resets, "realtime_factor_cpu": round(res.realtime_factor_cpu, 1)}
     v, b = out["vision_aided"], out["inertial_through_gap"]
     out["baseline_over_vision_final_error"] = b["final_horizontal_error_m"] / max(v["final_horizontal_error_m"], 1e-9)
     out["targets"] = {
@@ -99,7 +100,7 @@ def dive_pair(folder: Path, nav_input, config: FilterConfig) -> dict:
     from stereo_rig.core.trajectory import read_tum
 
     truth = read_tum(nav_input.truth_path)
-    res = {m: navigate(nav_input.streams, nav_input.mounts, config, m, nav_input.latitude_deg) for m in ("auto", "dvl")}
+    res = {m: navigate_input(nav_input, config, m) for m in ("auto", "dvl")}
     gps = nav_input.streams.gps
     qualities = [] if gps is None else sorted({gps.quality_at(k) for k in np.flatnonzero(gps.fix)})
     return {"dive": str(folder), "gps_fix_qualities": qualities, "vision_reports": 0 if nav_input.streams.vision is None
@@ -156,7 +157,7 @@ def tank(folder: Path | None, config: FilterConfig) -> dict:
         from visnav.nav.run import load_input
         from stereo_rig.core.trajectory import read_tum
         nav_input = load_input(folder, config)
-        res = navigate(nav_input.streams, nav_input.mounts, config, "auto", nav_input.latitude_deg)
+        res = navigate_input(nav_input, config, "auto")
         truth = read_tum(nav_input.truth_path)
         truth_t, truth_p, source = truth.t_s, truth.position_m, str(folder)
     ev = evaluate(res, truth_t, truth_p, align_start=True)

@@ -28,10 +28,10 @@ def test_a_slow_imu_dead_reckons_the_velocity_along_the_autopilots_heading():
     streams = _streams()
     result = navigate_input(NavInput(streams, {}), FilterConfig(), "auto")
     end = result.p_n[-1]
-    # heading east at 0.5 m/s for ~19 s after the DVL's rise time (1 s)
-    assert end[1] == pytest.approx(0.5 * (result.t_s[-1] - result.t_s[0] - 1.0), abs=0.3)
+    # heading east at 0.5 m/s from the DVL's first report (the switch leaves inertial at once)
+    assert end[1] == pytest.approx(0.5 * (result.t_s[-1] - result.t_s[0]), abs=0.3)
     assert abs(end[0]) < 0.05 and end[2] == pytest.approx(10.0)
-    assert result.durations_s["dvl"] > 18 and np.all(np.isnan(result.sigma[:, 3:]))
+    assert result.durations_s["dvl"] > 19 and np.all(np.isnan(result.sigma[:, 3:]))
     assert result.sigma[-1, 0] > result.sigma[20, 0]                 # the position's uncertainty grows
     assert any("dead reckoning on the autopilot's attitude" in n for n in result.notes)
 

@@ -36,7 +36,7 @@ def test_cli_writes_trajectory_covariance_timeline_and_report(dive, tmp_path):
     assert cov.shape == (len(traj), 1 + N_STATES + 3) and np.all(cov[:, 1:16] > 0)   # INS states
     assert np.all(cov[:, 1:1 + N_STATES] >= 0)                                             # DVL, GPS: off = 0
     summary = json.loads((tmp_path / "nav.nav.json").read_text())
-    assert [e["source"] for e in summary["timeline"]] == ["inertial", "dvl", "vision", "dvl"]
+    assert [e["source"] for e in summary["timeline"]] == ["dvl", "vision", "dvl"]
     assert summary["accepted_updates"]["vision"] > 0 and "rejected_updates" in summary
     report = json.loads((tmp_path / "rep/report.json").read_text())
     assert report["against_truth"]["containment_3sigma"]["all_axes"] >= 0.95
@@ -107,7 +107,7 @@ def test_gps_at_the_surface_sets_the_origin_then_dvl_takes_over(tmp_path):
     out = tmp_path / "s.tum"
     assert main(["nav", str(folder), "--out", str(out)]) == 0
     summary = json.loads((tmp_path / "s.nav.json").read_text())
-    assert [e["source"] for e in summary["timeline"]][:3] == ["inertial", "gps", "dvl"]
+    assert [e["source"] for e in summary["timeline"]] == ["dvl", "gps", "dvl"]   # DVL from its first report, GPS after rise_s
     assert summary["accepted_updates"]["gps"] >= 1 and summary["origin_lat_lon_deg"] is not None
     traj, truth = read_tum(out), run.truth_p_n
     offset = truth[0, :2]                                       # the first fix is the origin: truth starts here
@@ -218,3 +218,19 @@ def test_a_stream_whose_sensor_dive_toml_does_not_declare_is_left_out_with_a_war
     (folder / "dive.toml").write_text(without("sensors.imu"))
     with pytest.raises(ValueError, match=r"no IMU stream .*\[sensors.imu\]"):
         load_input(folder, FilterConfig())
+
+
+def test_pool_run_follows_the_teams_path_with_the_default_config(shared_data, tmp_path):
+    """The default configuration (magnetometer on) on the real pool run: no inertial coast at the corner, few
+    rejections, and the track within 0.5 m of the team's own INS path everywhere (digitised once by
+    benchmarks/pool_reference_path.py; the picture's x is east, y north)."""
+    from pathlib import Path
+    out = tmp_path / "pool.tum"
+    assert main(["nav", str(shared_data / POOL), "--out", str(out)]) == 0
+    summary = json.loads((tmp_path / "pool.nav.json").read_text())
+    assert summary["rejected_updates"].get("dvl", 0) <= 3 and summary["rejected_updates"].get("mag", 0) < 100
+    assert all(s["blind_s"] is None or s["blind_s"] < 1.0 for s in summary["switches"])
+    ref = np.loadtxt(Path(__file__).parents[1] / "benchmarks/sonia_pool_reference_path.csv", delimiter=",")
+    en = read_tum(out).position_m[:, [1, 0]]
+    off = np.linalg.norm(en[:, None, :] - ref[None, :, :], axis=2).min(axis=1)
+    assert off.max() < 0.5

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
-from typing import NamedTuple
+import math
+from typing import Literal, NamedTuple
 
 from stereo_rig.core.config import ConfigError, field, load_section, non_negative, positive, read_toml
 from stereo_rig.core.config_files import configs_dir
@@ -12,6 +13,17 @@ from visnav.nav.aiding import AidingConfig
 from visnav.nav.eskf import DvlErrors, ImuNoise
 
 DEFAULT_PATH = configs_dir() / "nav.toml"
+
+
+def _auto_or(lo: float, hi: float, nan_ok: bool = False):
+    """A check: "auto", or a number in [lo, hi] (or NaN when `nan_ok`)."""
+    def check(v) -> bool:
+        if v == "auto":
+            return True
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return False
+        return (nan_ok and math.isnan(v)) or lo <= v <= hi
+    return check
 
 
 class GpsFixModel(NamedTuple):
@@ -27,7 +39,7 @@ class FilterConfig:
     """Everything the run needs besides the streams."""
     output_rate_hz: float = field(10.0, non_negative)          # 0: one line per IMU sample
     gate_probability: float = field(0.999, lambda v: 0.5 < v < 1, "in (0.5, 1)")
-    max_consecutive_rejections: int = field(10, non_negative)  # then the next one is fused anyway (0: never)
+    max_consecutive_rejections: int = field(10, non_negative)  # then a reset and the next one fused (0: never)
     init_window_s: float = field(1.0, positive)          # mean specific force for roll and pitch
     alignment_s: float = field(5.0, non_negative)              # still this long at the start: gyro bias (0: off)
     unknown_velocity_m_s: float = field(0.5, positive)   # initial velocity sigma when no aid gives it
@@ -40,12 +52,22 @@ class FilterConfig:
     vision_sigma_floor_m_s: float = field(0.003, positive)
     use_mag: bool = True
     mag_sigma_rad: float = field(0.03, positive)
-    mag_declination_deg: float = 0.0
-    # the field's inclination (deg, down positive; from a world magnetic model for the site): with it the field's
-    # direction is fused (3 components), without it (NaN) only the tilt-compensated heading
-    mag_inclination_deg: float = field(float("nan"), lambda v: not abs(v) > 90, "in [-90, 90] or nan")
+    # the site's declination (deg, east positive): "auto" from the world magnetic model at the dive's origin and
+    # date (visnav.nav.site_field; 0, magnetometer-relative heading, without an origin), or a number
+    mag_declination_deg: float | str = field("auto", _auto_or(-180, 180), 'a number in [-180, 180] or "auto"')
+    # the field's inclination (deg, down positive): "auto" from the model as above, or a number: with it the
+    # field's direction is fused (3 components), without it (NaN, or "auto" without an origin) only the
+    # tilt-compensated heading
+    mag_inclination_deg: float | str = field("auto", _auto_or(-90, 90, True), 'in [-90, 90], nan or "auto"')
+    # hard and soft iron from the dive's own turns (visnav.nav.mag_calibration), unless mag_offset is given
+    mag_calibration: Literal["auto", "off"] = "auto"
     mag_direction_sigma: float = field(0.01, positive)   # per component of the unit field vector
     mag_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)   # hard-iron offset, magnetometer units
+    # a sample whose magnitude (against the stream's median) or inclination (against the site's) is off by more
+    # is not fused ("mag_disturbed"): iron nearby bends the field, and its heading with it. 0: no check (the
+    # default: on the SONIA pool run the check, at 0.05 and 3 deg, set the track 6 m off the team's own path)
+    mag_max_magnitude_error: float = field(0.0, non_negative)          # relative, e.g. 0.05
+    mag_max_inclination_error_deg: float = field(0.0, non_negative)    # e.g. 3.0
     # the autopilot's heading (nav/attitude.csv, an imported log's) instead of the magnetometer when the dive has
     # one: the autopilot has calibrated its compass and learnt the vehicle's own field, which raw logs do not give
     use_attitude: bool = True

@@ -12,7 +12,8 @@ Outputs beside TRAJ.tum (one line per output step, `output_rate_hz` of configs/n
 with an origin also TRAJ.geojson and TRAJ.gpx, the track in WGS-84 latitude and longitude):
 TRAJ.cov.csv (one-sigma of the 24 error states and the position covariance's off-diagonal terms per line)
 and TRAJ.nav.json (aiding timeline, time per source, accepted and rejected update counts, readers' skips,
-processing time); `read_sigma_csv` reads the one-sigmas back.
+processing time); `read_sigma_csv` reads the one-sigmas back. Smoothed (`smooth`), TRAJ.tum and TRAJ.cov.csv
+are the RTS smoother's (visnav.nav.smoother) and TRAJ.filter.tum, TRAJ.filter.cov.csv the forward filter's.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from visnav.nav.aiding import switch_delays
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import NavInputError, NavResult, navigate
 from visnav.nav.streams import AttitudeStream, GpsStream, ImuStream, MagStream, ScalarStream, Streams, VelocityStream
@@ -46,6 +48,8 @@ class NavInput:
     origin: LocalOrigin | None = None
     truth_path: Path | None = None
     notes: list[str] = field(default_factory=list)
+    start_time_s: float | None = None     # Unix s, the dive's start (the date of the site's magnetic field)
+    magnetic: dict = field(default_factory=dict)   # the field used, the calibration and the check, for the JSON
 
     @property
     def origin_lat_lon(self) -> tuple[float, float] | None:
@@ -54,6 +58,11 @@ class NavInput:
     @property
     def latitude_deg(self) -> float | None:
         return None if self.origin is None else self.origin.lat_deg
+
+    @property
+    def origin_from(self) -> str:
+        """Where the origin came from (dive.toml [origin], the first GPS fix)."""
+        return "origin" if self.origin is None else self.origin.source
 
 
 def _velocity_stream(t, v, cov, valid, altitude=None, inliers=None) -> VelocityStream:
@@ -127,7 +136,8 @@ def load_dive(folder: str | Path, config: FilterConfig, vision: VelocityStream |
             hdop = np.array([f.hdop if math.isfinite(f.hdop) and f.hdop > 0 else 1.0 for f in fixes])
             streams.gps = GpsStream(np.array([f.t_s for f in fixes]), ne, np.array([f.valid for f in fixes]),
                                     config.gps_sigma_m * hdop, np.array([f.quality for f in fixes]))
-    return NavInput(streams, mounts, origin, dive.path(TRUTH) if dive.has(TRUTH) else None, notes)
+    return NavInput(streams, mounts, origin, dive.path(TRUTH) if dive.has(TRUTH) else None, notes,
+                    info.start_time_s)
 
 
 def vision_file(path: str | Path) -> VelocityStream:
@@ -161,7 +171,7 @@ def load_pool_run(folder: str | Path, config: FilterConfig) -> NavInput:
                       mag=MagStream(run.mag.t_s, run.mag.field),
                       skips={name: s.stats.summary() for name, s in
                              (("imu", run.imu), ("dvl", run.dvl), ("depth", run.depth), ("mag", run.mag))})
-    return NavInput(streams, mounts, None, None, [])
+    return NavInput(streams, mounts, None, None, [], float(run.imu.t_s[0]))
 
 
 def load_input(folder: str | Path, config: FilterConfig, vision: VelocityStream | None = None) -> NavInput:
@@ -182,6 +192,12 @@ def side_paths(out: Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".cov.csv"), stem.with_name(stem.name + ".nav.json")
 
 
+def filter_path(out: Path) -> Path:
+    """TRAJ.filter.tum: the forward filter's trajectory beside a smoothed TRAJ.tum."""
+    stem = out.with_suffix("") if out.suffix else out
+    return stem.with_name(stem.name + ".filter.tum")
+
+
 def summary(result: NavResult, nav_input: NavInput) -> dict:
     """The JSON summary of a run (TRAJ.nav.json)."""
     return {"mode": result.mode, "samples": int(len(result.t_s)),
@@ -192,31 +208,49 @@ def summary(result: NavResult, nav_input: NavInput) -> dict:
             "origin_lat_lon_deg": nav_input.origin_lat_lon,
             "origin": None if nav_input.origin is None else nav_input.origin.as_dict(),
             "timeline": [{"t_s": float(t), "source": s} for t, s in result.timeline],
+            # per switch, the time without any fused GPS, DVL or vision update around it
+            "switches": switch_delays(result.timeline, result.records),
             "time_per_source_s": {k: round(float(v), 3) for k, v in result.durations_s.items()},
             "accepted_updates": result.accepted, "rejected_updates": result.rejected,
-            "forced_updates": result.forced,
+            "reset_updates": result.resets,
             "final_sigma_m": [round(float(x), 4) for x in result.sigma[-1, :3]],
+            # the RTS smoother's trajectory is TRAJ.tum (with TRAJ.cov.csv), the forward filter's TRAJ.filter.tum
+            "smoothed": result.smoothed is not None,
+            "smoothed_max_sigma_m": None if result.smoothed is None else
+            [round(float(x), 4) for x in result.smoothed.sigma[:, :3].max(axis=0)],
+            "filter_max_sigma_m": [round(float(x), 4) for x in result.sigma[:, :3].max(axis=0)],
+            "magnetic": nav_input.magnetic,
             "inputs": nav_input.streams.skips, "notes": nav_input.notes + result.notes}
 
 
-def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
-    """TRAJ.tum (and, with an origin, TRAJ.geojson and TRAJ.gpx: stereo_rig.core.track_files), TRAJ.cov.csv
-    and TRAJ.nav.json; returns their paths."""
+def _write_trajectory(out: Path, result: NavResult, origin_lat_lon=None) -> list[Path]:
+    """TRAJ.tum (and, with an origin, TRAJ.geojson and TRAJ.gpx: stereo_rig.core.track_files) and TRAJ.cov.csv
+    of `result`."""
     from stereo_rig.core.track_files import write_trajectory
     from stereo_rig.core.trajectory import Trajectory
 
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tracks = write_trajectory(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw), TUM_SOURCE,
-                              nav_input.origin_lat_lon)
-    cov_path, json_path = side_paths(out)
+    tracks = write_trajectory(out, Trajectory(result.t_s, result.p_n, result.quat_xyzw), TUM_SOURCE, origin_lat_lon)
+    cov_path, _ = side_paths(out)
     with atomic_path(cov_path) as temp, temp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t_s"] + [f"sd_{n}" for n in STATE_NAMES] + ["cov_pn_pe", "cov_pn_pd", "cov_pe_pd"])
         for t, sd, c in zip(result.t_s, result.sigma, result.cov_p):
             w.writerow([f"{t:.6f}"] + [f"{x:.6g}" for x in sd] + [f"{c[0, 1]:.6g}", f"{c[0, 2]:.6g}", f"{c[1, 2]:.6g}"])
+    return tracks + [cov_path]
+
+
+def write_outputs(out: str | Path, result: NavResult, nav_input: NavInput) -> list[Path]:
+    """TRAJ.tum (with an origin also TRAJ.geojson, TRAJ.gpx), TRAJ.cov.csv and TRAJ.nav.json: the smoother's when
+    `result` was smoothed, with the forward filter's as TRAJ.filter.tum and TRAJ.filter.cov.csv; returns their
+    paths."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = _write_trajectory(out, result.smoothed_result(), nav_input.origin_lat_lon)
+    if result.smoothed is not None:
+        paths += _write_trajectory(filter_path(out), result)
+    json_path = side_paths(out)[1]
     write_json(summary(result, nav_input), json_path, indent=1)
-    return tracks + [cov_path, json_path]
+    return paths + [json_path]
 
 
 def read_sigma_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -248,30 +282,36 @@ def imu_rate_hz(streams: Streams) -> float:
     return float(1.0 / np.median(dt)) if len(dt) else 0.0
 
 
-def navigate_input(nav_input: NavInput, config: FilterConfig, mode: str) -> NavResult:
-    """The INS over the streams; where the IMU is slower than strapdown allows (STRAPDOWN_MIN_RATE_HZ), dead
-    reckoning on the autopilot's attitude when the dive has one, else an error saying what is missing."""
+def navigate_input(nav_input: NavInput, config: FilterConfig, mode: str = "auto", smooth: bool = False) -> NavResult:
+    """Navigate what `load_input` read (with `smooth`, the RTS smoother too): the site's field and the
+    magnetometer calibration first (visnav.nav.mag_setup), the measured field checked against the model
+    afterwards. Where the IMU is slower than strapdown allows (STRAPDOWN_MIN_RATE_HZ): dead reckoning on the
+    autopilot's attitude when the dive has one (no smoother), else an error saying what is missing."""
     from stereo_rig.dive.imu import STRAPDOWN_MIN_RATE_HZ
+    from visnav.nav import mag_setup
 
     streams, rate = nav_input.streams, imu_rate_hz(nav_input.streams)
-    if rate >= STRAPDOWN_MIN_RATE_HZ:
-        return navigate(streams, nav_input.mounts, config, mode, nav_input.latitude_deg)
-    if streams.attitude is None:
-        raise NavInputError(f"the IMU runs at {rate:.1f} Hz, too slow for strapdown (at least "
-                            f"{STRAPDOWN_MIN_RATE_HZ:.0f} Hz), and the dive has no attitude stream (nav/attitude.csv) "
-                            "to dead-reckon on")
-    from visnav.nav.dead_reckoning import dead_reckon
+    if rate < STRAPDOWN_MIN_RATE_HZ:
+        if streams.attitude is None:
+            raise NavInputError(f"the IMU runs at {rate:.1f} Hz, too slow for strapdown (at least "
+                                f"{STRAPDOWN_MIN_RATE_HZ:.0f} Hz), and the dive has no attitude stream "
+                                "(nav/attitude.csv) to dead-reckon on")
+        from visnav.nav.dead_reckoning import dead_reckon
 
-    nav_input.notes.append(f"IMU at {rate:.1f} Hz: below {STRAPDOWN_MIN_RATE_HZ:.0f} Hz, not integrated")
-    return dead_reckon(streams, nav_input.mounts, config, mode)
+        nav_input.notes.append(f"IMU at {rate:.1f} Hz: below {STRAPDOWN_MIN_RATE_HZ:.0f} Hz, not integrated")
+        return dead_reckon(streams, nav_input.mounts, config, mode)
+    config = mag_setup.prepare(nav_input, config)
+    result = navigate(streams, nav_input.mounts, config, mode, nav_input.latitude_deg, smooth)
+    mag_setup.check(nav_input, result)
+    return result
 
 
 def run_nav(folder, out, mode: str = "auto", config: FilterConfig | None = None,
-            vision: VelocityStream | None = None, report_dir=None) -> tuple[NavResult, NavInput]:
-    """Read, navigate, write; with `report_dir`, the report too."""
+            vision: VelocityStream | None = None, report_dir=None, smooth: bool = False) -> tuple[NavResult, NavInput]:
+    """Read, navigate (with `smooth`, filter and RTS smoother), write; with `report_dir`, the report too."""
     config = config or FilterConfig()
     nav_input = load_input(folder, config, vision)
-    result = navigate_input(nav_input, config, mode)
+    result = navigate_input(nav_input, config, mode, smooth)
     write_outputs(out, result, nav_input)
     if report_dir is not None:
         from visnav.nav.report import write_report
