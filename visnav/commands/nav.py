@@ -5,6 +5,8 @@ import argparse
 import logging
 from pathlib import Path
 
+from visnav.devices.mavlink_in import IMU_TYPES, PRESSURE_TYPES
+
 MODES = ("auto", "dvl", "vision", "none")
 log = logging.getLogger(__name__)
 
@@ -24,15 +26,31 @@ def vision_velocities(dive: Path, velocities: str | None):
     return vision_stream(dive_odometry(dive, report=log.debug).result.rows)
 
 
+def live_options(args):
+    """The LiveOptions of the parsed `--live` arguments, checked."""
+    from stereo_rig.core.config import ConfigError
+    from visnav.nav.live import LiveOptions
+
+    for flag, value, low, high in (("--water-density", args.water_density, 990.0, 1050.0),
+                                   ("--surface-pressure", args.surface_pressure, 80e3, 110e3),
+                                   ("--mavlink-rate", args.mavlink_rate, 0.0, 400.0)):
+        if not low <= value <= high:
+            raise ConfigError(f"{flag} {value:g} is outside [{low:g}, {high:g}]")
+    pressure = None if args.mavlink_pressure == "none" else args.mavlink_pressure
+    return LiveOptions(Path(args.out), args.aiding, args.dvl_tcp, args.dvl_serial, args.imu_udp, args.imu_serial,
+                       args.imu_baud, args.mavlink, args.mavlink_imu, pressure, args.mavlink_rate,
+                       not args.no_autopilot_heading, args.water_density, args.surface_pressure,
+                       Path(args.pairs) if args.pairs else None, Path(args.mounts) if args.mounts else None,
+                       args.idle_s, duration_s=args.duration)
+
+
 def nav_command(args) -> int:
     from visnav.nav.filter_config import load_filter_config
 
     config = load_filter_config(args.config)
     if args.live:
-        from visnav.nav.live import LiveOptions, run_live
-        run_live(LiveOptions(Path(args.out), args.aiding, args.dvl_tcp, args.dvl_serial, args.imu_udp, args.imu_serial,
-                             args.imu_baud, args.mavlink, Path(args.mounts) if args.mounts else None, args.idle_s,
-                             args.duration), config)
+        from visnav.nav.live import run_live
+        run_live(live_options(args), config)
         return 0
     if args.dive is None:
         args.parser.error("DIVE_DIR is needed (or --live)")
@@ -53,8 +71,8 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     """Arguments of `visnav nav`."""
     parser.epilog = ("example:\n  visnav nav out/demo/dive --out out/demo/nav.tum --aiding auto --report out/demo/nav\n"
                      "  visnav nav ../shared/data/nav/sonia_pool_2016-03-05_square --out out/pool.tum\n"
-                     "  visnav nav --live --dvl-tcp 192.168.2.95:16171 --imu-udp 0.0.0.0:14660 "
-                     "--mavlink udpout:192.168.2.1:14550 --out out/live.tum")
+                     "  visnav nav --live --mavlink udpin:0.0.0.0:14660 --dvl-tcp 192.168.2.95:16171 "
+                     "--pairs /data/dive --out out/live.tum")
     parser.usage = "visnav nav DIVE_DIR --out TRAJ.tum [--aiding auto|dvl|vision|none] [--report DIR]"
     parser.add_argument("dive", nargs="?", metavar="DIVE_DIR",
                         help="a dive folder (dive.toml, nav/, stereo/) or a SONIA pool-run folder (DATA_*.mat)")
@@ -68,14 +86,33 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
                         help="vision velocities from `visnav odometry --velocities` (default: run the odometry on "
                              "the dive's stereo pairs when it has them)")
     parser.add_argument("--config", metavar="FILE", help="filter settings TOML (default: configs/nav.toml)")
-    live = parser.add_argument_group("live mode (--live): devices in, MAVLink out")
+    live = parser.add_argument_group("live mode (--live): devices in, MAVLink out (docs/ardusub.md)")
     live.add_argument("--live", action="store_true", help="navigate from live devices instead of a dive folder")
+    live.add_argument("--mavlink", metavar="URL",
+                      help="the autopilot, both ways (pymavlink URL; on BlueOS udpin:0.0.0.0:14660 with a UDP client "
+                           "endpoint to that port in its MAVLink router): its IMU, pressure, attitude and GPS in, the "
+                           "aided velocity out")
+    live.add_argument("--mavlink-imu", default="auto", choices=("auto", *IMU_TYPES),
+                      help="the autopilot's IMU message (default: %(default)s, the first to arrive)")
+    live.add_argument("--mavlink-pressure", default="SCALED_PRESSURE2", choices=(*PRESSURE_TYPES, "none"),
+                      help="its pressure message for depth (default: %(default)s, a BlueROV2's external sensor)")
+    live.add_argument("--mavlink-rate", type=float, default=50.0, metavar="HZ",
+                      help="IMU message rate to ask the autopilot for (0: leave its SRx_ rates; default: %(default)s)")
+    live.add_argument("--no-autopilot-heading", action="store_true",
+                      help="do not align and aid the heading with the autopilot's ATTITUDE yaw")
+    live.add_argument("--water-density", type=float, default=1025.0, metavar="KG_M3",
+                      help="for depth from pressure (default: %(default)s, sea water; 1000 fresh water)")
+    live.add_argument("--surface-pressure", type=float, default=101325.0, metavar="PA",
+                      help="absolute pressure at the surface (default: %(default)s)")
     live.add_argument("--dvl-tcp", metavar="HOST:PORT", help="A50 JSON stream over TCP (port 16171)")
     live.add_argument("--dvl-serial", metavar="PORT", help="A50 serial sentences (115200 8N1)")
-    live.add_argument("--imu-serial", metavar="PORT", help="IMU CSV lines t_s,ax,ay,az,gx,gy,gz on a serial port")
-    live.add_argument("--imu-udp", metavar="HOST:PORT", help="IMU CSV lines as UDP datagrams (listen address)")
+    live.add_argument("--imu-serial", metavar="PORT",
+                      help="instead of the autopilot's: IMU CSV lines t_s,ax,ay,az,gx,gy,gz on a serial port")
+    live.add_argument("--imu-udp", metavar="HOST:PORT",
+                      help="instead of the autopilot's: IMU CSV lines as UDP datagrams (listen address)")
     live.add_argument("--imu-baud", type=int, default=115200, help="IMU serial baud rate (default: %(default)s)")
-    live.add_argument("--mavlink", metavar="URL", help="pymavlink URL for the aided velocity (udpout:HOST:PORT, ...)")
+    live.add_argument("--pairs", metavar="DIVE_DIR", help="vision velocities of the stereo pairs a capture is writing "
+                      "into DIVE_DIR/stereo (its calibration.yaml), as they complete")
     live.add_argument("--mounts", metavar="DIVE", help="a dive folder (or its dive.toml) whose [sensors] give the "
                       "mounts (default: every sensor at the body origin, axes aligned)")
     live.add_argument("--idle-s", type=float, default=5.0, help="stop when no device has sent anything for this long "

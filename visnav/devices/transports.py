@@ -13,13 +13,17 @@ Ping360 driver (visnav.sonar.live) writes commands and reads replies on the same
 from __future__ import annotations
 
 import abc
+import logging
+import math
 import re
 import socket
 import time
-from typing import Iterator
+from typing import Callable, Iterable, Iterator
+
 from stereo_rig.core.errors import VisnavError
 
 BAUDRATE = 115200
+log = logging.getLogger(__name__)
 _NETWORK_SPEC = re.compile(r"(tcp|udp):(?://)?([^/]+):(\d+)")
 
 
@@ -176,47 +180,122 @@ def reports(link: Link, parser) -> Iterator:
     yield from parser.finish()
 
 
+class SourceWatch:
+    """Says when a live source stops (nothing for `stale_s`) and when it returns, in the log, once each."""
+
+    def __init__(self, name: str, stale_s: float = 1.0):
+        self.name, self.stale_s = name, stale_s
+        self.last_s: float | None = None
+        self.stopped_at: float | None = None
+        self.stops = 0
+
+    def seen(self, now_s: float | None = None) -> None:
+        now_s = time.monotonic() if now_s is None else now_s
+        if self.stopped_at is not None:
+            log.warning(f"{self.name}: resumed after {now_s - self.stopped_at:.1f} s")
+            self.stopped_at = None
+        self.last_s = now_s
+
+    def check(self, now_s: float | None = None, why: str = "") -> None:
+        """Call now and then: logs the stop once the source has been silent for stale_s (or `why` is given)."""
+        now_s = time.monotonic() if now_s is None else now_s
+        if self.stopped_at is None and self.last_s is not None and (why or now_s - self.last_s >= self.stale_s):
+            self.stopped_at = self.last_s
+            self.stops += 1
+            log.warning(f"{self.name}: stopped ({why or f'nothing for {self.stale_s:g} s'}); waiting for it to return")
+
+
 class LiveMux:
-    """Several live links read at once, one thread each, their items merged in arrival order.
+    """Several live sources read at once, one thread each, their items merged in arrival order.
 
     ``mux.add("dvl", TcpLink(...), JsonStreamParser())``, then ``for name, item in mux.items(): ...``
-    ends when every link has ended (or `idle_s` passes with no item); `close()` closes the links.
+    ends when every source has ended (or `idle_s` passes with no item); `close()` closes the links.
+    With `reopen` (a function giving a new link) a link that ends is reopened (every `retry_s` until it
+    opens) and the parser goes on with it: a device that stops and returns is logged and resumed.
+    `add_source` runs any iterator of (name, item) pairs (the autopilot's MAVLink reader).
+    `received_s` is the host time at which the last yielded item was received.
     """
 
     def __init__(self):
         import queue
+        import threading
 
         self._queue: queue.Queue = queue.Queue()
         self._links: dict[str, Link] = {}
         self._running = 0
+        self._stop = threading.Event()
+        self.received_s = math.nan
+        self.watches: dict[str, SourceWatch] = {}
+        self._closers: list[Callable[[], None]] = []
 
-    def add(self, name: str, link: Link, parser) -> None:
+    def add(self, name: str, link: Link, parser, reopen: Callable[[], Link] | None = None,
+            retry_s: float = 1.0) -> None:
+        self._links[name] = link
+        self._start(self._pump, name, link, parser, reopen, retry_s)
+
+    def add_source(self, name: str, items: Iterable[tuple[str, object]], close: Callable[[], None] = lambda: None):
+        """Run `items` (pairs of stream name and item) on its own thread; `close` ends it."""
+        self._closers.append(close)
+        self._start(self._pump_items, name, items)
+
+    def _start(self, target, *args) -> None:
         import threading
 
-        self._links[name] = link
         self._running += 1
-        threading.Thread(target=self._pump, args=(name, link, parser), daemon=True).start()
+        threading.Thread(target=target, args=args, daemon=True, name=f"live-{args[0]}").start()
 
-    def _pump(self, name: str, link: Link, parser) -> None:
+    def _pump_items(self, name: str, items) -> None:
         try:
-            for item in reports(link, parser):
-                self._queue.put((name, item))
+            for stream, item in items:
+                self._queue.put((stream, item, time.time()))
         finally:
-            self._queue.put((name, None))
+            self._queue.put((name, None, 0.0))
+
+    def _pump(self, name: str, link: Link, parser, reopen, retry_s: float) -> None:
+        watch = self.watches[name] = SourceWatch(name, link.max_idle_s)
+        try:
+            while True:
+                for item in reports(link, parser):
+                    watch.seen()
+                    self._queue.put((name, item, time.time()))
+                link.close()
+                if reopen is None or self._stop.is_set():
+                    return
+                watch.check(why=f"the link ended after {link.max_idle_s:g} s of silence or was closed")
+                link = self._reopen(name, reopen, retry_s)
+                if link is None:
+                    return
+        finally:
+            self._queue.put((name, None, 0.0))
+
+    def _reopen(self, name: str, reopen, retry_s: float) -> Link | None:
+        while not self._stop.wait(retry_s):
+            try:
+                link = reopen()
+            except OSError as exc:
+                log.debug(f"{name}: cannot reopen ({exc}); retrying in {retry_s:g} s")
+                continue
+            self._links[name] = link
+            return link
+        return None
 
     def items(self, idle_s: float = 5.0) -> Iterator[tuple[str, object]]:
         import queue
 
         while self._running:
             try:
-                name, item = self._queue.get(timeout=idle_s)
+                name, item, received = self._queue.get(timeout=idle_s)
             except queue.Empty:
                 return
             if item is None:
                 self._running -= 1
             else:
+                self.received_s = received
                 yield name, item
 
     def close(self) -> None:
-        for link in self._links.values():
+        self._stop.set()
+        for link in list(self._links.values()):
             link.close()
+        for close in self._closers:
+            close()

@@ -1,24 +1,36 @@
 """`visnav nav --live`: the filter on live devices, the aided velocity and position to ArduSub as MAVLink.
 
-Inputs (visnav.devices.transports, one thread each, merged in arrival order): the A50 DVL over TCP (its JSON
-stream) or a serial port (its sentences), and the IMU as CSV rows `t_s,ax,ay,az,gx,gy,gz` (body FRD, after the
-[sensors.imu] mount of `--mounts`) over a serial port or UDP. The IMU rows carry their own times and the DVL
-reports their time of validity (else the receive time): both clocks must be the host's (NTP/PPS on the
-vehicle). The first init_window_s of IMU levels the filter; afterwards each IMU row is mechanised and every
-DVL report whose time has been reached is handled (the switch decides whether it is fused; a report older
-than the filter's time is applied at once, its latency neglected).
+Inputs (one thread each, merged in arrival order; docs/ardusub.md):
+- the autopilot over MAVLink (`--mavlink`, visnav.devices.mavlink_in): its IMU (HIGHRES_IMU, SCALED_IMU*,
+  RAW_IMU), the external pressure sensor (SCALED_PRESSURE2 on a BlueROV2) as depth, its attitude (ATTITUDE: the
+  heading aid, so that the velocity we send is in the autopilot's own north) and GPS_RAW_INT when surfaced;
+- or an IMU as CSV rows `t_s,ax,ay,az,gx,gy,gz` (body FRD, after the [sensors.imu] mount of `--mounts`) over a
+  serial port or UDP, with their own (host) times;
+- the A50 DVL over TCP (its JSON stream) or a serial port (its sentences);
+- vision velocities of the stereo pairs a capture is writing into a dive folder (`--pairs`,
+  visnav.odometry.live).
+Every clock is mapped onto the host's: the autopilot's boot clock by the least receive delay (mavlink_in
+.BootClock), DVL reports by their time of validity (else the receive time), pairs by their capture times. The
+first init_window_s of IMU levels the filter (and the last autopilot heading before it turns it); afterwards each
+IMU sample is mechanised and every aiding item whose time has been reached is handled (the switch decides
+whether DVL, vision or GPS is fused; depth and heading always are; an item older than the filter's time, a
+vision velocity that took its odometry time, is applied at once, its latency neglected).
 Outputs at output_rate_hz: VISION_SPEED_ESTIMATE (NED velocity and its covariance) and VISION_POSITION_DELTA
 (body-frame displacement and attitude change since the previous message, confidence from the position sigma
 growth), as the BlueOS DVL extension feeds ArduSub; a heartbeat each second; and the trajectory as TUM text
-(`--out`) when the devices go quiet or `--duration` has passed.
+(`--out`) when the devices go quiet or `--duration` has passed. A source that stops is logged, reopened (TCP,
+serial, UDP) or waited for (MAVLink, pairs), and logged again when it returns. The latency from the receipt of
+the IMU sample that an output step follows to the messages sent is measured for every step (nav.json).
 """
 from __future__ import annotations
 
 import heapq
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +38,11 @@ from scipy.spatial.transform import Rotation
 
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import Navigator, NavInputError, NavResult, start_navigator
-from visnav.nav.streams import ImuStream, Streams
+from visnav.nav.streams import ImuStream, ScalarStream, Streams
 from visnav.nav.updates import Lever
 
 log = logging.getLogger(__name__)
+AIDING = ("dvl", "depth", "attitude", "gps", "vision")
 
 
 def _host_port(text: str, what: str) -> tuple[str, int]:
@@ -39,35 +52,62 @@ def _host_port(text: str, what: str) -> tuple[str, int]:
     return host, int(port)
 
 
-class LiveNavigator:
-    """Turns live items (IMU rows, DVL reports) into filter steps and MAVLink messages."""
+def _item_time(name: str, item) -> float:
+    """The host time of an aiding item: a report's t_s, or the first element of a (t_s, ...) tuple."""
+    return float(item[0]) if isinstance(item, tuple) else float(item.t_s)
 
-    def __init__(self, mounts: dict[str, Lever], config: FilterConfig, mode: str = "auto", mavlink=None):
+
+def _turn_to_heading(nav: Navigator, yaw_rad: float) -> None:
+    """Turn the filter's start about the vertical to `yaw_rad` (the autopilot's heading), velocity with it."""
+    from visnav.nav.strapdown import yaw_of
+
+    kf = nav.kf
+    kf.flush()
+    d = yaw_rad - yaw_of(kf.nav.R_nb)
+    Rz = np.array([[math.cos(d), -math.sin(d), 0.0], [math.sin(d), math.cos(d), 0.0], [0.0, 0.0, 1.0]])
+    kf.nav.R_nb, kf.nav.v_n = Rz @ kf.nav.R_nb, Rz @ kf.nav.v_n
+
+
+class LiveNavigator:
+    """Turns live items into filter steps and MAVLink messages: ("imu", (t_s, [ax, ay, az, gx, gy, gz])),
+    ("dvl", DvlReport), ("depth", (t_s, depth_m)), ("attitude", (t_s, roll, pitch, yaw)), ("gps",
+    mavlink_in.Fix) and ("vision", VelocityRow); `heading_sigma_rad` None: the attitude's heading is not used."""
+
+    def __init__(self, mounts: dict[str, Lever], config: FilterConfig, mode: str = "auto", mavlink=None,
+                 heading_sigma_rad: float | None = None):
         self.mounts, self.config, self.mode, self.mavlink = mounts, config, mode, mavlink
+        self.heading_sigma = heading_sigma_rad
         self.R_bi = mounts["imu"].R_bs if "imu" in mounts else np.eye(3)
         self.nav: Navigator | None = None
+        self.origin: tuple[float, float] | None = None
         self._imu_buffer: list[tuple[float, np.ndarray, np.ndarray]] = []
-        self._dvl_buffer: list = []
-        self._pending: list = []          # heap of (t_s, seq, report)
+        self._early: dict[str, list] = {name: [] for name in AIDING}
+        self._pending: list = []          # heap of (t_s, seq, name, item)
         self._seq = 0
         self._next_out = -math.inf
         self._last_sent: tuple[float, np.ndarray, np.ndarray] | None = None
         self._last_heartbeat = -math.inf
         self.sent = 0
+        self.latency_s: list[float] = []  # receipt of the IMU sample -> the step's messages sent
+        self.notes: list[str] = []
         self.period = 1.0 / config.output_rate_hz if config.output_rate_hz > 0 else 0.0
 
-    def add(self, name: str, item) -> None:
+    def add(self, name: str, item, received_s: float = math.nan) -> None:
         if name == "imu":
             t, values = item
-            self._imu(float(t), self.R_bi @ np.asarray(values[0:3], float), self.R_bi @ np.asarray(values[3:6], float))
-        elif hasattr(item, "velocity_m_s"):            # a DvlReport (dead-reckoning and beam items are ignored)
+            self._imu(float(t), self.R_bi @ np.asarray(values[0:3], float), self.R_bi @ np.asarray(values[3:6], float),
+                      received_s)
+        elif name in AIDING and (name != "dvl" or hasattr(item, "velocity_m_s")):  # not dead-reckoning, beams
             if self.nav is None:
-                self._dvl_buffer.append(item)
+                self._early[name].append(item)
             else:
-                heapq.heappush(self._pending, (item.t_s, self._seq, item))
-                self._seq += 1
+                self._push(name, item)
 
-    def _imu(self, t: float, f_b: np.ndarray, w_b: np.ndarray) -> None:
+    def _push(self, name: str, item) -> None:
+        heapq.heappush(self._pending, (_item_time(name, item), self._seq, name, item))
+        self._seq += 1
+
+    def _imu(self, t: float, f_b: np.ndarray, w_b: np.ndarray, received_s: float) -> None:
         if self.nav is None:
             if not self._imu_buffer or t > self._imu_buffer[-1][0]:
                 self._imu_buffer.append((t, f_b, w_b))
@@ -76,27 +116,58 @@ class LiveNavigator:
             return
         if self.nav.imu(t, f_b, w_b):
             while self._pending and self._pending[0][0] <= t:
-                self._dvl(heapq.heappop(self._pending)[2])
+                _, _, name, item = heapq.heappop(self._pending)
+                self._handle(name, item)
             if t >= self._next_out:
                 self._output()
+                if self.mavlink is not None and math.isfinite(received_s):
+                    self.latency_s.append(time.time() - received_s)
                 self._next_out = max(self._next_out + self.period, t) if self.period else t
 
     def _start(self) -> None:
         t, f, w = (np.array(x) for x in zip(*self._imu_buffer))
         streams = Streams(ImuStream(t, f, w))
-        if self._dvl_buffer:
+        early = self._early
+        if early["dvl"]:
             from stereo_rig.dive.dvl import DvlLog
             from stereo_rig.dive.stream_stats import StreamStats
             from visnav.nav.run import dvl_stream
-            log = DvlLog(self._dvl_buffer, [], [], StreamStats("live"))
-            streams.dvl = dvl_stream(log, self.config.dvl_sigma_m_s, self.config.dvl_sigma_floor_m_s)
-        self.nav = start_navigator(streams, self.mounts, self.config, self.mode)
+            dvl_log = DvlLog(early["dvl"], [], [], StreamStats("live"))
+            streams.dvl = dvl_stream(dvl_log, self.config.dvl_sigma_m_s, self.config.dvl_sigma_floor_m_s)
+        if early["depth"]:
+            streams.depth = ScalarStream(*(np.array(x) for x in zip(*early["depth"][-1:])))
+        period = float(np.median(np.diff(t)))
+        if period > 0.05:
+            self.notes.append(f"IMU at {1 / period:.0f} Hz: too slow for good strapdown between aiding updates; "
+                              "ask the autopilot for more (--mavlink-rate) or use another IMU")
+            log.warning(self.notes[-1])
+        self.nav = start_navigator(streams, self.mounts, self.config, self.mode, notes=self.notes)
+        heading = [a for a in early["attitude"] if a[0] <= t[0] + self.config.init_window_s]
+        if self.heading_sigma is not None and heading:
+            _turn_to_heading(self.nav, heading[-1][3])
         for k in range(1, len(t)):
             self.nav.imu(t[k], f[k], w[k])
-        for r in self._dvl_buffer:
-            heapq.heappush(self._pending, (r.t_s, self._seq, r))
-            self._seq += 1
-        self._imu_buffer, self._dvl_buffer = [], []
+        for name, items in early.items():
+            for item in items:
+                self._push(name, item)
+        self._imu_buffer, self._early = [], {name: [] for name in AIDING}
+
+    def _handle(self, name: str, item) -> None:
+        nav = self.nav
+        if name == "dvl":
+            self._dvl(item)
+        elif name == "depth":
+            nav.depth(float(item[0]), float(item[1]))
+        elif name == "attitude" and self.heading_sigma is not None:
+            from visnav.nav import updates
+            m = updates.heading(nav.kf, float(item[3]), self.heading_sigma)
+            nav.kf.update(m.kind, m.y, m.H, m.R, float(item[0]))
+        elif name == "gps":
+            self._gps(item)
+        elif name == "vision":
+            from visnav.nav.run import vision_stream
+            v = vision_stream([item])
+            nav.vision(float(v.t_s[0]), v.v_s[0], v.cov[0], bool(v.valid[0]), int(v.inliers[0]))
 
     def _dvl(self, r) -> None:
         """Handle a DVL report at the filter's time (it is at most one IMU step old, or late by its latency)."""
@@ -105,6 +176,23 @@ class LiveNavigator:
         cov = report_covariance(r.covariance, self.config.dvl_sigma_m_s, self.config.dvl_sigma_floor_m_s)
         alt = r.altitude_m if math.isfinite(r.altitude_m) else None
         self.nav.dvl(self.nav.t_s, r.velocity_m_s if ok else np.zeros(3), cov, ok, alt)
+
+    def _gps(self, fix) -> None:
+        """A fix: the first one sets the local origin (the horizontal position, dead-reckoned from an arbitrary
+        start until then, becomes unknown: +- unknown_position_m)."""
+        from stereo_rig.core.geodesy import geodetic_to_ned
+
+        cfg, nav = self.config, self.nav
+        if not fix.valid:
+            nav.gps(fix.t_s, np.full(2, np.nan), False, cfg.gps_sigma_m, 0)
+            return
+        if self.origin is None:
+            self.origin = (fix.lat_deg, fix.lon_deg)
+            nav.kf.P[0:2, 0:2] += np.eye(2) * cfg.unknown_position_m ** 2
+            self.notes.append(f"origin: first GPS fix {fix.lat_deg:.7f}, {fix.lon_deg:.7f}")
+            log.info(self.notes[-1])
+        ne = np.array(geodetic_to_ned(fix.lat_deg, fix.lon_deg, self.origin))
+        nav.gps(fix.t_s, ne, True, cfg.gps_sigma_m * fix.hdop, fix.quality)
 
     def _output(self) -> None:
         nav = self.nav
@@ -125,14 +213,23 @@ class LiveNavigator:
         self._last_sent = (t, kf.nav.p_n.copy(), kf.nav.R_nb.copy())
         self.sent += 1
 
+    def latency_summary(self) -> dict:
+        """Percentiles (ms) of the latency from an IMU sample's receipt to the messages of its output step."""
+        if not self.latency_s:
+            return {}
+        ms = np.array(self.latency_s) * 1e3
+        return {"steps": int(len(ms)), "p50_ms": round(float(np.percentile(ms, 50)), 3),
+                "p95_ms": round(float(np.percentile(ms, 95)), 3), "max_ms": round(float(ms.max()), 3)}
+
     def result(self) -> NavResult | None:
-        return None if self.nav is None or not self.nav.out else self.nav.result()
+        return None if self.nav is None or not self.nav.out else self.nav.result(notes=self.notes)
 
 
 @dataclass(frozen=True)
 class LiveOptions:
-    """What `visnav nav --live` reads and sends: the devices (host:port or serial port, None when absent),
-    MAVLink's URL, the dive whose dive.toml gives the mounts, when to stop, the aiding mode and the output."""
+    """What `visnav nav --live` reads and sends: the devices (host:port or serial port, None when absent), the
+    autopilot's MAVLink URL and what to take from it, the capture folder of the stereo pairs, the dive whose
+    dive.toml gives the mounts, when to stop, the aiding mode and the output."""
     out: Path
     aiding: str = "auto"
     dvl_tcp: str | None = None
@@ -141,35 +238,68 @@ class LiveOptions:
     imu_serial: str | None = None
     imu_baud: int = 115200
     mavlink: str | None = None
+    mavlink_imu: str = "auto"
+    mavlink_pressure: str | None = "SCALED_PRESSURE2"
+    mavlink_rate_hz: float = 50.0
+    autopilot_heading: bool = True
+    water_density_kg_m3: float = 1025.0
+    surface_pressure_pa: float = 101325.0
+    pairs: Path | None = None
     mounts: Path | None = None
     idle_s: float = 5.0
+    stale_s: float = 1.0
     duration_s: float | None = None
 
+    @property
+    def csv_imu(self) -> bool:
+        return bool(self.imu_udp or self.imu_serial)
 
-def _sources(args: LiveOptions):
-    """(name, link, parser) for each live device named in the options."""
+
+def _links(args: LiveOptions):
+    """(name, open_link, parser) for each byte-stream device named in the options."""
     from stereo_rig.dive.dvl import JsonStreamParser
     from stereo_rig.dive.imu import imu_stream
     from visnav.devices import dvl_a50
     from visnav.devices.transports import SerialLink, TcpLink, UdpLink
 
-    idle = args.idle_s
+    stale = args.stale_s
     out = []
     if args.dvl_tcp:
-        out.append(("dvl", TcpLink(*_host_port(args.dvl_tcp, "--dvl-tcp"), max_idle_s=idle),
+        out.append(("dvl", partial(TcpLink, *_host_port(args.dvl_tcp, "--dvl-tcp"), max_idle_s=stale),
                     JsonStreamParser("dvl-tcp", time.time())))
     elif args.dvl_serial:
-        out.append(("dvl", SerialLink(args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=idle),
+        out.append(("dvl", partial(SerialLink, args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=stale),
                     dvl_a50.SerialSentenceParser("dvl-serial", time.time())))
     if args.imu_udp:
-        out.append(("imu", UdpLink(*_host_port(args.imu_udp, "--imu-udp"), listen=True, line_per_datagram=True,
-                                   max_idle_s=idle), imu_stream("imu-udp", live=True)))
+        out.append(("imu", partial(UdpLink, *_host_port(args.imu_udp, "--imu-udp"), listen=True,
+                                   line_per_datagram=True, max_idle_s=stale), imu_stream("imu-udp", live=True)))
     elif args.imu_serial:
-        out.append(("imu", SerialLink(args.imu_serial, args.imu_baud, max_idle_s=idle),
+        out.append(("imu", partial(SerialLink, args.imu_serial, args.imu_baud, max_idle_s=stale),
                     imu_stream("imu-serial", live=True)))
-    if not any(name == "imu" for name, _, _ in out):
-        raise NavInputError("--live needs an IMU: --imu-udp HOST:PORT or --imu-serial PORT")
+    if not args.csv_imu and not args.mavlink:
+        raise NavInputError("--live needs an IMU: the autopilot's (--mavlink URL) or CSV rows (--imu-udp HOST:PORT "
+                            "or --imu-serial PORT)")
     return out
+
+
+def _mounts(path: Path | None) -> dict[str, Lever]:
+    if not path:
+        return {}
+    from stereo_rig.dive.info import read_dive_info
+    folder = Path(path).parent if Path(path).is_file() else Path(path)
+    return {name: Lever.from_mount(m) for name, m in read_dive_info(folder).sensors.items()}
+
+
+def _no_start_error(args: LiveOptions, config: FilterConfig, autopilot) -> NavInputError:
+    """Why the filter never started, naming what was missing."""
+    if autopilot is not None and not args.csv_imu and autopilot.reader.imu_type is None:
+        seen = autopilot.reader.seen
+        got = ", ".join(f"{k} x{n}" for k, n in sorted(seen.items())) or "no message from system " \
+            f"{autopilot.reader.system} component 1"
+        return NavInputError(f"live: no usable IMU message from the autopilot at {args.mavlink} (wanted "
+                             f"{args.mavlink_imu if args.mavlink_imu != 'auto' else 'HIGHRES_IMU, SCALED_IMU*, RAW_IMU'}"
+                             f"; got {got})")
+    return NavInputError(f"live: not enough IMU data to start the filter ({config.init_window_s} s needed)")
 
 
 def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
@@ -177,37 +307,48 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
     from visnav.devices.transports import LiveMux
     from visnav.nav.run import NavInput, write_outputs
 
-    mounts = {}
-    if args.mounts:
-        from stereo_rig.dive.info import read_dive_info
-        folder = Path(args.mounts).parent if Path(args.mounts).is_file() else Path(args.mounts)
-        mounts = {name: Lever.from_mount(m) for name, m in read_dive_info(folder).sensors.items()}
-    mavlink = None
-    if args.mavlink:
-        from visnav.devices.mavlink_out import MavlinkOut
-        mavlink = MavlinkOut(args.mavlink)
-    live = LiveNavigator(mounts, config, args.aiding, mavlink)
+    mounts = _mounts(args.mounts)
+    links = _links(args)
     mux = LiveMux()
-    parsers = {}
-    for name, link, parser in _sources(args):
-        mux.add(name, link, parser)
-        parsers[name] = parser
-    started = time.monotonic()
+    autopilot = None
     try:
+        if args.mavlink:
+            from visnav.devices.mavlink_in import AutopilotLink, AutopilotReader
+            reader = AutopilotReader(None if args.csv_imu else args.mavlink_imu, args.mavlink_pressure,
+                                     args.water_density_kg_m3, args.surface_pressure_pa)
+            autopilot = AutopilotLink(args.mavlink, reader, args.mavlink_rate_hz, args.stale_s)
+            mux.add_source("autopilot", autopilot.items(), autopilot.close)
+        parsers = {}
+        for name, opener, parser in links:
+            mux.add(name, opener(), parser, reopen=opener)
+            parsers[name] = parser
+        if args.pairs:
+            from visnav.odometry.live import live_velocities
+            stop = threading.Event()
+            mux.add_source("pairs", (("vision", row) for row in live_velocities(args.pairs, stop)), stop.set)
+        heading = config.mag_sigma_rad if autopilot is not None and args.autopilot_heading else None
+        live = LiveNavigator(mounts, config, args.aiding, autopilot.out if autopilot else None, heading)
+        started = time.monotonic()
         for name, item in mux.items(idle_s=args.idle_s):
-            live.add(name, item)
+            live.add(name, item, mux.received_s)
             if args.duration_s is not None and time.monotonic() - started > args.duration_s:
                 break
     finally:
         mux.close()
-        if mavlink is not None:
-            mavlink.close()
+        if autopilot is not None:
+            autopilot.out.close()
     result = live.result()
     if result is None:
-        raise NavInputError(f"live: not enough IMU data to start the filter ({config.init_window_s} s needed)")
+        raise _no_start_error(args, config, autopilot)
     skips = {name: p.stats.summary() for name, p in parsers.items()}
+    if autopilot is not None:
+        skips.update({f"autopilot_{k}": v for k, v in autopilot.reader.stats.items()})
     empty = ImuStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
-    write_outputs(args.out, result, NavInput(Streams(empty, skips=skips), mounts))
+    nav_input = NavInput(Streams(empty, skips=skips), mounts, live.origin)
+    if live.latency_s:
+        nav_input.notes.append(f"latency IMU sample receipt -> MAVLink sent: {live.latency_summary()}")
+    write_outputs(args.out, result, nav_input)
     log.info(f"live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
-             f"{' -> '.join(s for _, s in result.timeline)}; wrote {args.out}")
+             f"{' -> '.join(s for _, s in result.timeline)}, latency {live.latency_summary() or 'n/a'}; "
+             f"wrote {args.out}")
     return result

@@ -36,6 +36,16 @@ class OdometryResult:
     predicted: list[int] = field(default_factory=list)
 
 
+def measured_row(m, t_prev_s: float, t_s: float, note: str = "") -> VelocityRow:
+    """The VelocityRow of a valid Motion `m` between frames at t_prev_s and t_s: the mean twist at the
+    midpoint, variances diag(covariance) / dt^2, NaN for what the method does not observe."""
+    dt = t_s - t_prev_s
+    unobserved = ~np.array(m.observed)
+    velocity = np.where(unobserved, np.nan, twist(m.T_p_c, dt))
+    variance = np.where(unobserved, np.nan, np.diag(m.covariance) / dt ** 2)
+    return VelocityRow(0.5 * (t_s + t_prev_s), velocity, variance, m.inliers, True, m.score, "measured", note)
+
+
 def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object], measure: Callable,
                  report: Callable[[str], None] = lambda s: None,
                  progress: Callable[[int], None] = lambda i: None) -> OdometryResult:
@@ -93,13 +103,9 @@ def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object
             if not m.valid:
                 predict(k, f"motion not measured: {m.reason or 'invalid'}")
                 continue
-            unobserved = ~np.array(m.observed)
-            velocity = np.where(unobserved, np.nan, twist(m.T_p_c, dt))
             poses[k] = poses[j] @ m.T_p_c
-            variance = np.where(unobserved, np.nan, np.diag(m.covariance) / dt ** 2)
-            note = f"spans frames {j}-{k}" if j != k - 1 else ""
-            rows.append(VelocityRow(0.5 * (t_s[k] + t_s[j]), velocity, variance, m.inliers, True, m.score,
-                                    "measured", note))
+            rows.append(measured_row(m, t_s[j], t_s[k], f"spans frames {j}-{k}" if j != k - 1 else ""))
+            velocity = rows[-1].velocity
     if len(out.skipped) >= n_frames - 1:
         raise SequenceError(f"only {n_frames - len(out.skipped)} of {n_frames} frames could be read: "
                             + "; ".join(r for _, r in out.skipped[:3]))

@@ -47,8 +47,16 @@ class StereoSequence:
     calib: StereoCalibration
     _load: object
     maps: tuple | None = None
+    _refresh: object = None
 
     def __len__(self) -> int:
+        return len(self.t_s)
+
+    def refresh(self) -> int:
+        """Read the frame list again (a dive's stereo/ being written by a capture) and return the frame
+        count; a sequence that cannot grow (KITTI) keeps its frames."""
+        if self._refresh is not None:
+            self.t_s = self._refresh()
         return len(self.t_s)
 
     def load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -118,19 +126,24 @@ def read_dive_stereo(folder: str | Path) -> StereoSequence:
     """The stereo pairs of a dive folder (stereo/ through stereo_rig.dive.pairs, calibration.yaml), rectified
     on loading when the calibration is for raw images. Frame time: mean of the left and right times."""
     from stereo_rig.dive.info import CALIBRATION, STEREO, Dive
-    from stereo_rig.dive.pairs import PairReader, PairsError
+    from stereo_rig.dive.pairs import PairReader, PairsError, read_frames
     dive = Dive(folder)
     if not dive.has(CALIBRATION):
         raise SequenceError(f"{dive.path(CALIBRATION)}: missing (the dive's stereo calibration)")
     if not dive.has(STEREO):
         raise SequenceError(f"{dive.path(STEREO)}: missing (the dive's stereo pairs)")
     reader = PairReader(dive.path(STEREO))
-    records = reader.records
     calib = load_calibration(dive.path(CALIBRATION))
     camera = StereoCamera.from_calibration(calib)
     rect = calib.rectify()
     maps = None if calib.rectified_input else rect.rectify_maps()
-    t_s = np.array([(r.t_left_s + r.t_right_s) / 2 for r in records])
+
+    def times():
+        return np.array([(r.t_left_s + r.t_right_s) / 2 for r in reader.records]).reshape(-1)
+
+    def refresh():
+        reader.records = read_frames(reader.folder)
+        return times()
 
     def load(i):
         try:
@@ -138,4 +151,4 @@ def read_dive_stereo(folder: str | Path) -> StereoSequence:
         except (PairsError, OSError) as exc:
             raise FrameError(str(exc)) from None
         return _grey(left, f"{dive.path(STEREO)} pair {i}"), _grey(right, f"{dive.path(STEREO)} pair {i}")
-    return StereoSequence(Path(folder).name, camera, t_s, calib, load, maps)
+    return StereoSequence(Path(folder).name, camera, times(), calib, load, maps, refresh)

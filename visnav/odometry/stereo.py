@@ -239,16 +239,20 @@ def open_sequence(path, fmt: str):
     return read_kitti(path) if fmt == "kitti" else read_dive_stereo(path)
 
 
-def open_stereo(path, fmt: str, detector: str = "sift", fast: bool = False):
-    """(frame count, frame times s, prepare(i), measure(prev, curr)) for `pipeline.run_odometry`; `fast`:
-    see fast_config (SIFT only). Dive images are contrast-equalised before detection."""
-    seq = open_sequence(path, fmt)
+def odometry_config(fmt: str, detector: str = "sift", fast: bool = False) -> StereoOdometryConfig:
+    """The settings for a KITTI ('kitti') or dive ('dive': images contrast-equalised before detection)
+    sequence; `fast`: see fast_config (SIFT only)."""
     underwater = fmt == "dive"
     if fast and detector == "sift":
-        cfg = fast_config(underwater)
-    else:
-        cfg = StereoOdometryConfig(features=FeatureConfig(detector=detector, equalize=underwater))
-    vo = StereoOdometry(seq.camera, cfg)
+        return fast_config(underwater)
+    return StereoOdometryConfig(features=FeatureConfig(detector=detector, equalize=underwater))
+
+
+def open_stereo(path, fmt: str, detector: str = "sift", fast: bool = False):
+    """(frame count, frame times s, prepare(i), measure(prev, curr)) for `pipeline.run_odometry`, with the
+    settings of `odometry_config`."""
+    seq = open_sequence(path, fmt)
+    vo = StereoOdometry(seq.camera, odometry_config(fmt, detector, fast))
 
     def prepare(i):
         left, right = seq.load(i)
