@@ -1,16 +1,25 @@
-"""Live mode end to end on loopback: an A50 emulator on TCP and an IMU emulator on UDP write real protocol
-bytes, `visnav nav --live` navigates, and a MAVLink listener (standing in for ArduSub) checks what arrives."""
+"""Live mode end to end on loopback: an A50 emulator on TCP, an IMU emulator on UDP or an emulated ArduSub
+autopilot (pymavlink) write real protocol bytes, `visnav nav --live` navigates, and what it sends back to the
+autopilot (or a MAVLink listener) is checked; sources that stop and return; a MAVLink stream without IMU."""
+import json
+import logging
+import math
 import socket
 import threading
 import time
 
 import numpy as np
+import pytest
 
 from stereo_rig.dive.dvl import velocity_message
 from stereo_rig.core.trajectory import read_tum
 from visnav.cli import main
-from visnav.devices.emulators import TcpEmulator, UdpEmulator, a50_json_items, imu_items
+from visnav.devices.emulators import AutopilotEmulator, TcpEmulator, UdpEmulator, a50_json_items, autopilot_items, \
+    imu_items
 from visnav.devices.mavlink_out import MavlinkListener
+from visnav.nav.filter_config import FilterConfig
+from visnav.nav.live import LiveOptions, run_live
+from visnav.nav.navigate import NavInputError
 
 SPEED_M_S = 0.4          # the vehicle moves north at constant speed, level, heading north
 
@@ -53,3 +62,88 @@ def test_live_dvl_tcp_imu_udp_to_mavlink(tmp_path):
     assert len(traj) > 10
     north = traj.position_m[-1, 0] - traj.position_m[0, 0]
     assert abs(north - SPEED_M_S * (traj.t_s[-1] - traj.t_s[0])) < 0.3
+
+
+def _autopilot_run(seconds, yaw_rad=0.0, depth_m=5.0, rate_hz=50.0):
+    """Boot times, MAVLink items of a vehicle moving straight ahead at SPEED_M_S, level, at `depth_m`."""
+    t = np.arange(0, seconds, 1.0 / rate_hz) + 100.0
+    accel = np.tile([0.0, 0.0, -9.80665], (len(t), 1))
+    attitude = np.tile([0.0, 0.0, yaw_rad], (len(t), 1))
+    return t, autopilot_items(t, accel, np.zeros((len(t), 3)), np.full(len(t), depth_m), attitude)
+
+
+def _dvl_reports(t_host, valid_every=1):
+    return [velocity_message(t, [SPEED_M_S, 0.0, 0.0], True, 3.0, 0.002, np.eye(3) * 1e-5, since_last_s=0.2)
+            for t in t_host]
+
+
+def test_live_on_an_emulated_ardusub(tmp_path):
+    """IMU, external pressure and attitude from the autopilot over MAVLink, the DVL over TCP: the vehicle heads
+    east (ATTITUDE yaw 90 deg) and moves forward, so the VISION_SPEED_ESTIMATE it gets back is east in its own
+    NED frame; depth follows SCALED_PRESSURE2; the message rates are asked for."""
+    port = _free_udp_port()
+    t_boot, items = _autopilot_run(2.5, yaw_rad=math.pi / 2, depth_m=5.0)
+    autopilot = AutopilotEmulator(("127.0.0.1", port))
+    dvl = TcpEmulator()
+    start = time.time() + 0.3
+    reports = _dvl_reports(start + np.arange(0.0, 2.5, 0.2))
+    threading.Timer(0.3, lambda: (autopilot.start(items), dvl.start(a50_json_items(reports)))).start()
+    out = tmp_path / "live.tum"
+    run_live(LiveOptions(out, mavlink=f"udpin:127.0.0.1:{port}", dvl_tcp=f"127.0.0.1:{dvl.address[1]}",
+                         idle_s=0.6, stale_s=0.5), FilterConfig(init_window_s=0.5))
+    autopilot.close()
+    speeds = [msg for _, msg in autopilot.messages("VISION_SPEED_ESTIMATE")]
+    assert len(speeds) >= 15 and len(autopilot.messages("VISION_POSITION_DELTA")) >= 14
+    late = np.array([[s.x, s.y, s.z] for s in speeds[-8:]])
+    assert np.allclose(late[:, 1], SPEED_M_S, atol=0.05) and np.all(np.abs(late[:, [0, 2]]) < 0.05)
+    asked = {c.param1 for c in autopilot.commands if c.command == 511}       # MAV_CMD_SET_MESSAGE_INTERVAL
+    assert {27, 30, 137} <= asked                                            # RAW_IMU, ATTITUDE, SCALED_PRESSURE2
+    traj = read_tum(out)
+    assert np.allclose(traj.position_m[:, 2], 5.0, atol=0.1)
+    east = traj.position_m[-1, 1] - traj.position_m[0, 1]
+    assert abs(east - SPEED_M_S * (traj.t_s[-1] - traj.t_s[0])) < 0.15
+    summary = json.loads(out.with_name("live.nav.json").read_text())
+    assert summary["inputs"]["autopilot_imu"]["source"] == "mavlink-SCALED_IMU"
+    assert any("latency" in n for n in summary["notes"])
+
+
+def test_sources_that_stop_and_return_are_logged_and_resumed(tmp_path, caplog):
+    """The autopilot's stream pauses for 0.8 s and the DVL's TCP server goes away and comes back on its port:
+    both are logged as stopped, then as resumed, the DVL link is reopened, and the aided velocity goes on after."""
+    port = _free_udp_port()
+    t_boot, items = _autopilot_run(2.8)
+    autopilot = AutopilotEmulator(("127.0.0.1", port))
+    first = TcpEmulator()
+    dvl_port = first.address[1]
+    start = time.time() + 0.3
+    t_dvl = start + np.arange(0.0, 2.8, 0.2)
+    before, after = _dvl_reports(t_dvl[t_dvl < start + 1.0]), _dvl_reports(t_dvl[t_dvl >= start + 1.8])
+
+    def second_dvl():
+        first.wait()
+        TcpEmulator(port=dvl_port).start(a50_json_items(after))      # from when the host reconnects
+    threading.Timer(0.3, lambda: (autopilot.start(items, pause=(1.0, 1.8)), first.start(a50_json_items(before)),
+                                  threading.Thread(target=second_dvl, daemon=True).start())).start()
+    with caplog.at_level(logging.WARNING):
+        run_live(LiveOptions(tmp_path / "live.tum", mavlink=f"udpin:127.0.0.1:{port}",
+                             dvl_tcp=f"127.0.0.1:{dvl_port}", idle_s=1.2, stale_s=0.5), FilterConfig(init_window_s=0.5))
+    autopilot.close()
+    text = caplog.text
+    for source in ("autopilot imu", "autopilot depth", "autopilot attitude", "dvl"):
+        assert f"{source}: stopped" in text and f"{source}: resumed after" in text, source
+    speeds = [msg for _, msg in autopilot.messages("VISION_SPEED_ESTIMATE")]
+    resumed = [s for s in speeds if s.usec * 1e-6 > start + 1.9]
+    assert len(resumed) >= 5 and abs(resumed[-1].x - SPEED_M_S) < 0.05
+    assert sum(c.command == 511 for c in autopilot.commands) >= 6             # asked again when the IMU returned
+
+
+def test_mavlink_stream_without_imu_is_a_clear_error(tmp_path):
+    port = _free_udp_port()
+    _, items = _autopilot_run(1.0)
+    autopilot = AutopilotEmulator(("127.0.0.1", port))
+    threading.Timer(0.3, lambda: autopilot.start([(t, m) for t, m in items if m.get_type() != "SCALED_IMU"])).start()
+    with pytest.raises(NavInputError, match=r"no usable IMU message.*got ATTITUDE x\d+, HEARTBEAT x\d+, "
+                                            r"SCALED_PRESSURE2 x\d+"):
+        run_live(LiveOptions(tmp_path / "live.tum", mavlink=f"udpin:127.0.0.1:{port}", idle_s=0.6),
+                 FilterConfig(init_window_s=0.5))
+    autopilot.close()

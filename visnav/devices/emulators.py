@@ -1,7 +1,7 @@
 """Device emulators writing the real protocol bytes over TCP, UDP or a pseudo-terminal, the device side of
 visnav.devices.transports: a Water Linked A50 on a TCP socket (its JSON stream) or on a pty (its serial
-sentences), an IMU streaming CSV lines over UDP or a pty, and a Ping360 (visnav.sonar.emulator) answering
-commands on a pty or UDP.
+sentences), an IMU streaming CSV lines over UDP or a pty, a Ping360 (visnav.sonar.emulator) answering
+commands on a pty or UDP, and an ArduSub autopilot sending its MAVLink stream (pymavlink) and taking ours.
 
 An emulator either plays a sequence of ``(delay_s, bytes)`` items in a background thread (each item is
 written `delay_s` after the previous one) or serves: answers what it reads with a function's reply. The
@@ -12,6 +12,7 @@ fast as possible). Tests add bad bytes by inserting their own items.
 from __future__ import annotations
 
 import json
+import math
 import os
 import select
 import socket
@@ -20,6 +21,7 @@ import time
 import tty
 from typing import Callable, Iterable, Iterator
 
+from stereo_rig.dive.dvl import velocity_message
 from stereo_rig.dive.stream_stats import read_lines
 from visnav.devices.dvl_a50 import wru_sentences, wrz_sentence
 
@@ -243,3 +245,145 @@ class UdpEmulator(Emulator):
 
     def _finish(self) -> None:
         self.sock.close()
+
+
+MavItems = Iterable[tuple[float, object]]     # (autopilot boot time s, pymavlink message object)
+
+
+def _mavlink():
+    import visnav.devices.mavlink_in  # noqa: F401  (MAVLink 2 before pymavlink is imported)
+    from pymavlink.dialects.v20 import ardupilotmega
+    return ardupilotmega
+
+
+def autopilot_items(t_boot_s, accel_m_s2, gyro_rad_s, depth_m=None, attitude_rad=None, every: int = 5,
+                    water_density_kg_m3: float = 1025.0) -> list[tuple[float, object]]:
+    """ArduSub's messages of generated samples: SCALED_IMU (mG, mrad/s, rounded as ArduSub does) at every
+    sample, and every `every` samples SCALED_PRESSURE2 (absolute hPa of `depth_m`, 101325 Pa at the surface) and
+    ATTITUDE (`attitude_rad` rows roll, pitch, yaw)."""
+    m = _mavlink()
+    out = []
+    for k, (t, a, w) in enumerate(zip(t_boot_s, accel_m_s2, gyro_rad_s)):
+        ms = int(round(t * 1e3))
+        mg, mrad = (int(round(x * 1e3 / 9.80665)) for x in a), (int(round(x * 1e3)) for x in w)
+        out.append((t, m.MAVLink_scaled_imu_message(ms, *mg, *mrad, 0, 0, 0, 0)))
+        if k % every == 0 and depth_m is not None:
+            hpa = (101325.0 + depth_m[k] * water_density_kg_m3 * 9.80665) / 100.0
+            out.append((t, m.MAVLink_scaled_pressure2_message(ms, hpa, 0.0, 1500, 0)))
+        if k % every == 0 and attitude_rad is not None:
+            out.append((t, m.MAVLink_attitude_message(ms, *attitude_rad[k], 0.0, 0.0, 0.0)))
+    return out
+
+
+def ardusub_log_items(path, start_s: float = 0.0, duration_s: float = 10.0):
+    """A slice of an ArduSub DataFlash log (.BIN, through pymavlink) as what the autopilot and the DVL would
+    have sent: (MAVLink items, A50 velocity report dicts). IMU instance 0 -> RAW_IMU (mG, mrad/s, as ArduPilot
+    sends it), BARO instance 1 (the external sensor) -> SCALED_PRESSURE2, ATT -> ATTITUDE, GPS -> GPS_RAW_INT;
+    the DVL's VISO position deltas become velocity reports (delta / dt, DVL frame; confidence back to a figure
+    of merit by the BlueOS extension's mapping; altitude from the last RFND) whose time_of_validity is the
+    log's boot time in µs: shift it onto the host clock before playing it. Times are from the log's start."""
+    from pymavlink import mavutil
+
+    m = _mavlink()
+    log = mavutil.mavlink_connection(str(path))
+    items, reports, t0, altitude = [], [], None, -1.0
+    wanted = ["IMU", "BARO", "ATT", "GPS", "VISO", "RFND"]
+    while (rec := log.recv_match(type=wanted)) is not None:
+        t = rec.TimeUS * 1e-6
+        t0 = t if t0 is None else t0
+        if t - t0 < start_s:
+            continue
+        if t - t0 > start_s + duration_s:
+            break
+        kind, us, ms = rec.get_type(), int(rec.TimeUS), int(rec.TimeUS // 1000)
+        if kind == "IMU" and rec.I == 0:
+            mg = [int(round(x * 1e3 / 9.80665)) for x in (rec.AccX, rec.AccY, rec.AccZ)]
+            items.append((t, m.MAVLink_raw_imu_message(us, *mg, *(int(round(x * 1e3)) for x in
+                                                                  (rec.GyrX, rec.GyrY, rec.GyrZ)), 0, 0, 0, 0, 0)))
+        elif kind == "BARO" and rec.I == 1:
+            items.append((t, m.MAVLink_scaled_pressure2_message(ms, rec.Press / 100.0, 0.0, int(rec.Temp * 100), 0)))
+        elif kind == "ATT":
+            items.append((t, m.MAVLink_attitude_message(ms, *(math.radians(x) for x in (rec.Roll, rec.Pitch, rec.Yaw)),
+                                                        0.0, 0.0, 0.0)))
+        elif kind == "GPS":
+            fix = int(rec.Status)
+            items.append((t, m.MAVLink_gps_raw_int_message(us, fix, int(rec.Lat * 1e7), int(rec.Lng * 1e7), 0,
+                                                           int(rec.HDop * 100) if rec.HDop > 0 else 65535, 65535,
+                                                           0, 0, int(rec.NSats))))
+        elif kind == "RFND":
+            altitude = float(rec.Dist)
+        elif kind == "VISO" and rec.dt > 0:
+            v = [rec.PosDX / rec.dt, rec.PosDY / rec.dt, rec.PosDZ / rec.dt]
+            fom = 0.4 * (1.0 - min(max(rec.conf, 0.0), 100.0) / 100.0)
+            reports.append(velocity_message(t, v, rec.conf > 0, altitude, fom, since_last_s=float(rec.dt)))
+    return items, reports
+
+
+class AutopilotEmulator:
+    """An ArduSub stand-in on loopback: a pymavlink ``udpout`` connection to `target` (the host's ``udpin``
+    address, as BlueOS's MAVLink router is set up) from system 1, component 1. `start(items)` plays
+    ``(boot_s, message)`` items at their boot times (divided by `speed`) with a heartbeat each boot second, the
+    stream silent over `pause` (a (from_s, to_s) boot-time span: the autopilot's stream stops, then returns);
+    everything the host sends back is kept in `received` as (receive time s, message); `commands` holds the
+    COMMAND_LONGs among them."""
+
+    def __init__(self, target: tuple[str, int], system: int = 1):
+        _mavlink()
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(f"udpout:{target[0]}:{target[1]}", source_system=system,
+                                               source_component=1)
+        self.received: list[tuple[float, object]] = []
+        self.sent = 0
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def start(self, items: MavItems, speed: float = 1.0, pause: tuple[float, float] | None = None):
+        for target, args in ((self._play, (list(items), speed, pause)), (self._listen, ())):
+            thread = threading.Thread(target=target, args=args, daemon=True, name="autopilot-emulator")
+            thread.start()
+            self._threads.append(thread)
+        return self
+
+    def _play(self, items: list, speed: float, pause) -> None:
+        m = _mavlink()
+        if not items:
+            return
+        first, wall0, beat = items[0][0], time.monotonic(), items[0][0]
+        for boot, msg in items:
+            if self._stop.is_set():
+                return
+            delay = wall0 + _scaled(boot - first, speed) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if pause is not None and pause[0] <= boot - first < pause[1]:
+                continue
+            if boot >= beat:
+                self.conn.mav.send(m.MAVLink_heartbeat_message(m.MAV_TYPE_SUBMARINE, m.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                               0, 0, m.MAV_STATE_ACTIVE, 3))
+                beat = boot + 1.0
+            self.conn.mav.send(msg)
+            self.sent += 1
+
+    def _listen(self) -> None:
+        while not self._stop.is_set():
+            msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            if msg is not None:
+                self.received.append((time.time(), msg))
+
+    def messages(self, kind: str) -> list[tuple[float, object]]:
+        return [(t, msg) for t, msg in self.received if msg.get_type() == kind]
+
+    @property
+    def commands(self) -> list:
+        return [msg for _, msg in self.messages("COMMAND_LONG")]
+
+    def wait(self, timeout_s: float = 30.0) -> None:
+        """Until the items are played."""
+        self._threads[0].join(timeout_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(2.0)
+        self.conn.close()
