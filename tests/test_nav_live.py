@@ -17,6 +17,7 @@ from visnav.cli import main
 from visnav.devices.emulators import AutopilotEmulator, TcpEmulator, UdpEmulator, a50_json_items, autopilot_items, \
     imu_items
 from visnav.devices.mavlink_out import MavlinkListener
+from visnav.nav.aiding import AidingConfig
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.live import LiveOptions, run_live
 from visnav.nav.navigate import NavInputError
@@ -147,3 +148,63 @@ def test_mavlink_stream_without_imu_is_a_clear_error(tmp_path):
         run_live(LiveOptions(tmp_path / "live.tum", mavlink=f"udpin:127.0.0.1:{port}", idle_s=0.6),
                  FilterConfig(init_window_s=0.5))
     autopilot.close()
+
+
+def _seabed_pair(texture, cam_xy_m, size=(320, 240), f_px=300.0, baseline_m=0.1, altitude_m=2.0, px_per_m=400.0):
+    """Left and right images of a flat textured seabed `altitude_m` below a downward camera at `cam_xy_m`
+    (camera frame x, y), rectified pinhole cameras, the right one `baseline_m` along x."""
+    import cv2
+
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    images = []
+    for dx in (0.0, baseline_m):
+        X = (u - w / 2) * altitude_m / f_px + cam_xy_m[0] + dx
+        Y = (v - h / 2) * altitude_m / f_px + cam_xy_m[1]
+        mx, my = (X * px_per_m + texture.shape[1] / 2).astype(np.float32), (Y * px_per_m + texture.shape[0] / 2)
+        images.append(cv2.remap(texture, mx, my.astype(np.float32), cv2.INTER_LINEAR))
+    return images
+
+
+def test_live_vision_from_pairs_being_written(tmp_path):
+    """No DVL: a capture writes stereo pairs into the dive folder while the live navigation runs; their
+    odometry velocities aid the filter (a downward camera, image x to starboard), and the velocity sent to the
+    autopilot is the vehicle's, forward = north."""
+    import cv2
+    from stereo_rig.calibration import StereoCalibration, write_calibration_yaml
+    from stereo_rig.dive.info import DiveInfo, Mount, write_dive_info
+    from stereo_rig.dive.pairs import PairWriter
+
+    dive = tmp_path / "dive"
+    dive.mkdir()
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    write_calibration_yaml(StereoCalibration((320, 240), K, np.zeros(5), K, np.zeros(5), np.eye(3),
+                                             np.array([-0.1, 0, 0]), rectified_input=True), dive / "calibration.yaml")
+    write_dive_info(dive, DiveInfo("live", time.time(), sensors={"stereo": Mount((0, 0, 0), (0, 0, 90))}))
+    rng = np.random.default_rng(3)
+    texture = cv2.GaussianBlur((rng.random((1600, 1600)) * 255).astype(np.uint8), (0, 0), 2.0)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX)
+    port = _free_udp_port()
+    _, items = _autopilot_run(2.8, depth_m=2.0)
+    autopilot = AutopilotEmulator(("127.0.0.1", port))
+
+    def capture():
+        with PairWriter(dive / "stereo") as writer:
+            t0 = time.time()
+            for k in range(14):                         # 5 Hz; camera y is the vehicle's aft: moving forward, y falls
+                time.sleep(max(0.0, t0 + 0.2 * k - time.time()))
+                t = time.time()
+                left, right = _seabed_pair(texture, (0.0, -SPEED_M_S * (t - t0)))
+                writer.write(left, right, t, t, 0.002)
+    threading.Timer(0.3, lambda: (autopilot.start(items), threading.Thread(target=capture, daemon=True).start())).start()
+    out = tmp_path / "live.tum"
+    quick = FilterConfig(init_window_s=0.5, aiding=AidingConfig(rise_s=0.3))      # vision taken after 0.3 s
+    run_live(LiveOptions(out, mavlink=f"udpin:127.0.0.1:{port}", pairs=dive, mounts=dive, idle_s=0.8, stale_s=0.5),
+             quick)
+    autopilot.close()
+    summary = json.loads(out.with_name("live.nav.json").read_text())
+    assert summary["accepted_updates"].get("vision", 0) >= 8
+    assert "vision" in [e["source"] for e in summary["timeline"]]
+    speeds = [msg for _, msg in autopilot.messages("VISION_SPEED_ESTIMATE")]
+    late = np.array([[s.x, s.y] for s in speeds[-5:]])
+    assert np.allclose(late[:, 0], SPEED_M_S, atol=0.08) and np.all(np.abs(late[:, 1]) < 0.08)

@@ -212,7 +212,8 @@ class LiveMux:
     ends when every source has ended (or `idle_s` passes with no item); `close()` closes the links.
     With `reopen` (a function giving a new link) a link that ends is reopened (every `retry_s` until it
     opens) and the parser goes on with it: a device that stops and returns is logged and resumed.
-    `add_source` runs any iterator of (name, item) pairs (the autopilot's MAVLink reader).
+    `add_source` runs any iterator of (name, item) pairs (the autopilot's MAVLink reader, the stereo pairs);
+    an error it raises is raised again by `items()`.
     `received_s` is the host time at which the last yielded item was received.
     """
 
@@ -248,6 +249,8 @@ class LiveMux:
         try:
             for stream, item in items:
                 self._queue.put((stream, item, time.time()))
+        except Exception as exc:          # raised again by items(), in the caller's thread
+            self._queue.put((name, exc, 0.0))
         finally:
             self._queue.put((name, None, 0.0))
 
@@ -289,6 +292,8 @@ class LiveMux:
                 return
             if item is None:
                 self._running -= 1
+            elif isinstance(item, Exception):
+                raise item
             else:
                 self.received_s = received
                 yield name, item
