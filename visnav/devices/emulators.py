@@ -88,8 +88,10 @@ class Emulator:
         self.error: BaseException | None = None
         self.sent_bytes = 0
 
-    def start(self, items: Items) -> "Emulator":
-        return self._run(self._play, list(items))
+    def start(self, items: Items | Callable[[], Items]) -> "Emulator":
+        """Play `items`; a function giving them is called once the link is open (a TCP host connected), so
+        that their timing can start there."""
+        return self._run(self._play, items if callable(items) else list(items))
 
     def serve(self, respond: Callable[[bytes], bytes]) -> "Emulator":
         return self._run(self._serve, respond)
@@ -99,9 +101,11 @@ class Emulator:
         self._thread.start()
         return self
 
-    def _play(self, items: list[tuple[float, bytes]]) -> None:
+    def _play(self, items) -> None:
         try:
             self._open()
+            if callable(items):
+                items = list(items())
             for delay, data in items:
                 if delay:
                     time.sleep(delay)
@@ -324,8 +328,8 @@ class AutopilotEmulator:
     address, as BlueOS's MAVLink router is set up) from system 1, component 1. `start(items)` plays
     ``(boot_s, message)`` items at their boot times (divided by `speed`) with a heartbeat each boot second, the
     stream silent over `pause` (a (from_s, to_s) boot-time span: the autopilot's stream stops, then returns);
-    everything the host sends back is kept in `received` as (receive time s, message); `commands` holds the
-    COMMAND_LONGs among them."""
+    everything the host sends back is kept in `received` as (receive time s, message), and `sent` lists what was
+    sent when; `commands` holds the COMMAND_LONGs received."""
 
     def __init__(self, target: tuple[str, int], system: int = 1):
         _mavlink()
@@ -334,7 +338,7 @@ class AutopilotEmulator:
         self.conn = mavutil.mavlink_connection(f"udpout:{target[0]}:{target[1]}", source_system=system,
                                                source_component=1)
         self.received: list[tuple[float, object]] = []
-        self.sent = 0
+        self.sent: list[tuple[float, float, str]] = []     # (boot s, host time s when sent, message type)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -363,7 +367,7 @@ class AutopilotEmulator:
                                                                0, 0, m.MAV_STATE_ACTIVE, 3))
                 beat = boot + 1.0
             self.conn.mav.send(msg)
-            self.sent += 1
+            self.sent.append((boot, time.time(), msg.get_type()))
 
     def _listen(self) -> None:
         while not self._stop.is_set():

@@ -229,9 +229,11 @@ class LiveMux:
         self.watches: dict[str, SourceWatch] = {}
         self._closers: list[Callable[[], None]] = []
 
-    def add(self, name: str, link: Link, parser, reopen: Callable[[], Link] | None = None,
+    def add(self, name: str, link: Link | None, parser, reopen: Callable[[], Link] | None = None,
             retry_s: float = 1.0) -> None:
-        self._links[name] = link
+        """Read `link` (None: not open yet, `reopen` opens it when the device is there) through `parser`."""
+        if link is not None:
+            self._links[name] = link
         self._start(self._pump, name, link, parser, reopen, retry_s)
 
     def add_source(self, name: str, items: Iterable[tuple[str, object]], close: Callable[[], None] = lambda: None):
@@ -254,9 +256,11 @@ class LiveMux:
         finally:
             self._queue.put((name, None, 0.0))
 
-    def _pump(self, name: str, link: Link, parser, reopen, retry_s: float) -> None:
-        watch = self.watches[name] = SourceWatch(name, link.max_idle_s)
+    def _pump(self, name: str, link: Link | None, parser, reopen, retry_s: float) -> None:
+        watch = self.watches[name] = SourceWatch(name, getattr(link, "max_idle_s", retry_s))
         try:
+            if link is None and (link := self._reopen(name, reopen, retry_s)) is None:
+                return
             while True:
                 for item in reports(link, parser):
                     watch.seen()

@@ -282,6 +282,15 @@ def _links(args: LiveOptions):
     return out
 
 
+def _open_or_wait(name: str, opener):
+    """The device's link, or None when it is not there yet (the live loop keeps trying, every second)."""
+    try:
+        return opener()
+    except OSError as exc:
+        log.warning(f"{name}: cannot open ({exc}); trying again every second")
+        return None
+
+
 def _mounts(path: Path | None) -> dict[str, Lever]:
     if not path:
         return {}
@@ -320,7 +329,7 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
             mux.add_source("autopilot", autopilot.items(), autopilot.close)
         parsers = {}
         for name, opener, parser in links:
-            mux.add(name, opener(), parser, reopen=opener)
+            mux.add(name, _open_or_wait(name, opener), parser, reopen=opener)
             parsers[name] = parser
         if args.pairs:
             from visnav.odometry.live import live_velocities
