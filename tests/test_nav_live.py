@@ -19,7 +19,7 @@ from visnav.devices.emulators import AutopilotEmulator, TcpEmulator, UdpEmulator
 from visnav.devices.mavlink_out import MavlinkListener
 from visnav.nav.aiding import AidingConfig
 from visnav.nav.filter_config import FilterConfig
-from visnav.nav.live import LiveOptions, run_live
+from visnav.nav.live import LiveNavigator, LiveOptions, run_live
 from visnav.nav.navigate import NavInputError
 
 SPEED_M_S = 0.4          # the vehicle moves north at constant speed, level, heading north
@@ -208,3 +208,26 @@ def test_live_vision_from_pairs_being_written(tmp_path):
     speeds = [msg for _, msg in autopilot.messages("VISION_SPEED_ESTIMATE")]
     late = np.array([[s.x, s.y] for s in speeds[-5:]])
     assert np.allclose(late[:, 0], SPEED_M_S, atol=0.08) and np.all(np.abs(late[:, 1]) < 0.08)
+
+
+def test_first_gps_fix_sets_the_origin_and_frees_the_position():
+    """LiveNavigator alone: at rest, a fix after the start sets the local origin (noted), the horizontal position
+    becomes unknown until fixes pin it, and an invalid fix (no 3D fix) is not fused."""
+    from visnav.devices.mavlink_in import Fix
+
+    live = LiveNavigator({}, FilterConfig(init_window_s=0.5))
+    for k in range(400):                                    # 4 s at 100 Hz; fixes at 10 Hz from 0.6 s
+        t = 1000.0 + 0.01 * k
+        live.add("imu", (t, [0.0, 0.0, -9.80665, 0.0, 0.0, 0.0]))
+        if k >= 60 and k % 10 == 0:
+            live.add("gps", Fix(t, 48.0 + 1e-5 * (k >= 300), -124.0, 1, 1.0) if k != 70 else Fix(t, 0, 0, 0, 1.0))
+    assert live.origin == (48.0, -124.0) and any("origin: first GPS fix" in n for n in live.notes)
+    kf = live.nav.kf
+    assert kf.accepted.get("gps", 0) >= 15
+    assert 0.3 < kf.nav.p_n[0] < 1.2                        # pulled towards the last fixes, 1.1 m north
+
+
+def test_bad_live_value_is_one_line_naming_the_flag(tmp_path, capsys):
+    code = main(["nav", "--live", "--mavlink", "udpin:127.0.0.1:0", "--water-density", "1.025", "--out",
+                 str(tmp_path / "x.tum")])
+    assert code == 1 and "--water-density 1.025 is outside [990, 1050]" in capsys.readouterr().err
