@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     late = boot > boot[0] + 5.0                              # after the start and the filter's settling
     diff = np.linalg.norm(ours[late] - ekf[late], axis=1)
     summary = json.loads(out.with_name(out.stem + ".nav.json").read_text())
-    result = {"log": str(args.log), "slice_s": [args.start_s, args.seconds],
+    result = {"log": str(args.log.resolve()), "slice_s": [args.start_s, args.seconds],
               "played": {kind: sum(1 for *_, x in autopilot.sent if x == kind)
                          for kind in ("RAW_IMU", "SCALED_PRESSURE2", "ATTITUDE", "GPS_RAW_INT")},
               "dvl_reports": len(reports), "speed_estimates": len(speeds),

@@ -52,7 +52,7 @@ def _host_port(text: str, what: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _item_time(name: str, item) -> float:
+def _item_time(item) -> float:
     """The host time of an aiding item: a report's t_s, or the first element of a (t_s, ...) tuple."""
     return float(item[0]) if isinstance(item, tuple) else float(item.t_s)
 
@@ -104,7 +104,7 @@ class LiveNavigator:
                 self._push(name, item)
 
     def _push(self, name: str, item) -> None:
-        heapq.heappush(self._pending, (_item_time(name, item), self._seq, name, item))
+        heapq.heappush(self._pending, (_item_time(item), self._seq, name, item))
         self._seq += 1
 
     def _imu(self, t: float, f_b: np.ndarray, w_b: np.ndarray, received_s: float) -> None:
