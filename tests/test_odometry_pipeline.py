@@ -87,3 +87,29 @@ def test_a_gap_in_kitti_numbering_is_a_gap_in_time(tmp_path):
     (tmp_path / "times.txt").write_text("0.0\n0.1\n")
     with pytest.raises(SequenceError, match="2 times for 3 frames"):
         _kitti_times(tmp_path, names)
+
+
+def test_live_pairs_recover_from_a_clock_glitch_forward():
+    from collections import deque
+
+    from visnav.odometry.live import _pair
+
+    class Vo:
+        def frame(self, left, right):
+            return left
+
+        def motion(self, a, b, right):
+            return Motion(_step(0.5 * (b - a)), np.eye(6) * 1e-4, 100, 120, 0.3, True, 0.8)
+
+    class Seq:
+        t_s = np.arange(10) * 0.5
+        t_s[4] += 8.0
+
+        def load(self, i):
+            return i, i
+    prev, intervals, rows = None, deque(maxlen=20), []
+    for i in range(10):
+        row, prev = _pair(Vo(), Seq(), i, prev, intervals)
+        rows.append(row)
+    assert "not within 4x of the median" in rows[4].note and "does not follow" in rows[5].note
+    assert all(r.valid and r.velocity[2] == pytest.approx(1.0) for r in rows[6:])   # back on the good clock

@@ -56,7 +56,7 @@ def time_outliers(t_s: np.ndarray) -> np.ndarray:
     return out
 
 
-def _untrusted_interval(dt: float, frames: int, nominal: float) -> str | None:
+def untrusted_interval(dt: float, frames: int, nominal: float) -> str | None:
     """Why an interval of dt s over `frames` frame steps cannot divide a motion, or None."""
     expected = nominal * frames
     if nominal > 0 and not expected / MAX_INTERVAL_RATIO <= dt <= expected * MAX_INTERVAL_RATIO:
@@ -73,6 +73,16 @@ class OdometryResult:
     rows: list[VelocityRow]
     skipped: list[tuple[int, str]] = field(default_factory=list)
     predicted: list[int] = field(default_factory=list)
+
+
+def measured_row(m, t_prev_s: float, t_s: float, note: str = "") -> VelocityRow:
+    """The VelocityRow of a valid Motion `m` between frames at t_prev_s and t_s: the mean twist at the
+    midpoint, variances diag(covariance) / dt^2, NaN for what the method does not observe."""
+    dt = t_s - t_prev_s
+    unobserved = ~np.array(m.observed)
+    velocity = np.where(unobserved, np.nan, twist(m.T_p_c, dt))
+    variance = np.where(unobserved, np.nan, np.diag(m.covariance) / dt ** 2)
+    return VelocityRow(0.5 * (t_s + t_prev_s), velocity, variance, m.inliers, True, m.score, "measured", note)
 
 
 def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object], measure: Callable,
@@ -137,18 +147,14 @@ def run_odometry(n_frames: int, t_s: np.ndarray, prepare: Callable[[int], object
                 predict(k, f"motion not measured: {m.reason or 'invalid'}")
                 continue
             poses[k] = poses[j] @ m.T_p_c
-            untrusted = _untrusted_interval(dt, k - j, nominal)
+            untrusted = untrusted_interval(dt, k - j, nominal)
             if untrusted:
                 rows.append(VelocityRow(0.5 * (t_s[k] + t_s[j]), NAN6, NAN6, m.inliers, False, 0.0, "measured",
                                         untrusted))
                 report(f"frame {k}: {untrusted}")
                 continue
-            unobserved = ~np.array(m.observed)
-            velocity = np.where(unobserved, np.nan, twist(m.T_p_c, dt))
-            variance = np.where(unobserved, np.nan, np.diag(m.covariance) / dt ** 2)
-            note = f"spans frames {j}-{k}" if j != k - 1 else ""
-            rows.append(VelocityRow(0.5 * (t_s[k] + t_s[j]), velocity, variance, m.inliers, True, m.score,
-                                    "measured", note))
+            rows.append(measured_row(m, t_s[j], t_s[k], f"spans frames {j}-{k}" if j != k - 1 else ""))
+            velocity = rows[-1].velocity
     if len(out.skipped) >= n_frames - 1:
         raise SequenceError(f"only {n_frames - len(out.skipped)} of {n_frames} frames could be read: "
                             + "; ".join(r for _, r in out.skipped[:3]))
