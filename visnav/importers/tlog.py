@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.core.trajectory import Trajectory
-from stereo_rig.dive.depth import GRAVITY_M_S2, SURFACE_PRESSURE_PA, pressure_to_depth_m
+from stereo_rig.dive.depth import SURFACE_PRESSURE_PA, pressure_to_depth_m
 from stereo_rig.dive.gps import gga_sentence
+from visnav.devices.mavlink_in import GPS_QUALITY, boot_time_s, imu_values
 from visnav.importers.dive_writer import ImportedStreams, LogImportError, Series, add_delta_report, latest
 
 log = logging.getLogger(__name__)
 ARDUPILOT = 3                  # MAV_AUTOPILOT_ARDUPILOTMEGA
-G = GRAVITY_M_S2
 UNIX_FIELD_S = 1e8            # a "boot time" beyond 3 years is a Unix time
 IMU_TYPES = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU")
 TYPES = {*IMU_TYPES, "SCALED_PRESSURE2", "ATTITUDE", "GPS_RAW_INT", "DISTANCE_SENSOR", "LOCAL_POSITION_NED"}
@@ -104,34 +104,30 @@ class _Source:
         self.imu_kind = None
 
     def add(self, kind: str, m) -> None:
-        boot = m.time_usec * 1e-6 if hasattr(m, "time_usec") else m.time_boot_ms * 1e-3
-        k = self.clock.add(boot, m._timestamp)
+        k = self.clock.add(boot_time_s(m), m._timestamp)
         if kind in IMU_TYPES:
             self._imu(kind, m, k)
         elif kind == "SCALED_PRESSURE2":
             self.rows["pressure"].append((k, m.press_abs * 100.0))
         elif kind == "ATTITUDE":
             self.rows["attitude"].append((k, *np.degrees([m.roll, m.pitch, m.yaw])))
-        elif kind == "GPS_RAW_INT" and m.fix_type >= 3:
-            self.rows["gps"].append((k, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, m.satellites_visible,
-                                     m.eph / 100.0 if m.eph != 65535 else 1.0))
+        elif kind == "GPS_RAW_INT" and m.fix_type in GPS_QUALITY:
+            self.rows["gps"].append((k, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, GPS_QUALITY[m.fix_type],
+                                     m.satellites_visible, m.eph / 100.0 if m.eph != 65535 else 1.0))
         elif kind == "DISTANCE_SENSOR" and m.orientation == 25:
             self.rows["range"].append((k, m.current_distance * 0.01))
         elif kind == "LOCAL_POSITION_NED":
             self.rows["local"].append((k, m.x, m.y, m.z))
+
     def _imu(self, kind: str, m, k: int) -> None:
         """One IMU stream only: HIGHRES_IMU when the log has it, else RAW_IMU, else SCALED_IMU."""
         if self.imu_kind is None or IMU_TYPES.index(kind) < IMU_TYPES.index(self.imu_kind):
             self.imu_kind, self.rows["imu"] = kind, []
         if kind != self.imu_kind or (kind == "HIGHRES_IMU" and getattr(m, "id", 0) != 0):
             return
-        acc, gyr = [m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]
-        mag = [m.xmag, m.ymag, m.zmag]
-        if kind != "HIGHRES_IMU":                     # mG, mrad/s, mGauss
-            acc, gyr = [a * 1e-3 * G for a in acc], [w * 1e-3 for w in gyr]
-        else:                                         # m/s^2, rad/s, gauss
-            mag = [1e3 * b for b in mag]
-        self.rows["imu"].append((k, *acc, *gyr, *mag))
+        mag = [m.xmag, m.ymag, m.zmag]                # mGauss; HIGHRES_IMU's in gauss
+        scale = 1e3 if kind == "HIGHRES_IMU" else 1.0
+        self.rows["imu"].append((k, *imu_values(m), *(scale * b for b in mag)))
 
 
 def _series(rows, unix: np.ndarray, columns: slice) -> Series:
@@ -175,9 +171,9 @@ def read_tlog(path: str | Path, water_density_kg_m3: float) -> ImportedStreams:
     s.mag = _series(c.rows["imu"], unix, slice(7, 10))
     s.attitude = _series(c.rows["attitude"], unix, slice(1, 4))
     for k, p in c.rows["pressure"]:
-        s.depth.add(unix[k], pressure_to_depth_m(p, water_density_kg_m3, SURFACE_PRESSURE_PA, G))
-    s.gps = [(unix[k], gga_sentence(unix[k], lat, lon, alt, 1, sats, hdop)) for k, lat, lon, alt, sats, hdop
-             in c.rows["gps"]]
+        s.depth.add(unix[k], pressure_to_depth_m(p, water_density_kg_m3))
+    s.gps = [(unix[k], gga_sentence(unix[k], lat, lon, alt, quality, sats, hdop))
+             for k, lat, lon, alt, quality, sats, hdop in c.rows["gps"]]
     _dvl_reports(collector.viso, c.rows["range"], unix, s)
     s.reference = _reference(c, unix)
     s.notes.append(f"IMU from {c.imu_kind}; depth from SCALED_PRESSURE2 at {water_density_kg_m3:.0f} kg/m^3 "
