@@ -2,6 +2,7 @@
 and a MAVLink round trip to a listener standing in for ArduSub."""
 import math
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -15,7 +16,9 @@ from visnav.devices.mavlink_out import MavlinkListener, MavlinkOut, confidence_f
 from visnav.devices.transports import LiveMux, SerialLink, TcpLink, UdpLink, reports
 
 
-def _messages(n, t0=1_767_225_600.0):
+def _messages(n, t0=None):
+    """n A50 reports from a DVL whose clock is set (now, as the receiver's; default) or starts at t0."""
+    t0 = time.time() if t0 is None else t0
     beams = tuple(Beam(k, 0.02 * k, 1.5 + 0.1 * k, -40.0, -95.0, True) for k in range(4))
     out = []
     for i in range(n):
