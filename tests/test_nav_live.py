@@ -19,7 +19,7 @@ from visnav.devices.emulators import AutopilotEmulator, TcpEmulator, UdpEmulator
 from visnav.devices.mavlink_out import MavlinkListener
 from visnav.nav.aiding import AidingConfig
 from visnav.nav.filter_config import FilterConfig
-from visnav.nav.live import LiveNavigator, LiveOptions, run_live
+from visnav.nav.live import LiveNavigator, LiveOptions, run_live, write_live_outputs
 from visnav.nav.navigate import NavInputError
 
 SPEED_M_S = 0.4          # the vehicle moves north at constant speed, level, heading north
@@ -210,7 +210,7 @@ def test_live_vision_from_pairs_being_written(tmp_path):
     assert np.allclose(late[:, 0], SPEED_M_S, atol=0.08) and np.all(np.abs(late[:, 1]) < 0.08)
 
 
-def test_first_gps_fix_sets_the_origin_and_frees_the_position():
+def test_first_gps_fix_sets_the_origin_and_frees_the_position(tmp_path):
     """LiveNavigator alone: at rest, a fix after the start sets the local origin (noted), the horizontal position
     becomes unknown until fixes pin it, and an invalid fix (no 3D fix) is not fused."""
     from visnav.devices.mavlink_in import Fix
@@ -221,10 +221,12 @@ def test_first_gps_fix_sets_the_origin_and_frees_the_position():
         live.add("imu", (t, [0.0, 0.0, -9.80665, 0.0, 0.0, 0.0]))
         if k >= 60 and k % 10 == 0:
             live.add("gps", Fix(t, 48.0 + 1e-5 * (k >= 300), -124.0, 1, 1.0) if k != 70 else Fix(t, 0, 0, 0, 1.0))
-    assert live.origin == (48.0, -124.0) and any("origin: first GPS fix" in n for n in live.notes)
+    assert live.origin.lat_lon == (48.0, -124.0) and any("origin: first GPS fix" in n for n in live.notes)
     kf = live.nav.kf
     assert kf.accepted.get("gps", 0) >= 15
     assert 0.3 < kf.nav.p_n[0] < 1.2                        # pulled towards the last fixes, 1.1 m north
+    written = write_live_outputs(tmp_path / "live.tum", live, live.result(), {}, {})
+    assert {p.name for p in written} >= {"live.tum", "live.geojson", "live.gpx", "live.nav.json"}
 
 
 def test_bad_live_value_is_one_line_naming_the_flag(tmp_path, capsys):

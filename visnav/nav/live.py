@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from stereo_rig.dive.origin import LocalOrigin
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import Navigator, NavInputError, NavResult, start_navigator
 from visnav.nav.streams import ImuStream, ScalarStream, Streams
@@ -79,7 +80,7 @@ class LiveNavigator:
         self.heading_sigma = heading_sigma_rad
         self.R_bi = mounts["imu"].R_bs if "imu" in mounts else np.eye(3)
         self.nav: Navigator | None = None
-        self.origin: tuple[float, float] | None = None
+        self.origin: LocalOrigin | None = None
         self._imu_buffer: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._early: dict[str, list] = {name: [] for name in AIDING}
         self._pending: list = []          # heap of (t_s, seq, name, item)
@@ -187,11 +188,11 @@ class LiveNavigator:
             nav.gps(fix.t_s, np.full(2, np.nan), False, cfg.gps_sigma_m, 0)
             return
         if self.origin is None:
-            self.origin = (fix.lat_deg, fix.lon_deg)
+            self.origin = LocalOrigin(fix.lat_deg, fix.lon_deg, f"first GPS fix (live, t {fix.t_s:.3f} s)")
             nav.kf.P[0:2, 0:2] += np.eye(2) * cfg.unknown_position_m ** 2
             self.notes.append(f"origin: first GPS fix {fix.lat_deg:.7f}, {fix.lon_deg:.7f}")
             log.info(self.notes[-1])
-        ne = np.array(geodetic_to_ned(fix.lat_deg, fix.lon_deg, self.origin))
+        ne = np.array(geodetic_to_ned(fix.lat_deg, fix.lon_deg, self.origin.lat_lon))
         nav.gps(fix.t_s, ne, True, cfg.gps_sigma_m * fix.hdop, fix.quality)
 
     def _output(self) -> None:
@@ -311,10 +312,21 @@ def _no_start_error(args: LiveOptions, config: FilterConfig, autopilot) -> NavIn
     return NavInputError(f"live: not enough IMU data to start the filter ({config.init_window_s} s needed)")
 
 
+def write_live_outputs(out: Path, live: LiveNavigator, result: NavResult, skips: dict, mounts: dict) -> list[Path]:
+    """TRAJ.tum and its side files (visnav.nav.run.write_outputs) of a live run; with the origin of its first
+    GPS fix also TRAJ.geojson and TRAJ.gpx."""
+    from visnav.nav.run import NavInput, write_outputs
+
+    empty = ImuStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+    nav_input = NavInput(Streams(empty, skips=skips), mounts, live.origin)
+    if live.latency_s:
+        nav_input.notes.append(f"latency IMU sample receipt -> MAVLink sent: {live.latency_summary()}")
+    return write_outputs(out, result, nav_input)
+
+
 def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
     """The live loop of `visnav nav --live`; writes args.out when it ends and returns the result."""
     from visnav.devices.transports import LiveMux
-    from visnav.nav.run import NavInput, write_outputs
 
     mounts = _mounts(args.mounts)
     links = _links(args)
@@ -352,11 +364,7 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
     skips = {name: p.stats.summary() for name, p in parsers.items()}
     if autopilot is not None:
         skips.update({f"autopilot_{k}": v for k, v in autopilot.reader.stats.items()})
-    empty = ImuStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
-    nav_input = NavInput(Streams(empty, skips=skips), mounts, live.origin)
-    if live.latency_s:
-        nav_input.notes.append(f"latency IMU sample receipt -> MAVLink sent: {live.latency_summary()}")
-    write_outputs(args.out, result, nav_input)
+    write_live_outputs(args.out, live, result, skips, mounts)
     log.info(f"live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
              f"{' -> '.join(s for _, s in result.timeline)}, latency {live.latency_summary() or 'n/a'}; "
              f"wrote {args.out}")
