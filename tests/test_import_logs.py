@@ -170,3 +170,21 @@ def test_shared_tlog_skips_bad_frames_and_keeps_the_imu(shared_data, tmp_path):
     assert manifest["skipped"]["bad_data"] == 4
     assert manifest["samples"]["gps"] > 100 and Dive(out).info.sensors.keys() >= {"gps", "depth", "attitude"}
     assert any("below the 20 Hz" in n for n in manifest["notes"])          # RAW_IMU at 2 Hz
+
+
+def test_an_interrupted_import_is_refused_by_readers_and_written_again(tmp_path, monkeypatch):
+    from stereo_rig.dive.manifest import IncompleteDiveError
+    from visnav.importers import dive_writer
+    log = tmp_path / "run.tlog"
+    _write_tlog(log)
+    out = tmp_path / "dive"
+
+    def killed(*args):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(dive_writer.dvl, "write_dvl_jsonl", killed)
+    assert main(["import", "tlog", str(log), "--out", str(out)]) == 130          # "interrupted"
+    with pytest.raises(IncompleteDiveError, match="visnav import tlog"):
+        Dive(out)
+    monkeypatch.undo()
+    assert main(["import", "tlog", str(log), "--out", str(out)]) == 0
+    assert len(read_dvl_jsonl(out / "nav/dvl.jsonl").velocity) == 30 and not (out / ".partial").exists()

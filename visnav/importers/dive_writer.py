@@ -2,12 +2,14 @@
 
 Every importer fills one `ImportedStreams` (times in Unix seconds, the dive format's units and frames) and calls
 `write_dive`. Each file goes through the dive format's own writer (atomic); `manifest.json` (source, counts,
-rates, notes and skipped records) is written last, under the completion rule of stereo_rig/dive/manifest.py. Only streams with samples get a file and a `[sensors.NAME]` table.
+rates, notes and skipped records) is written last, under the completion rule of stereo_rig/dive/manifest.py.
+Only streams with samples get a file and a `[sensors.NAME]` table.
 """
 from __future__ import annotations
 
 import logging
 import math
+import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,14 +17,14 @@ from typing import Protocol
 
 import numpy as np
 
+from stereo_rig.calibration import StereoCalibration, write_calibration_yaml
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import FolderLock
-from stereo_rig.dive.manifest import partial_writer, write_manifest, writing_dive
 from stereo_rig.core.trajectory import Trajectory, write_tum
-from stereo_rig.calibration import StereoCalibration, write_calibration_yaml
 from stereo_rig.dive import attitude, depth, dvl, gps, imu, info, mag
 from stereo_rig.dive.dvl import velocity_message
 from stereo_rig.dive.imu import STRAPDOWN_MIN_RATE_HZ
+from stereo_rig.dive.manifest import partial_writer, write_manifest, writing_dive
 from stereo_rig.dive.pairs import PairWriter
 
 log = logging.getLogger(__name__)
@@ -104,7 +106,7 @@ class ImportedStreams:
         starts += [self.pairs.start_time_s] if self.pairs is not None and len(self.pairs) else []
         if not starts:
             raise LogImportError(f"{self.source}: no IMU, depth, attitude, magnetometer, GPS, DVL or stereo record: "
-                               f"nothing to import from this {self.kind} log")
+                                 f"nothing to import from this {self.kind} log")
         return min(starts)
 
 
@@ -202,7 +204,11 @@ def write_dive(out: str | Path, s: ImportedStreams) -> dict:
     """Write the dive folder `out` from `s` (refusing a folder that already holds a complete dive; an import that
     was interrupted is written again); the manifest dict."""
     out = Path(out)
-    if (out / "dive.toml").exists() and partial_writer(out) is None:
+    interrupted = partial_writer(out) if out.exists() else None
+    if interrupted is not None:
+        log.warning(f"{out}: an interrupted import ({interrupted}): written again from the start")
+        shutil.rmtree(out)
+    elif (out / "dive.toml").exists():
         raise LogImportError(f"{out}: already holds a dive (dive.toml): give an empty or new folder")
     writer = f"visnav import {s.kind}"
     out.mkdir(parents=True, exist_ok=True)
