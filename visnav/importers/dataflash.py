@@ -7,7 +7,7 @@ What is taken (units as ArduPilot logs them; frames body FRD, the autopilot's bo
   from BARO2_GND_PRESS when logged, else 101325 Pa (a constant offset either way);
 - ATT: Roll, Pitch, Yaw deg, the autopilot's attitude;
 - MAG (instance 0): MagX..Z mGauss;
-- GPS (instance 0) with a 3D fix (Status >= 3): GGA sentences;
+- GPS (instance 0) with a 3D fix (Status >= 3): GGA sentences of its fix quality (DGPS, RTK);
 - VISO, the DVL as ArduPilot received it (VISION_POSITION_DELTA from the Water Linked extension): PosDX..Z m
   over dt s in the body frame become velocity reports, PosD / dt, marked derived, their fom from the
   extension's confidence (conf = 100 (1 - fom / 0.4)); altitude from the latest downward RFND (Orient 25);
@@ -17,7 +17,6 @@ modification time is taken as the last record's time (said in dive.toml's start_
 """
 from __future__ import annotations
 
-import logging
 import os
 from pathlib import Path
 
@@ -26,9 +25,9 @@ import numpy as np
 from stereo_rig.core.trajectory import Trajectory
 from stereo_rig.dive.depth import GRAVITY_M_S2, SURFACE_PRESSURE_PA, pressure_to_depth_m
 from stereo_rig.dive.gps import gga_sentence
+from visnav.devices.mavlink_in import GPS_QUALITY
 from visnav.importers.dive_writer import ImportedStreams, LogImportError, Series, add_delta_report, latest
 
-log = logging.getLogger(__name__)
 GPS_EPOCH_UNIX_S = 315964800.0      # 1980-01-06
 GPS_LEAP_S = 18.0                   # GPS - UTC since 2017
 RFND_DOWN = 25                      # MAV_SENSOR_ROTATION_PITCH_270
@@ -86,8 +85,9 @@ class _Collector:
     def _gps(self, t: float, m) -> None:
         if getattr(m, "GWk", 0) > 0 and self.gps_time_base is None:
             self.gps_time_base = gps_to_unix_s(m.GWk, m.GMS) - t
-        if m.Status >= 3:
-            self.gps.append((t, m.Lat, m.Lng, m.Alt, getattr(m, "NSats", 8), getattr(m, "HDop", 1.0)))
+        if m.Status in GPS_QUALITY:                  # the same fix types as MAVLink's GPS_RAW_INT
+            self.gps.append((t, m.Lat, m.Lng, m.Alt, GPS_QUALITY[m.Status], getattr(m, "NSats", 8),
+                             getattr(m, "HDop", 1.0)))
 
 
 def boot_time_s(m) -> float:
@@ -154,8 +154,8 @@ def read_dataflash(path: str | Path, water_density_kg_m3: float) -> ImportedStre
     surface = c.params.get("BARO2_GND_PRESS", SURFACE_PRESSURE_PA)
     for t, (p,) in zip(c.baro.t_s, c.baro.rows):
         s.depth.add(base + t, pressure_to_depth_m(p, density, surface, GRAVITY_M_S2))
-    s.gps = [(base + t, gga_sentence(base + t, lat, lon, alt, 1, sats, hdop)) for t, lat, lon, alt, sats, hdop
-             in c.gps]
+    s.gps = [(base + t, gga_sentence(base + t, lat, lon, alt, quality, sats, hdop))
+             for t, lat, lon, alt, quality, sats, hdop in c.gps]
     _dvl_reports(c, base, s)
     s.reference = _reference(c, base)
     s.notes.append(f"depth from BARO instance 1 (external sensor) at {density:.0f} kg/m^3, {said}; surface "

@@ -12,7 +12,6 @@ log saw it) as derived velocity reports; LOCAL_POSITION_NED with ATTITUDE as the
 """
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,6 @@ from stereo_rig.dive.gps import gga_sentence
 from visnav.devices.mavlink_in import GPS_QUALITY, boot_time_s, imu_values
 from visnav.importers.dive_writer import ImportedStreams, LogImportError, Series, add_delta_report, latest
 
-log = logging.getLogger(__name__)
 ARDUPILOT = 3                  # MAV_AUTOPILOT_ARDUPILOTMEGA
 UNIX_FIELD_S = 1e8            # a "boot time" beyond 3 years is a Unix time
 IMU_TYPES = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU")
