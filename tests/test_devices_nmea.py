@@ -57,3 +57,16 @@ def test_device_modules_stay_light():
             "heavy = [m for m in ('open3d', 'torch', 'cv2', 'matplotlib') if m in sys.modules]; print(heavy)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_live_nmea_sentences_become_fixes_timed_by_their_receipt():
+    from stereo_rig.dive.gps import NmeaStream, gga_sentence
+    gga = gga_sentence(0.0, 48.38614, -124.63057, 1.0, 2, 9, 0.8)
+    body = "GPRMC,000000.00,A,4823.1684,N,12437.8342,W,0.0,0.0,010126,,"
+    rmc = f"${body}*{nmea_checksum(body):02X}"
+    stream = NmeaStream("gps-udp")
+    fixes = stream.feed((gga + "\r\n" + rmc + "\r\n$GPGGA,bad*00\r\n" + gga[:20]).encode(), 100.0)
+    assert [f.kind for f in fixes] == ["GGA"] and fixes[0].t_s == 100.0 and fixes[0].quality == 2
+    assert fixes[0].lat_deg == pytest.approx(48.38614, abs=1e-6) and fixes[0].hdop == pytest.approx(0.8)
+    assert stream.stats.counts["ignored_sentence"] == 1 and stream.stats.skipped == 2   # RMC beside GGA, bad one
+    assert [f.kind for f in stream.feed((gga[20:] + "\n").encode(), 101.0)] == ["GGA"]     # the split line, whole

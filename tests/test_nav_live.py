@@ -233,3 +233,24 @@ def test_bad_live_value_is_one_line_naming_the_flag(tmp_path, capsys):
     code = main(["nav", "--live", "--mavlink", "udpin:127.0.0.1:0", "--water-density", "1.025", "--out",
                  str(tmp_path / "x.tum")])
     assert code == 1 and "--water-density 1.025 is outside [990, 1050]" in capsys.readouterr().err
+
+
+def test_a_gps_receiver_over_udp_sets_the_origin_at_the_surface(tmp_path):
+    """The autopilot at the surface (no depth aid below 0.5 m) and a GPS receiver sending NMEA over UDP: its
+    first fix sets the local origin, later fixes aid the filter, and the outputs are georeferenced."""
+    from stereo_rig.dive.gps import gga_sentence
+    mav_port, gps_port = _free_udp_port(), _free_udp_port()
+    _, items = _autopilot_run(2.5, depth_m=0.1)
+    autopilot = AutopilotEmulator(("127.0.0.1", mav_port))
+    gps = UdpEmulator(target=("127.0.0.1", gps_port))
+    fixes = [(0.1, (gga_sentence(time.time() + 0.3 + 0.1 * k, 48.38614, -124.63057, 0.0, 1, 9, 0.9) + "\r\n").encode())
+             for k in range(12)]                         # 10 Hz, within the autopilot's 2.5 s
+    threading.Timer(0.3, lambda: (autopilot.start(items), gps.start(fixes))).start()
+    out = tmp_path / "live.tum"
+    run_live(LiveOptions(out, mavlink=f"udpin:127.0.0.1:{mav_port}", gps_udp=f"127.0.0.1:{gps_port}", idle_s=0.6,
+                         stale_s=0.5), FilterConfig(init_window_s=0.5))
+    autopilot.close()
+    summary = json.loads(out.with_name("live.nav.json").read_text())
+    assert summary["accepted_updates"].get("gps", 0) >= 4 and summary["inputs"]["gps"]["kept"] >= 10
+    assert summary["origin_lat_lon_deg"] == pytest.approx([48.38614, -124.63057], abs=1e-6)
+    assert out.with_name("live.geojson").exists() and out.with_name("live.gpx").exists()

@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from functools import reduce
 
 from stereo_rig.core.files import atomic_path
-from stereo_rig.dive.stream_stats import StreamStats, read_lines
+from stereo_rig.dive.stream_stats import LineBuffer, StreamStats, read_lines
 from stereo_rig.core.errors import VisnavError
 
 
@@ -113,6 +114,23 @@ def parse_sentence(sentence: str) -> dict:
     raise NmeaError(f"ignored_sentence: {fields[0]}")
 
 
+def _fix(sentence: str, t: float, last: GpsFix | None, line: int, offset: int) -> GpsFix:
+    """The fix of one sentence received at t (NmeaError naming the problem: a time not after `last`'s, a bad
+    sentence); an invalid fix has NaN position."""
+    if last is not None and not t > last.t_s:
+        raise NmeaError(f"time_not_increasing: {t} after {last.t_s}")
+    f = parse_sentence(sentence)
+    if not f["valid"]:
+        f["lat_deg"] = f["lon_deg"] = f["alt_m"] = math.nan
+    return GpsFix(t, f["kind"], f["lat_deg"], f["lon_deg"], f["alt_m"], f["quality"], f["satellites"], f["hdop"],
+                  f["valid"], line, offset)
+
+
+def _skip(stats: StreamStats, error: NmeaError, line: int, offset: int) -> None:
+    reason, _, detail = str(error).partition(": ")
+    stats.skip(reason, line, offset, detail)
+
+
 def read_gps_nmea(path) -> GpsLog:
     """A dive's ``nav/gps.nmea``: lines ``t_s,<sentence>``; bad lines counted with their positions."""
     stats = StreamStats(str(path))
@@ -127,19 +145,50 @@ def read_gps_nmea(path) -> GpsLog:
                 t = float(t_text)
             except ValueError:
                 raise NmeaError(f"bad_time_field: {t_text[:20]!r}") from None
-            if fixes and not t > fixes[-1].t_s:
-                raise NmeaError(f"time_not_increasing: {t} after {fixes[-1].t_s}")
-            f = parse_sentence(sentence)
+            fixes.append(_fix(sentence, t, fixes[-1] if fixes else None, line, offset))
         except NmeaError as e:
-            reason, _, detail = str(e).partition(": ")
-            stats.skip(reason, line, offset, detail)
+            _skip(stats, e, line, offset)
             continue
-        if not f["valid"]:
-            f["lat_deg"] = f["lon_deg"] = f["alt_m"] = math.nan
-        fixes.append(GpsFix(t, f["kind"], f["lat_deg"], f["lon_deg"], f["alt_m"], f["quality"], f["satellites"],
-                            f["hdop"], f["valid"], line, offset))
         stats.kept += 1
     return GpsLog(fixes, stats)
+
+
+class NmeaStream:
+    """A receiver's live NMEA 0183 sentences (serial or UDP bytes, no ``t_s,`` prefix): `feed(chunk,
+    host_time_s)` gives the fixes its complete lines hold, timed by their receive time: GGA, or RMC from a
+    receiver that sends no GGA; other sentences and bad lines are counted in `stats`, as the file reader
+    counts them."""
+
+    def __init__(self, source: str = "gps"):
+        self.stats = StreamStats(source)
+        self._buffer = LineBuffer()
+        self._last: GpsFix | None = None
+        self._gga = False                 # GGA sentences seen: RMC (no quality, no HDOP) then ignored
+
+    def feed(self, chunk: bytes, host_time_s: float | None = None) -> list[GpsFix]:
+        return self._fixes(self._buffer.feed(chunk), time.time() if host_time_s is None else host_time_s)
+
+    def finish(self) -> list[GpsFix]:
+        """The fix of an unterminated last line, when the stream ends."""
+        return self._fixes(self._buffer.flush(), time.time())
+
+    def _fixes(self, lines, t: float) -> list[GpsFix]:
+        out = []
+        for raw, line, offset in lines:
+            sentence = raw.decode("ascii", "replace").strip()
+            if not sentence:
+                continue
+            try:
+                fix = _fix(sentence, t if not out else out[-1].t_s + 1e-6, self._last, line, offset)
+                if fix.kind == "RMC" and self._gga:
+                    raise NmeaError("ignored_sentence: RMC beside GGA (the same epoch's fix)")
+            except NmeaError as e:
+                _skip(self.stats, e, line, offset)
+                continue
+            self._last, self._gga = fix, self._gga or fix.kind == "GGA"
+            out.append(fix)
+            self.stats.kept += 1
+        return out
 
 
 def format_angle(value_deg: float, degree_digits: int, hemispheres: str, minute_decimals: int) -> str:

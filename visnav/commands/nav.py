@@ -5,6 +5,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from stereo_rig.core.config import count
 from visnav.devices.mavlink_in import IMU_TYPES, PRESSURE_TYPES
 
 MODES = ("auto", "dvl", "vision", "none")
@@ -41,7 +42,8 @@ def live_options(args):
                        args.imu_baud, args.mavlink, args.mavlink_imu, pressure, args.mavlink_rate,
                        not args.no_autopilot_heading, args.water_density, args.surface_pressure,
                        Path(args.pairs) if args.pairs else None, Path(args.mounts) if args.mounts else None,
-                       args.idle_s, duration_s=args.duration)
+                       args.idle_s, duration_s=args.duration, gps_udp=args.gps_udp, gps_serial=args.gps_serial,
+                       gps_baud=args.gps_baud)
 
 
 def nav_command(args) -> int:
@@ -119,7 +121,12 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
                       help="instead of the autopilot's: IMU CSV lines t_s,ax,ay,az,gx,gy,gz on a serial port")
     live.add_argument("--imu-udp", metavar="HOST:PORT",
                       help="instead of the autopilot's: IMU CSV lines as UDP datagrams (listen address)")
-    live.add_argument("--imu-baud", type=int, default=115200, help="IMU serial baud rate (default: %(default)s)")
+    live.add_argument("--imu-baud", type=count.arg_type(int), default=115200, help="IMU serial baud rate (default: %(default)s)")
+    live.add_argument("--gps-udp", metavar="HOST:PORT", help="a GPS receiver's NMEA sentences (GGA, RMC) as UDP "
+                      "datagrams (listen address, e.g. 127.0.0.1:27000 from a topside receiver or Water Linked UGPS)")
+    live.add_argument("--gps-serial", metavar="PORT", help="a GPS receiver's NMEA sentences on a serial port")
+    live.add_argument("--gps-baud", type=count.arg_type(int), default=9600,
+                      help="GPS serial baud rate (default: %(default)s)")
     live.add_argument("--pairs", metavar="DIVE_DIR", help="vision velocities of the stereo pairs a capture is writing "
                       "into DIVE_DIR/stereo (its calibration.yaml), as they complete")
     live.add_argument("--mounts", metavar="DIVE", help="a dive folder (or its dive.toml) whose [sensors] give the "

@@ -193,7 +193,8 @@ class LiveNavigator:
             self.notes.append(f"origin: first GPS fix {fix.lat_deg:.7f}, {fix.lon_deg:.7f}")
             log.info(self.notes[-1])
         ne = np.array(geodetic_to_ned(fix.lat_deg, fix.lon_deg, self.origin.lat_lon))
-        nav.gps(fix.t_s, ne, True, cfg.gps_sigma_m * fix.hdop, fix.quality)
+        hdop = fix.hdop if math.isfinite(fix.hdop) and fix.hdop > 0 else 1.0      # RMC gives none
+        nav.gps(fix.t_s, ne, True, cfg.gps_sigma_m * hdop, fix.quality)
 
     def _output(self) -> None:
         nav = self.nav
@@ -250,6 +251,9 @@ class LiveOptions:
     idle_s: float = 5.0
     stale_s: float = 1.0
     duration_s: float | None = None
+    gps_udp: str | None = None
+    gps_serial: str | None = None
+    gps_baud: int = 9600
 
     @property
     def csv_imu(self) -> bool:
@@ -259,6 +263,7 @@ class LiveOptions:
 def _links(args: LiveOptions):
     """(name, open_link, parser) for each byte-stream device named in the options."""
     from stereo_rig.dive.dvl import JsonStreamParser
+    from stereo_rig.dive.gps import NmeaStream
     from stereo_rig.dive.imu import imu_stream
     from visnav.devices import dvl_a50
     from visnav.devices.transports import SerialLink, TcpLink, UdpLink
@@ -277,6 +282,12 @@ def _links(args: LiveOptions):
     elif args.imu_serial:
         out.append(("imu", partial(SerialLink, args.imu_serial, args.imu_baud, max_idle_s=stale),
                     imu_stream("imu-serial", live=True)))
+    if args.gps_udp:
+        out.append(("gps", partial(UdpLink, *_host_port(args.gps_udp, "--gps-udp"), listen=True, max_idle_s=stale),
+                    NmeaStream("gps-udp")))
+    elif args.gps_serial:
+        out.append(("gps", partial(SerialLink, args.gps_serial, args.gps_baud, max_idle_s=stale),
+                    NmeaStream("gps-serial")))
     if not args.csv_imu and not args.mavlink:
         raise NavInputError("--live needs an IMU: the autopilot's (--mavlink URL) or CSV rows (--imu-udp HOST:PORT "
                             "or --imu-serial PORT)")
