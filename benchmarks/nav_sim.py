@@ -137,9 +137,11 @@ def consumer_gps_dive(dive: Path, scenario_path: Path, out: Path) -> Path:
 
 def transect_dives(dive: Path, scenario: Path, config: FilterConfig, velocities, tmp: Path) -> dict:
     """The transect dive as simulated (RTK GPS) and with the consumer GPS, the same vision velocities."""
-    from visnav.nav.run import load_input, vision_file
+    from visnav.nav.run import load_input, vision_file, vision_stream
+    from visnav.odometry.dive_odometry import dive_odometry
 
-    rtk = load_input(dive, config, None if velocities is None else vision_file(velocities))
+    vision = vision_file(velocities) if velocities is not None else vision_stream(dive_odometry(dive).result.rows)
+    rtk = load_input(dive, config, vision)
     consumer_folder = consumer_gps_dive(dive, scenario, tmp / "consumer_gps")
     consumer = load_input(consumer_folder, config)
     consumer.streams.vision = rtk.streams.vision
