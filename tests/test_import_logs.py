@@ -188,3 +188,18 @@ def test_an_interrupted_import_is_refused_by_readers_and_written_again(tmp_path,
     monkeypatch.undo()
     assert main(["import", "tlog", str(log), "--out", str(out)]) == 0
     assert len(read_dvl_jsonl(out / "nav/dvl.jsonl").velocity) == 30 and not (out / ".partial").exists()
+
+
+def test_an_install_without_the_log_libraries_says_which_extra(tmp_path, capsys, monkeypatch):
+    import builtins
+    real_import = builtins.__import__
+
+    def no_pymavlink(name, *args, **kwargs):
+        if name.startswith("pymavlink"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return real_import(name, *args, **kwargs)
+    log = tmp_path / "run.tlog"
+    _write_tlog(log)
+    monkeypatch.setattr(builtins, "__import__", no_pymavlink)
+    assert main(["import", "tlog", str(log), "--out", str(tmp_path / "d")]) == 1
+    assert "visnav import tlog needs pymavlink: pip install 'underwater-visnav[logs]'" in capsys.readouterr().err

@@ -50,11 +50,15 @@ def _date(text: str) -> datetime.date:
 
 
 def import_command(args) -> int:
-    from visnav.importers.dive_writer import write_dive
+    from visnav.importers.dive_writer import LogImportError, write_dive
 
     module, function, _, _ = KINDS[args.kind]
-    reader = getattr(importlib.import_module(module), function)
-    streams = reader(args.log, args.water_density, **_options(args))
+    try:
+        reader = getattr(importlib.import_module(module), function)
+        streams = reader(args.log, args.water_density, **_options(args))
+    except ModuleNotFoundError as exc:         # a light install (`vehicle`) without the importers' libraries
+        raise LogImportError(f"visnav import {args.kind} needs {exc.name}: pip install "
+                             "'underwater-visnav[logs]'") from None
     manifest = write_dive(args.out, streams)
     counts = ", ".join(f"{n} {name}" for name, n in manifest["samples"].items() if n)
     log.info(f"{args.out}: {counts} (times: {manifest['start_time_source']})")
