@@ -30,6 +30,7 @@ import numpy as np
 from recon.correlation import WindowStats, zncc, zncc3, zssd
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, detect_harris
+from recon.interpolate import interpolate_weak, peak_ratio
 from recon.refine import fill_occlusions, fill_small_holes, redecide_steps, step_band, support_lut
 from recon.seed_matching import SeedMatchConfig, match_seeds
 from stereo_rig.core.config import field, non_negative, positive
@@ -69,6 +70,10 @@ class PropagationConfig:
     # Enclosed holes up to fill_max_area_px whose border spans <= fill_max_range_px are filled.
     fill_max_area_px: int = field(200, lambda v: v >= 0, "non-negative (0: off)")
     fill_max_range_px: float = field(4.0, non_negative)
+    # Weakly localised pixels (NCC peak curvature over mismatch below min_peak_ratio; filled holes) take
+    # the membrane interpolation of the well-localised ones around them (recon/interpolate.py).
+    min_peak_ratio: float = field(10.0, non_negative)
+    interpolation_sweeps: int = field(10, lambda v: 1 <= v <= 1000, "1 to 1000")
     harris: HarrisConfig = dc_field(default_factory=HarrisConfig)
     seeds: SeedMatchConfig = dc_field(default_factory=SeedMatchConfig)
     flow: FlowFilterConfig = dc_field(default_factory=FlowFilterConfig)
@@ -164,12 +169,14 @@ def _grow(A, mA, nA, B, mB, nB, r, sx, sy, sd, ss, allowed, d_min, d_max, min_nc
 
 @nb.njit(cache=True, nogil=True)
 def _subpixel(A, mA, nA, B, mB, nB, r, disp, curve):
-    """Float disparity: parabola through the NCC at d-1, d, d+1 (NaN where disp < 0).
+    """(float disparity, peak ratio): parabola through the NCC at d-1, d, d+1 (NaN where disp < 0), and
+    how well that curve localises the match (`interpolate.peak_ratio`; NaN where there is no curve).
 
     curve: NCC at d-1, d, d+1 already known from the growth (NaN: compute it here).
     """
     h, w = disp.shape
     out = np.full((h, w), np.nan, np.float32)
+    ratio = np.full((h, w), np.nan, np.float32)
     for y in range(h):
         for x in range(w):
             d = disp[y, x]
@@ -185,10 +192,28 @@ def _subpixel(A, mA, nA, B, mB, nB, r, disp, curve):
                 cm = zncc(A, mA, nA, B, mB, nB, y, x, x - d + 1, r)
             if np.isnan(cp):
                 cp = zncc(A, mA, nA, B, mB, nB, y, x, x - d - 1, r)
+            ratio[y, x] = peak_ratio(cm, c0, cp)
             den = cm - 2.0 * c0 + cp
             if den < 0:
                 out[y, x] = d + min(0.5, max(-0.5, 0.5 * (cm - cp) / den))
-    return out
+    return out, ratio
+
+
+@nb.njit(cache=True, nogil=True)
+def _peak_ratios_at(A, mA, nA, B, mB, nB, r, disp, where, ratio):
+    """ratio[y, x] = the peak ratio of the NCC curve at the nearest integer of disp[y, x], where `where` holds."""
+    h, w = disp.shape
+    for y in range(r, h - r):
+        for x in range(r, w - r):
+            if not where[y, x]:
+                continue
+            d = int(np.rint(disp[y, x]))
+            if x - d - 1 < r or x - d + 1 >= w - r:
+                ratio[y, x] = np.nan
+                continue
+            ratio[y, x] = peak_ratio(zncc(A, mA, nA, B, mB, nB, y, x, x - d + 1, r),
+                                     zncc(A, mA, nA, B, mB, nB, y, x, x - d, r),
+                                     zncc(A, mA, nA, B, mB, nB, y, x, x - d - 1, r))
 
 
 def _reach(shape: tuple[int, int], x: np.ndarray, y: np.ndarray, radius_px: float) -> np.ndarray:
@@ -198,8 +223,8 @@ def _reach(shape: tuple[int, int], x: np.ndarray, y: np.ndarray, radius_px: floa
     return cv2.distanceTransform(mask, cv2.DIST_L2, 5) <= radius_px
 
 
-def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d_max, cfg) -> np.ndarray:
-    """Float disparity on the grid of `sa` grown from seeds (x, y, d, ncc) towards `sb`."""
+def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d_max, cfg):
+    """(float disparity, peak ratio) on the grid of `sa` grown from seeds (x, y, d, ncc) towards `sb`."""
     order = np.argsort(-s, kind="stable")
     x, y, d, s = x[order], y[order], d[order], s[order]
     allowed = _reach(sa.image.shape, x, y, cfg.radius_px)
@@ -207,12 +232,14 @@ def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d
     disp, curve = _grow(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius,
                         x, y, d, s.astype(np.float64), allowed, d_min, d_max, cfg.min_ncc, min_norm,
                         cfg.flat_max_rms ** 2, cfg.unique)
-    sub = _subpixel(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, disp, curve)
+    sub, ratio = _subpixel(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, disp, curve)
     if cfg.step_band_px == 0:
-        return sub
+        return sub, ratio
     lo, hi = step_band(disp, cfg.step_band_px, cfg.step_px)
-    return redecide_steps(sa.image, sb.image, disp, lo, hi, sub, cfg.step_px, cfg.support_radius,
-                          support_lut(cfg.support_gamma), d_min, d_max)
+    out = redecide_steps(sa.image, sb.image, disp, lo, hi, sub, cfg.step_px, cfg.support_radius,
+                         support_lut(cfg.support_gamma), d_min, d_max)
+    _peak_ratios_at(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, out, out != sub, ratio)
+    return out, ratio
 
 
 @nb.njit(cache=True, nogil=True)
@@ -262,22 +289,25 @@ def disparity_from_seeds(stats_l: WindowStats, stats_r: WindowStats, x, y, d, s,
     x, y, d, s = x[keep], y[keep], d[keep], s[keep]
     grow = partial(_propagate_one_way, d=d, s=s, d_min=d_min, d_max=d_max, cfg=cfg)
     if not cfg.left_right_check:
-        return _clean(grow(stats_l, stats_r, x, y), cfg)
+        return _clean(*grow(stats_l, stats_r, x, y), cfg)
     w = stats_l.image.shape[1]
     with ThreadPoolExecutor(2) as pool:      # the numba kernels release the GIL: one core each
         right_run = pool.submit(grow, stats_r.mirrored(), stats_l.mirrored(), w - 1 - (x - d), y)
-        dl = grow(stats_l, stats_r, x, y)
-        dr = right_run.result()[:, ::-1]
+        dl, ratio = grow(stats_l, stats_r, x, y)
+        dr = right_run.result()[0][:, ::-1]
     dl[~_left_right_consistent(dl, dr, cfg.left_right_tolerance_px)] = np.nan
-    return _clean(dl, cfg)
+    return _clean(dl, ratio, cfg)
 
 
-def _clean(disp: np.ndarray, cfg: PropagationConfig) -> np.ndarray:
-    """Speckles removed, edges trimmed, half-occlusions and small enclosed holes filled."""
+def _clean(disp: np.ndarray, ratio: np.ndarray, cfg: PropagationConfig) -> np.ndarray:
+    """Speckles removed, edges trimmed, half-occlusions and small enclosed holes filled, weakly localised
+    pixels interpolated. `ratio`: the peak ratio of each pixel's NCC curve (changed here)."""
     disp = trim_edges(remove_speckles(disp, cfg.speckle_size_px, cfg.speckle_range_px), cfg.edge_trim_px)
+    ratio[~np.isfinite(disp)] = np.nan                # what is filled in below is weak
     if cfg.fill_occlusions:
         disp = fill_occlusions(disp, cfg.occlusion_slack_px)
-    return fill_small_holes(disp, cfg.fill_max_area_px, cfg.fill_max_range_px)
+    disp = fill_small_holes(disp, cfg.fill_max_area_px, cfg.fill_max_range_px)
+    return interpolate_weak(disp, ratio, cfg.min_peak_ratio, cfg.step_px, cfg.interpolation_sweeps)
 
 
 def remove_speckles(disp: np.ndarray, size_px: int, range_px: float) -> np.ndarray:
