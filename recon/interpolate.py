@@ -32,65 +32,95 @@ def peak_ratio(cm, c0, cp):
     return (2.0 * c0 - cm - cp) / (1.0 - c0 + MISMATCH_EPS)
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _chained(a, b, step_px):
+    """Two neighbours on one surface: both finite and less than step_px apart (False for NaN)."""
+    return abs(a - b) < step_px
+
+
 @nb.njit(cache=True, nogil=True)
-def _line_starts(disp, weak, step_px, acc, wsum, along_columns):
-    """Add to acc / wsum the linear interpolation, weighted by 1 / run length, of each run of weak pixels
-    along a row (column) between two well-localised ends, with no step (>= step_px) on the way."""
+def _line_starts(disp, weak, step_px):
+    """Start values of the membrane: at each weak pixel, the mean of the linear interpolations along its row and
+    its column between the nearest well-localised pixels, weighted by 1 / their distance, where both ends are
+    well localised and no step (>= step_px) lies between; elsewhere disp."""
     h, w = disp.shape
-    lines, length = (w, h) if along_columns else (h, w)
-    for i in range(lines):
-        j = 0
-        while j < length:
-            y, x = (j, i) if along_columns else (i, j)
+    acc = np.zeros((h, w), np.float32)
+    wsum = np.zeros((h, w), np.float32)
+    for y in range(h):                          # rows
+        last = -1                               # the last well-localised pixel chained to x
+        for x in range(w):
+            if x > 0 and not _chained(disp[y, x], disp[y, x - 1], step_px):
+                last = -1
             if weak[y, x] or not np.isfinite(disp[y, x]):
-                j += 1
                 continue
-            k, closed = j + 1, False
-            while k < length:
-                y2, x2 = (k, i) if along_columns else (i, k)
-                y1, x1 = (k - 1, i) if along_columns else (i, k - 1)
-                if not np.isfinite(disp[y2, x2]) or abs(disp[y2, x2] - disp[y1, x1]) >= step_px:
-                    break
-                if not weak[y2, x2]:
-                    closed = True
-                    break
-                k += 1
-            if closed and k > j + 1:
-                ya, xa = (j, i) if along_columns else (i, j)
-                yb, xb = (k, i) if along_columns else (i, k)
-                da, db, n = disp[ya, xa], disp[yb, xb], k - j
-                for m in range(j + 1, k):
-                    y3, x3 = (m, i) if along_columns else (i, m)
-                    acc[y3, x3] += (da + (db - da) * (m - j) / n) / n
-                    wsum[y3, x3] += 1.0 / n
-            j = k if closed else max(k, j + 1)
+            if last >= 0 and x - last > 1:
+                n = x - last
+                for m in range(last + 1, x):
+                    acc[y, m] += (disp[y, last] + (disp[y, x] - disp[y, last]) * (m - last) / n) / n
+                    wsum[y, m] += 1.0 / n
+            last = x
+    last = np.full(w, -1, np.int64)            # columns, streamed row by row
+    for y in range(h):
+        for x in range(w):
+            if y > 0 and not _chained(disp[y, x], disp[y - 1, x], step_px):
+                last[x] = -1
+            if weak[y, x] or not np.isfinite(disp[y, x]):
+                continue
+            t = last[x]
+            if t >= 0 and y - t > 1:
+                n = y - t
+                for m in range(t + 1, y):
+                    acc[m, x] += (disp[t, x] + (disp[y, x] - disp[t, x]) * (m - t) / n) / n
+                    wsum[m, x] += 1.0 / n
+            last[x] = y
+    start = disp.copy()
+    for y in range(h):
+        for x in range(w):
+            if wsum[y, x] > 0:
+                start[y, x] = acc[y, x] / wsum[y, x]
+    return start
 
 
 @nb.njit(cache=True, nogil=True)
 def _membrane(disp, start, weak, step_px, sweeps):
     """`sweeps` SOR sweeps of the Laplace equation over the weak pixels, others fixed; float32 map."""
     h, w = disp.shape
-    flat_d, out = disp.ravel(), start.ravel().copy()
-    idx = np.flatnonzero(weak.ravel())
-    nbr = np.full((idx.shape[0], 4), -1, np.int64)
-    count = np.zeros(idx.shape[0], np.int32)
-    for k in range(idx.shape[0]):
-        p = idx[k]
-        y, x = p // w, p % w
-        for q, inside in ((p - w, y > 0), (p + w, y < h - 1), (p - 1, x > 0), (p + 1, x < w - 1)):
-            if inside and np.isfinite(flat_d[q]) and abs(flat_d[q] - flat_d[p]) < step_px:
-                nbr[k, count[k]] = q
-                count[k] += 1
-    for _ in range(sweeps):
-        for k in range(idx.shape[0]):
-            c = count[k]
-            if c == 0:
+    d, out = disp.ravel(), start.copy().ravel()
+    n_weak = np.count_nonzero(weak)
+    idx = np.empty(n_weak, np.int32)
+    links = np.empty(n_weak, np.uint8)        # bits: up, down, left, right neighbour coupled
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            if not weak[y, x]:
                 continue
-            s = 0.0
-            for j in range(c):
-                s += out[nbr[k, j]]
-            p = idx[k]
-            out[p] += OMEGA * (s / c - out[p])
+            p, c, b = y * w + x, disp[y, x], 0
+            if y > 0 and abs(d[p - w] - c) < step_px:     # False for NaN
+                b |= 1
+            if y < h - 1 and abs(d[p + w] - c) < step_px:
+                b |= 2
+            if x > 0 and abs(d[p - 1] - c) < step_px:
+                b |= 4
+            if x < w - 1 and abs(d[p + 1] - c) < step_px:
+                b |= 8
+            if b:
+                idx[n], links[n] = p, b
+                n += 1
+    inv = np.float32(1.0) / np.array([1, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4], np.float32)
+    omega = np.float32(OMEGA)
+    for _ in range(sweeps):
+        for k in range(n):
+            p, b = idx[k], links[k]
+            s = np.float32(0.0)
+            if b & 1:
+                s += out[p - w]
+            if b & 2:
+                s += out[p + w]
+            if b & 4:
+                s += out[p - 1]
+            if b & 8:
+                s += out[p + 1]
+            out[p] += omega * (s * inv[b] - out[p])
     return out.reshape(h, w)
 
 
@@ -101,10 +131,5 @@ def interpolate_weak(disp: np.ndarray, ratio: np.ndarray, min_ratio: float, step
     weak = np.isfinite(disp) & ~(ratio >= min_ratio)
     if min_ratio <= 0 or not weak.any():
         return disp
-    acc, wsum = np.zeros(disp.shape, np.float64), np.zeros(disp.shape, np.float64)
-    _line_starts(disp, weak, step_px, acc, wsum, False)
-    _line_starts(disp, weak, step_px, acc, wsum, True)
-    start = disp.copy()
-    seen = wsum > 0
-    start[seen] = acc[seen] / wsum[seen]
-    return _membrane(disp, start, weak, float(step_px), sweeps).astype(np.float32)
+    step = np.float32(step_px)
+    return _membrane(disp, _line_starts(disp, weak, step), weak, step, sweeps)

@@ -223,8 +223,9 @@ def _reach(shape: tuple[int, int], x: np.ndarray, y: np.ndarray, radius_px: floa
     return cv2.distanceTransform(mask, cv2.DIST_L2, 5) <= radius_px
 
 
-def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d_max, cfg):
-    """(float disparity, peak ratio) on the grid of `sa` grown from seeds (x, y, d, ncc) towards `sb`."""
+def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d_max, cfg, ratios=True):
+    """(float disparity, peak ratio) on the grid of `sa` grown from seeds (x, y, d, ncc) towards `sb`; the ratio
+    is left stale where the step re-decision moved a pixel unless `ratios`."""
     order = np.argsort(-s, kind="stable")
     x, y, d, s = x[order], y[order], d[order], s[order]
     allowed = _reach(sa.image.shape, x, y, cfg.radius_px)
@@ -238,7 +239,8 @@ def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d
     lo, hi = step_band(disp, cfg.step_band_px, cfg.step_px)
     out = redecide_steps(sa.image, sb.image, disp, lo, hi, sub, cfg.step_px, cfg.support_radius,
                          support_lut(cfg.support_gamma), d_min, d_max)
-    _peak_ratios_at(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, out, out != sub, ratio)
+    if ratios and cfg.min_peak_ratio > 0:
+        _peak_ratios_at(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, out, out != sub, ratio)
     return out, ratio
 
 
@@ -292,7 +294,7 @@ def disparity_from_seeds(stats_l: WindowStats, stats_r: WindowStats, x, y, d, s,
         return _clean(*grow(stats_l, stats_r, x, y), cfg)
     w = stats_l.image.shape[1]
     with ThreadPoolExecutor(2) as pool:      # the numba kernels release the GIL: one core each
-        right_run = pool.submit(grow, stats_r.mirrored(), stats_l.mirrored(), w - 1 - (x - d), y)
+        right_run = pool.submit(grow, stats_r.mirrored(), stats_l.mirrored(), w - 1 - (x - d), y, ratios=False)
         dl, ratio = grow(stats_l, stats_r, x, y)
         dr = right_run.result()[0][:, ::-1]
     dl[~_left_right_consistent(dl, dr, cfg.left_right_tolerance_px)] = np.nan
