@@ -9,6 +9,7 @@ from recon.correlation import CRITERIA, WindowStats, window_cost, zncc, zncc3
 from recon.evaluate import read_ground_truth, read_scene, scene_max_disparity, score
 from recon.flow_filter import FlowFilterConfig, flow_inliers
 from recon.harris import HarrisConfig, adaptive_threshold, detect_harris
+from recon.interpolate import interpolate_weak, peak_ratio
 from recon.propagation import PropagationConfig, match_propagation
 from recon.refine import fill_occlusions, fill_small_holes, step_band, support_lut, support_ncc
 from recon.seed_matching import SeedMatchConfig, match_seeds
@@ -94,6 +95,55 @@ def test_support_weighted_ncc_is_zncc_with_uniform_weights():
         assert got == pytest.approx(plain, abs=1e-4)
     lut = support_lut(5.0)
     assert lut[0] == 1.0 and lut[5] == pytest.approx(np.exp(-1.0)) and np.all(np.diff(lut) < 0)
+
+
+def checkerboard_pair(seed=0, h=120, w=200, square=20, noise=1.0):
+    """(left, right, true disparity) of a blurred checkerboard on a slanted plane, with independent sensor noise:
+    its flat fields give ZNCC nothing to localise (the StereoPi boards under water)."""
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    truth = 12 + 0.03 * xs + 0.04 * ys
+    right = cv2.GaussianBlur((((xs // square + ys // square) % 2) * 150 + 50).astype(np.float32), (0, 0), 1.5)
+    left = cv2.remap(right, xs - truth, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    rng = np.random.default_rng(seed)
+    noisy = lambda img: np.uint8(np.clip(img + rng.normal(0, noise, img.shape), 0, 255))
+    return noisy(left), noisy(right), truth
+
+
+def test_flat_fields_of_a_slanted_board_follow_its_plane():
+    left, right, truth = checkerboard_pair()
+    errors = {}
+    for ratio in (0.0, PropagationConfig().min_peak_ratio):
+        D = match_propagation(left, right, 48, replace(PropagationConfig(), min_peak_ratio=ratio))[:, 60:]
+        assert np.isfinite(D).mean() > 0.8
+        errors[ratio] = np.abs(D - truth[:, 60:])[np.isfinite(D)]
+    before, after = errors.values()
+    assert (before > 1).mean() > 0.05 and np.median(before) > 0.2      # noise-driven matches in the flat fields
+    assert (after > 1).mean() < 0.005 and np.median(after) < 0.12
+
+
+def test_peak_ratio_tells_a_localised_match_from_a_flat_or_off_peak_curve():
+    assert peak_ratio(0.5, 0.95, 0.6) > 10           # sharp peak, small mismatch
+    assert peak_ratio(0.990, 0.995, 0.991) < 2       # a ramp or flat window: all three alike
+    assert peak_ratio(0.5, 0.8, 0.9) == 0.0          # the peak lies beyond d + 1
+
+
+def test_weak_pixels_are_interpolated_within_their_surface_only():
+    ys, xs = np.mgrid[0:60, 0:100].astype(np.float32)
+    plane = 10 + 0.05 * xs + 0.03 * ys
+    D = plane.copy()
+    D[:, 60:] = 30.0                                  # a nearer surface: a step of about 15 px
+    ratio = np.full(D.shape, np.inf, np.float32)
+    rng = np.random.default_rng(1)
+    for cols in (slice(35, 50), slice(56, 60)):       # enclosed by the plane; beside the step
+        D[10:50, cols] += rng.uniform(-0.9, 0.9, D[10:50, cols].shape).astype(np.float32)
+        ratio[10:50, cols] = 0.5                      # weak: off by up to 0.9 px
+    ratio[20:30, 62:70] = np.nan                      # no curve (a filled hole): weak as well
+    out = interpolate_weak(D.copy(), ratio, 10.0, step_px=2, sweeps=10)
+    assert np.allclose(out[10:50, 35:50], plane[10:50, 35:50], atol=0.02)    # a plane is kept exactly
+    assert np.abs(out[10:50, 56:60] - plane[10:50, 56:60]).max() < 0.3       # the step does not pull
+    assert np.array_equal(out[ratio == np.inf], D[ratio == np.inf])           # well localised: unchanged
+    assert np.allclose(out[20:30, 62:70], 30.0)
+    assert np.array_equal(interpolate_weak(D.copy(), ratio, 0.0, 2, 10), D)  # 0: off
 
 
 def test_small_enclosed_holes_are_filled_and_others_are_not():
