@@ -23,7 +23,10 @@ Methods: propagation (configs/stereo.toml, or --config), the same without the in
 localised pixels (min_peak_ratio 0: the method before it), and SGBM with the [sgbm] settings (block 5, 3-way,
 P1/P2 200/800), all with the same disparity range (`visnav stereo`'s default).
 Writes benchmarks/results/stereo_underwater.json.
-usage: python benchmarks/stereo_underwater.py [--pairs N] [--config TOML] [--json PATH] [--no-sim]
+With --candidates, each suspect of the noise (window size, ZNCC and texture thresholds, flat continuation,
+left-right tolerance, hole filling, step re-decision: CANDIDATES) is measured on berm1 as a change of the
+method before the interpolation.
+usage: python benchmarks/stereo_underwater.py [--pairs N] [--config TOML] [--json PATH] [--no-sim] [--candidates]
 """
 from __future__ import annotations
 
@@ -57,11 +60,39 @@ SIM_PLACES_NE_M = ((-3.0, 1.0), (4.0, -5.0), (-8.0, 6.0))
 SIM_TURBIDITIES = (0.1, 0.2, 0.3, 0.4)
 
 
+# The suspects of the noise, each a change of the method before the interpolation (min_peak_ratio 0).
+CANDIDATES = {
+    "before (min_peak_ratio 0)": {},
+    "window 7x7": {"window_radius": 3},
+    "window 9x9": {"window_radius": 4},
+    "min_ncc 0.8": {"min_ncc": 0.8},
+    "min_ncc 0.9": {"min_ncc": 0.9},
+    "min_texture_std 3": {"min_texture_std": 3.0},
+    "min_texture_std 6": {"min_texture_std": 6.0},
+    "no flat continuation": {"flat_max_rms": 0.0},
+    "left-right tolerance 1 px": {"left_right_tolerance_px": 1.0},
+    "left-right tolerance 0.5 px": {"left_right_tolerance_px": 0.5},
+    "no hole or occlusion filling": {"fill_max_area_px": 0, "fill_occlusions": False},
+    "no step re-decision": {"step_band_px": 0},
+}
+
+
+def with_propagation(config: StereoConfig, **changes) -> StereoConfig:
+    return dataclasses.replace(config, propagation=dataclasses.replace(config.propagation, **changes))
+
+
 def methods(config: StereoConfig) -> dict[str, tuple[str, StereoConfig]]:
     """Row name -> (method, settings)."""
-    plain = dataclasses.replace(config, propagation=dataclasses.replace(config.propagation, min_peak_ratio=0.0))
-    return {"propagation": ("propagation", config), "propagation, no interpolation": ("propagation", plain),
+    return {"propagation": ("propagation", config),
+            "propagation, no interpolation": ("propagation", with_propagation(config, min_peak_ratio=0.0)),
             "sgbm": ("sgbm", config)}
+
+
+def candidates(config: StereoConfig) -> dict[str, tuple[str, StereoConfig]]:
+    """Row name -> (method, settings) of each suspect of the noise, and the interpolation."""
+    rows = {name: ("propagation", with_propagation(config, min_peak_ratio=0.0, **changes))
+            for name, changes in CANDIDATES.items()}
+    return {**rows, "interpolation of weak pixels (now)": ("propagation", config), "sgbm": ("sgbm", config)}
 
 
 def board_measure(points: np.ndarray, first: str, second: str, calib: StereoCalibration) -> dict | None:
@@ -100,8 +131,8 @@ def board_pairs(folder: Path, n: int) -> list[tuple[str, str]]:
     return [(v.left, v.right) for v in views if v.status == "used"][:n]
 
 
-def berm1_case(folder: Path, n_pairs: int, rows: dict, show=print) -> dict:
-    """Board coverage and off-plane per method, both camera roles, on the self-made calibration."""
+def berm1_case(folder: Path, n_pairs: int, rows: dict, roles=("given", "roles exchanged"), show=print) -> dict:
+    """Board coverage and off-plane per method and camera roles, on the self-made calibration."""
     files = [(f, f.replace("left_", "right_")) for f in sorted(glob.glob(str(folder / "pairs" / "left_*.png")))]
     calib, report = calibrate_stereo(files, BOARD)
     pairs = board_pairs(folder, n_pairs)
@@ -109,12 +140,13 @@ def berm1_case(folder: Path, n_pairs: int, rows: dict, show=print) -> dict:
     doc = {"set": folder.name, "pairs": [Path(p[0]).name for p in pairs], "max_disparity_px": max_d,
            "calibration": {"model": report.model, "epipolar_rms_px": report.epipolar_rms_px,
                            "square_size": report.square_size, "baseline": report.baseline}, "roles": {}}
-    for roles, rig in (("given", calib), ("roles exchanged", calib.exchanged())):
+    for role in roles:
+        rig = calib if role == "given" else calib.exchanged()
         table = {}
         for name, (method, config) in rows.items():
             per_pair = []
             for left, right in pairs:
-                first, second = (left, right) if roles == "given" else (right, left)
+                first, second = (left, right) if role == "given" else (right, left)
                 with tempfile.TemporaryDirectory() as out:
                     result = run_stereo(read_pair(first, second), rig, method, max_d, config, Path(out))
                 m = board_measure(result.cloud.points, first, second, rig)
@@ -123,8 +155,8 @@ def berm1_case(folder: Path, n_pairs: int, rows: dict, show=print) -> dict:
             cov = float(np.median([p["coverage"] for p in per_pair]))
             off = float(np.nanmedian([p["off_plane_sq"] for p in per_pair]))
             table[name] = {"coverage": cov, "off_plane_sq": off, "per_pair": per_pair}
-            show(f"berm1 {roles:16s} {name:30s} coverage {cov:.3f}  off-plane {off:.4f} squares")
-        doc["roles"][roles] = table
+            show(f"berm1 {role:16s} {name:36s} coverage {cov:.3f}  off-plane {off:.4f} squares")
+        doc["roles"][role] = table
     return doc
 
 
@@ -191,16 +223,20 @@ def main(argv=None) -> int:
     parser.add_argument("--config", help="stereo settings TOML (default: configs/stereo.toml)")
     parser.add_argument("--json", default=str(RESULTS))
     parser.add_argument("--no-sim", action="store_true", help="leave out the simulated pairs")
+    parser.add_argument("--candidates", action="store_true",
+                        help="also measure each suspect of the noise on berm1 (given roles)")
     args = parser.parse_args(argv)
     logging.getLogger("recon.stereo_pair").setLevel(logging.ERROR)    # the role-exchange notice on every pair
-    rows = methods(load_stereo_config(args.config))
+    config = load_stereo_config(args.config)
     doc = {"machine": machine_info()}
     if BERM1.is_dir():
-        doc["berm1"] = berm1_case(BERM1, args.pairs, rows)
+        doc["berm1"] = berm1_case(BERM1, args.pairs, methods(config))
+        if args.candidates:
+            doc["berm1_candidates"] = berm1_case(BERM1, args.pairs, candidates(config), roles=("given",))
     else:
         print(f"skipped berm1: no {BERM1}")
     if not args.no_sim:
-        doc["sim"] = sim_case(rows)
+        doc["sim"] = sim_case(methods(config))
     write_json(doc, args.json)
     print(f"wrote {args.json}")
     return 0

@@ -30,8 +30,8 @@ def flow_inliers(xy: np.ndarray, flow: np.ndarray, cfg: FlowFilterConfig = FlowF
     judged and is dropped.
     """
     n = len(xy)
-    if n <= cfg.neighbours:
-        return np.ones(n, bool)
+    if n == 0:
+        return np.ones(0, bool)
     flow = np.asarray(flow, np.float64).reshape(n, -1)
     dist, idx = cKDTree(xy).query(xy, k=cfg.neighbours + 1, distance_upper_bound=cfg.max_distance_px)
     dist, idx = dist[:, 1:], idx[:, 1:]

@@ -203,17 +203,17 @@ def _subpixel(A, mA, nA, B, mB, nB, r, disp, curve):
 def _peak_ratios_at(A, mA, nA, B, mB, nB, r, disp, where, ratio):
     """ratio[y, x] = the peak ratio of the NCC curve at the nearest integer of disp[y, x], where `where` holds."""
     h, w = disp.shape
+    cs = np.empty(3, np.float64)
     for y in range(r, h - r):
         for x in range(r, w - r):
             if not where[y, x]:
                 continue
-            d = int(np.rint(disp[y, x]))
-            if x - d - 1 < r or x - d + 1 >= w - r:
+            xb = x - int(np.rint(disp[y, x]))
+            if r < xb < w - r - 1:
+                zncc3(A, mA, nA, B, mB, nB, y, x, xb, r, cs)
+                ratio[y, x] = peak_ratio(cs[0], cs[1], cs[2])
+            else:
                 ratio[y, x] = np.nan
-                continue
-            ratio[y, x] = peak_ratio(zncc(A, mA, nA, B, mB, nB, y, x, x - d + 1, r),
-                                     zncc(A, mA, nA, B, mB, nB, y, x, x - d, r),
-                                     zncc(A, mA, nA, B, mB, nB, y, x, x - d - 1, r))
 
 
 def _reach(shape: tuple[int, int], x: np.ndarray, y: np.ndarray, radius_px: float) -> np.ndarray:
@@ -240,7 +240,8 @@ def _propagate_one_way(sa: WindowStats, sb: WindowStats, x, y, *, d, s, d_min, d
     out = redecide_steps(sa.image, sb.image, disp, lo, hi, sub, cfg.step_px, cfg.support_radius,
                          support_lut(cfg.support_gamma), d_min, d_max)
     if ratios and cfg.min_peak_ratio > 0:
-        _peak_ratios_at(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, out, out != sub, ratio)
+        _peak_ratios_at(sa.image, sa.mean, sa.norm, sb.image, sb.mean, sb.norm, cfg.window_radius, out,
+                        np.isfinite(out) & (out != sub), ratio)
     return out, ratio
 
 

@@ -266,6 +266,16 @@ def test_flow_filter_removes_planted_outliers():
     assert keep[np.setdiff1d(np.arange(400), wrong)].mean() > 0.97
 
 
+def test_a_few_seeds_that_no_neighbours_confirm_are_dropped():
+    """Turbid water leaves a handful of seed matches, often wrong: unchecked, they grew into wrong surfaces."""
+    cfg = FlowFilterConfig(neighbours=8, tolerance_px=2.0, max_distance_px=40.0)
+    few = np.array([[50.0, 40.0], [70.0, 45.0], [200.0, 100.0]])
+    assert not flow_inliers(few, np.array([[-20.0], [-21.0], [-5.0]]), cfg).any()
+    assert flow_inliers(np.zeros((0, 2)), np.zeros((0, 1)), cfg).shape == (0,)
+    cluster = np.array([[50.0 + 5 * i, 40.0 + 3 * (i % 2)] for i in range(6)])    # 6 seeds, 5 neighbours each
+    assert flow_inliers(cluster, np.full((6, 1), -20.0), cfg).all()
+
+
 @pytest.mark.parametrize("criterion", ["ssd", "zncc", "znssd"])
 def test_seed_matches_are_right(criterion):
     truth = np.full((160, 240), 14.0, np.float32)
