@@ -183,11 +183,13 @@ def sim_pairs():
 
 
 def depth_scores(disparity: np.ndarray, truth: np.ndarray, fb: float) -> dict:
-    """Density, bad-1, median |disparity error| (px) and median relative depth error against the truth."""
+    """Density, bad-1, median |disparity error| (px) and median relative depth error against the truth (NaN
+    but the density without an estimate)."""
     known = np.isfinite(truth)
     est = known & np.isfinite(disparity)
     if not est.any():
-        return {"density": 0.0, "bad1": 1.0, "median_error_px": float("nan"), "median_depth_error_rel": float("nan")}
+        return {"density": 0.0, "bad1": float("nan"), "median_error_px": float("nan"),
+                "median_depth_error_rel": float("nan")}
     err = np.abs(disparity[est] - truth[est])
     rel = np.abs(fb / disparity[est] - fb / truth[est]) / (fb / truth[est])
     return {"density": float(est.sum() / known.sum()), "bad1": float((err > 1).mean()),
