@@ -89,8 +89,9 @@ class PairDepth:
         return cv2.cvtColor(left, cv2.COLOR_BGR2GRAY), cv2.cvtColor(right, cv2.COLOR_BGR2GRAY), left[:, :, ::-1]
 
     def _stereo_config(self, radius: int) -> StereoConfig:
-        return dataclasses.replace(self.stereo, propagation=dataclasses.replace(self.stereo.propagation,
-                                                                                 window_radius=radius))
+        weak = self.stereo.propagation.min_peak_ratio if self.config.stereo.interpolate_weak else 0.0
+        return dataclasses.replace(self.stereo, propagation=dataclasses.replace(
+            self.stereo.propagation, window_radius=radius, min_peak_ratio=weak))
 
     def __call__(self, i: int, depth_hint_m: float | None = None) -> FrameResult:
         """Pair i; `depth_hint_m`, the median depth of a pair matched before it (None: none yet), chooses the
