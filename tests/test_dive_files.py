@@ -46,9 +46,21 @@ def test_pairs_bad_input_names_file_and_line(tmp_path):
     (stereo / "right" / "000000.png").unlink()
     with pytest.raises(PairsError, match="000000.png"):
         PairReader(stereo).load(0)
-    (stereo / "frames.csv").write_text("index,t_left_s,t_right_s,exposure_s\n0,1.0,x,0.01\n")
-    with pytest.raises(PairsError, match="frames.csv:2"):
+    (stereo / "frames.csv").write_bytes(b"\x80ndex,t_left_s,t_right_s,exposure_s\n0,1.0,1.0,0.01\n")
+    with pytest.raises(PairsError, match="frames.csv:1: header"):
         read_frames(stereo)
+
+
+def test_a_damaged_frames_line_is_skipped_and_the_pairs_around_it_kept(tmp_path, caplog):
+    """Found by fuzzing: one damaged line (a bad number, bytes that are not text, a NaN time) made the whole
+    stereo folder unreadable, or raised UnicodeDecodeError."""
+    stereo = tmp_path / "stereo"
+    stereo.mkdir()
+    (stereo / "frames.csv").write_bytes(b"index,t_left_s,t_right_s,exposure_s\n0,1.0,1.0,0.01\n1,1.1,x,0.01\n"
+                                        b"2,1.2,1.2,0.01\n3,\xff1.3,1.3,0.01\n4,nan,1.4,0.01\n5,1.5,1.5,0.01\n")
+    assert [r.index for r in read_frames(stereo)] == [0, 2, 5]
+    for line in (3, 5, 6):
+        assert f"frames.csv:{line}: " in caplog.text
 
 
 def test_a_repeated_pair_index_is_skipped_with_a_warning(tmp_path, caplog):
@@ -57,7 +69,16 @@ def test_a_repeated_pair_index_is_skipped_with_a_warning(tmp_path, caplog):
     (stereo / "frames.csv").write_text("index,t_left_s,t_right_s,exposure_s\n0,1.0,1.0,0.01\n1,1.1,1.1,0.01\n"
                                        "1,1.2,1.2,0.01\n2,1.3,1.3,0.01\n")
     assert [r.index for r in read_frames(stereo)] == [0, 1, 2]
-    assert "frames.csv:4: pair index 1 does not follow 1" in caplog.text
+    assert "frames.csv:4: pair index 1 out of order" in caplog.text
+
+
+def test_one_index_far_ahead_costs_only_its_own_line(tmp_path):
+    """Found by fuzzing: a damaged index (1 -> 9) made every later pair "not follow" it and be skipped."""
+    stereo = tmp_path / "stereo"
+    stereo.mkdir()
+    (stereo / "frames.csv").write_text("index,t_left_s,t_right_s,exposure_s\n0,1.0,1.0,0.01\n9,1.1,1.1,0.01\n"
+                                       "2,1.2,1.2,0.01\n3,1.3,1.3,0.01\n")
+    assert [r.index for r in read_frames(stereo)] == [0, 2, 3]
 
 
 def test_rpy_convention():

@@ -16,7 +16,8 @@ then, and without time_of_validity, the host time; said once in the stream's not
 What is never done: an invalid report (velocity_valid false) is kept and flagged ``valid=False`` with NaN
 velocity -- the device sends zeros there, which must never be read as a zero velocity. Bad items
 (truncated JSON, garbage bytes, duplicates, time going backwards, NaN fields, implausible magnitudes) are
-dropped and counted in a `StreamStats` with their line and byte offset; the reports around them are kept.
+dropped and counted in a `StreamStats` with their line and byte offset; the reports around them are kept. A file's
+time order is decided once it is read (stream_stats.increasing): one report with a wrong time costs only itself.
 The report types, the checks and `LineParser` are shared with the A50's serial sentence parser
 (visnav/devices/dvl_a50.py).
 """
@@ -29,7 +30,7 @@ import math
 import numpy as np
 
 from stereo_rig.core.files import atomic_path
-from stereo_rig.dive.stream_stats import LineBuffer, StreamStats, read_lines
+from stereo_rig.dive.stream_stats import LineBuffer, StreamStats, increasing, read_lines
 
 MAX_SPEED_M_S = 5.0       # beyond any A50 velocity (its range is a few m/s): a unit mistake (mm/s, cm/s)
 MAX_ALTITUDE_M = 60.0     # the A50 ranges 0.05-50 m: larger is a unit mistake (cm) or garbage
@@ -156,8 +157,10 @@ class VelocityFields:
 class _Assembler:
     """Timing, duplicate, order and plausibility checks shared by the JSON and serial parsers."""
 
-    def __init__(self, start_time_s: float, max_speed_m_s: float, max_altitude_m: float, notes: list | None = None):
+    def __init__(self, start_time_s: float, max_speed_m_s: float, max_altitude_m: float, notes: list | None = None,
+                 ordered: bool = True):
         self.start_time_s = start_time_s
+        self.ordered = ordered          # False for a whole file: its order is settled once read
         self.notes = [] if notes is None else notes
         self.max_speed_m_s = max_speed_m_s
         self.max_altitude_m = max_altitude_m
@@ -205,7 +208,7 @@ class _Assembler:
 
     def velocity(self, f: VelocityFields, host_time_s, line: int, offset: int) -> DvlReport:
         t, source = self._time(f, host_time_s)
-        if not t > self._last_t["velocity"]:
+        if self.ordered and not t > self._last_t["velocity"]:
             raise BadLine("time_not_increasing", f"t={t:.6f} s after {self._last_t['velocity']:.6f} s")
         v = np.array(f.velocity, dtype=float)
         altitude = f.altitude if math.isfinite(f.altitude) and f.altitude >= 0 else math.nan
@@ -228,7 +231,7 @@ class _Assembler:
         values = [t, *xyz, std, *rpy]
         if not all(math.isfinite(x) for x in values):
             raise BadLine("nan_field", f"dead reckoning {values}")
-        if not t > self._last_t["position"]:
+        if self.ordered and not t > self._last_t["position"]:
             raise BadLine("time_not_increasing", f"ts={t} after {self._last_t['position']}")
         self._last_t["position"] = t
         return DeadReckoningReport(t, np.array(xyz, float), std, np.array(rpy, float), status, line, offset)
@@ -300,9 +303,10 @@ class LineParser:
     source = "dvl"  # the stream's name in the skip reports
 
     def __init__(self, source: str | None = None, start_time_s: float = 0.0,
-                 max_speed_m_s: float = MAX_SPEED_M_S, max_altitude_m: float = MAX_ALTITUDE_M):
+                 max_speed_m_s: float = MAX_SPEED_M_S, max_altitude_m: float = MAX_ALTITUDE_M,
+                 whole_file: bool = False):
         self.stats = StreamStats(source or self.source)
-        self._asm = _Assembler(start_time_s, max_speed_m_s, max_altitude_m, self.stats.notes)
+        self._asm = _Assembler(start_time_s, max_speed_m_s, max_altitude_m, self.stats.notes, not whole_file)
         self._buffer = LineBuffer()
 
     def feed(self, chunk: bytes, host_time_s: float | None = None) -> list:
@@ -328,6 +332,21 @@ class LineParser:
             return []
         self.stats.kept += 1
         return items
+
+    def settle(self, items: list) -> list:
+        """A whole file read (`whole_file`): the velocity and the dead-reckoning reports each kept on their longest
+        run of increasing times, the others counted as ``time_not_increasing``."""
+        dropped = set()
+        for kind in (DvlReport, DeadReckoningReport):
+            reports = [r for r in items if isinstance(r, kind)]
+            for r, in_order in zip(reports, increasing([r.t_s for r in reports])):
+                if not in_order:
+                    dropped.add(id(r))
+                    self.stats.kept -= 1
+                    self.stats.skip("time_not_increasing", r.line, r.byte_offset,
+                                    f"t={r.t_s:.6f} s out of time order with the reports around it")
+        self.stats.sort()
+        return [r for r in items if id(r) not in dropped]
 
 
 class JsonStreamParser(LineParser):
@@ -367,8 +386,9 @@ class JsonStreamParser(LineParser):
 
 
 def read_log(path, parser: LineParser) -> DvlLog:
-    """Every line of the file at `path` through `parser` (JSON or serial), sorted into a DvlLog."""
-    items = [r for line, no, off in read_lines(path) for r in parser.parse_line(line, no, off)]
+    """Every line of the file at `path` through `parser` (JSON or serial, made with `whole_file`), sorted into a
+    DvlLog."""
+    items = parser.settle([r for line, no, off in read_lines(path) for r in parser.parse_line(line, no, off)])
     return DvlLog([r for r in items if isinstance(r, DvlReport)],
                   [r for r in items if isinstance(r, DeadReckoningReport)],
                   [r for r in items if isinstance(r, TransducerReport)], parser.stats)
@@ -378,7 +398,7 @@ def read_dvl_jsonl(path, start_time_s: float = 0.0, max_speed_m_s: float = MAX_S
                    max_altitude_m: float = MAX_ALTITUDE_M) -> DvlLog:
     """A dive's ``nav/dvl.jsonl`` (objects with ``host_time_s``) or a raw A50 TCP log (json_v1 lines
     with only ``time``: timing reconstructed from `start_time_s`). OSError if unreadable."""
-    return read_log(path, JsonStreamParser(str(path), start_time_s, max_speed_m_s, max_altitude_m))
+    return read_log(path, JsonStreamParser(str(path), start_time_s, max_speed_m_s, max_altitude_m, whole_file=True))
 
 
 def velocity_message(t_s: float, velocity_m_s, valid: bool, altitude_m: float, fom_m_s: float,

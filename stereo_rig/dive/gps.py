@@ -17,7 +17,7 @@ import math
 from functools import reduce
 
 from stereo_rig.core.files import atomic_path
-from stereo_rig.dive.stream_stats import StreamStats, read_lines
+from stereo_rig.dive.stream_stats import StreamStats, increasing, read_lines
 from stereo_rig.core.errors import VisnavError
 
 
@@ -114,7 +114,8 @@ def parse_sentence(sentence: str) -> dict:
 
 
 def read_gps_nmea(path) -> GpsLog:
-    """A dive's ``nav/gps.nmea``: lines ``t_s,<sentence>``; bad lines counted with their positions."""
+    """A dive's ``nav/gps.nmea``: lines ``t_s,<sentence>``; bad lines counted with their positions, the time
+    order decided once the file is read (stream_stats.increasing)."""
     stats = StreamStats(str(path))
     fixes: list[GpsFix] = []
     for raw, line, offset in read_lines(path):
@@ -127,8 +128,8 @@ def read_gps_nmea(path) -> GpsLog:
                 t = float(t_text)
             except ValueError:
                 raise NmeaError(f"bad_time_field: {t_text[:20]!r}") from None
-            if fixes and not t > fixes[-1].t_s:
-                raise NmeaError(f"time_not_increasing: {t} after {fixes[-1].t_s}")
+            if not math.isfinite(t):
+                raise NmeaError(f"bad_time_field: {t_text[:20]!r}")
             f = parse_sentence(sentence)
         except NmeaError as e:
             reason, _, detail = str(e).partition(": ")
@@ -138,8 +139,16 @@ def read_gps_nmea(path) -> GpsLog:
             f["lat_deg"] = f["lon_deg"] = f["alt_m"] = math.nan
         fixes.append(GpsFix(t, f["kind"], f["lat_deg"], f["lon_deg"], f["alt_m"], f["quality"], f["satellites"],
                             f["hdop"], f["valid"], line, offset))
-        stats.kept += 1
-    return GpsLog(fixes, stats)
+    kept = []
+    for fix, in_order in zip(fixes, increasing([f.t_s for f in fixes])):
+        if in_order:
+            kept.append(fix)
+        else:
+            stats.skip("time_not_increasing", fix.line, fix.byte_offset, f"{fix.t_s} out of time order with the "
+                       "fixes around it")
+    stats.kept += len(kept)
+    stats.sort()
+    return GpsLog(kept, stats)
 
 
 def format_angle(value_deg: float, degree_digits: int, hemispheres: str, minute_decimals: int) -> str:

@@ -8,6 +8,7 @@ new session continues the numbering after the last listed pair.
 from __future__ import annotations
 
 import logging
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ import numpy as np
 
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import FolderLock
+from stereo_rig.dive.stream_stats import increasing
 
 log = logging.getLogger(__name__)
 FRAMES_HEADER = "index,t_left_s,t_right_s,exposure_s"
@@ -41,40 +43,52 @@ def image_name(index: int) -> str:
     return f"{index:06d}.png"
 
 
-def _parse_line(line: str, path: Path, number: int) -> PairRecord:
-    fields = line.strip().split(",")
+def _parse_line(line: bytes, path: Path, number: int) -> PairRecord:
+    """The record of one line of frames.csv; PairsError naming the file and line when it is not one."""
+    try:
+        fields = line.decode("ascii").strip().split(",")
+    except UnicodeDecodeError:
+        raise PairsError(f"{path}:{number}: not text (bytes that are not ASCII)") from None
     if len(fields) != 4:
         raise PairsError(f"{path}:{number}: expected 4 fields ({FRAMES_HEADER}), found {len(fields)}")
     try:
-        return PairRecord(int(fields[0]), float(fields[1]), float(fields[2]), float(fields[3]))
+        record = PairRecord(int(fields[0]), float(fields[1]), float(fields[2]), float(fields[3]))
     except ValueError as exc:
         raise PairsError(f"{path}:{number}: {exc}") from None
+    if record.index < 0 or not all(map(math.isfinite, (record.t_left_s, record.t_right_s, record.exposure_s))):
+        raise PairsError(f"{path}:{number}: a negative index or a time that is not a finite number")
+    return record
 
 
 def read_frames(stereo_dir: str | os.PathLike) -> list[PairRecord]:
-    """The pairs listed in `stereo_dir/frames.csv`, in file order. A last line cut mid-write is ignored; a line
-    whose index does not follow the previous one (a repeated pair, two writers) is skipped with a warning: it
-    would pair an image with itself."""
+    """The pairs listed in `stereo_dir/frames.csv`, in file order. A last line cut mid-write is ignored; a damaged
+    line (not four numbers) is skipped with a warning naming it, the pairs around it kept; so is a line whose index
+    is out of order (a repeated pair, two writers: it would pair an image with itself), the order decided on the
+    whole file (stream_stats.increasing: the longest run of increasing indices, the first of a repeated one)."""
     path = Path(stereo_dir) / "frames.csv"
     if not path.is_file():
         raise PairsError(f"{path}: no such file (a dive's stereo folder needs frames.csv)")
-    text = path.read_text()
-    lines = text.splitlines()
-    if not lines or lines[0].strip() != FRAMES_HEADER:
+    data = path.read_bytes()
+    lines = data.splitlines()
+    if not lines or lines[0].strip() != FRAMES_HEADER.encode():
         raise PairsError(f"{path}:1: header must be '{FRAMES_HEADER}'")
-    if not text.endswith("\n"):
+    if not data.endswith((b"\n", b"\r")):
         lines = lines[:-1]  # the recorder was stopped while writing this line
-    records, last = [], None
+    numbered = []
     for n, line in enumerate(lines[1:], start=2):
         if not line.strip():
             continue
-        record = _parse_line(line, path, n)
-        if last is not None and record.index <= last:
-            log.warning(f"{path}:{n}: pair index {record.index} does not follow {last} (a duplicate, or two writers): "
-                        "line skipped")
-            continue
-        records.append(record)
-        last = record.index
+        try:
+            numbered.append((n, _parse_line(line, path, n)))
+        except PairsError as exc:
+            log.warning(f"{exc}: line skipped")
+    records = []
+    for (n, record), in_order in zip(numbered, increasing([r.index for _, r in numbered])):
+        if in_order:
+            records.append(record)
+        else:
+            log.warning(f"{path}:{n}: pair index {record.index} out of order with the lines around it (a duplicate, "
+                        "or two writers): line skipped")
     return records
 
 

@@ -6,8 +6,10 @@ byte in the stream (file or socket), so a report can point at it (``imu.csv:1207
 """
 from __future__ import annotations
 
+import bisect
 import collections
 import dataclasses
+import math
 import re
 
 from stereo_rig.core.errors import VisnavError
@@ -53,6 +55,10 @@ class StreamStats:
         if len(self.skips) < self.max_listed:
             self.skips.append(Skip(reason, line, byte_offset, detail))
 
+    def sort(self) -> None:
+        """List the skips in line order (after skips decided once a whole file was read)."""
+        self.skips.sort(key=lambda s: s.line)
+
     @property
     def skipped(self) -> int:
         """How many items were skipped in all."""
@@ -70,6 +76,37 @@ class StreamStats:
     def __str__(self) -> str:
         counts = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items())) or "nothing skipped"
         return f"{self.source}: kept {self.kept}; {counts}"
+
+
+def increasing(times, strict: bool = True) -> list[bool]:
+    """Which items of a whole file to keep so that their times strictly increase (`strict`; else never decrease),
+    keeping as many as possible: the longest such subsequence (O(n log n)), the earlier of two equal times when
+    strict, no NaN.
+
+    The time order of a file is decided with hindsight: one item with a wrong time (a bit flipped in a digit of
+    a timestamp, years ahead or behind) costs that item only, where a check against the previous kept item
+    would drop every item after a time that jumped ahead. A live stream decides each item as it comes."""
+    tails: list[float] = []             # tails[k]: smallest end time of an increasing run of k + 1 items
+    ends: list[int] = []                # the item that ends it
+    before = [-1] * len(times)          # the item before each item in its run
+    for i, t in enumerate(times):
+        if not math.isfinite(t):
+            continue
+        k = (bisect.bisect_left if strict else bisect.bisect_right)(tails, t)
+        if strict and k < len(tails) and tails[k] == t:     # an earlier item with the same time holds this place
+            continue
+        before[i] = ends[k - 1] if k else -1
+        if k == len(tails):
+            tails.append(t)
+            ends.append(i)
+        else:
+            tails[k], ends[k] = t, i
+    keep = [False] * len(times)
+    i = ends[-1] if ends else -1
+    while i >= 0:
+        keep[i] = True
+        i = before[i]
+    return keep
 
 
 class LineBuffer:

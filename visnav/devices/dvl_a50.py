@@ -136,7 +136,8 @@ def _wrx(fields: list[str]) -> VelocityFields:
 def read_dvl_serial(path, start_time_s: float = 0.0, max_speed_m_s: float = MAX_SPEED_M_S,
                     max_altitude_m: float = MAX_ALTITUDE_M) -> DvlLog:
     """A file of A50 serial sentences, one per line (a capture of the serial port)."""
-    return read_log(path, SerialSentenceParser(str(path), start_time_s, max_speed_m_s, max_altitude_m))
+    return read_log(path, SerialSentenceParser(str(path), start_time_s, max_speed_m_s, max_altitude_m,
+                                              whole_file=True))
 
 
 def wrz_sentence(message: dict) -> bytes:

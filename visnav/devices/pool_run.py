@@ -31,7 +31,7 @@ from stereo_rig.dive import mag as mag_mod
 from stereo_rig.dive.csv_table import CsvStream
 from stereo_rig.dive.dvl import DvlLog, DvlReport
 from stereo_rig.dive.mag import MagSamples
-from stereo_rig.dive.stream_stats import DeviceDataError, StreamStats
+from stereo_rig.dive.stream_stats import DeviceDataError, StreamStats, increasing
 
 FLU_TO_FRD = np.array([1.0, -1.0, -1.0])
 MOUNTS = {"imu": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
@@ -69,20 +69,22 @@ def read_mat_matrix(path, rows: int) -> np.ndarray:
 
 
 def _checked(path: Path, m: np.ndarray, headers, check=None) -> CsvStream:
-    stream = CsvStream(str(path), (headers,), check, headers)
+    stream = CsvStream(str(path), (headers,), check, headers, whole_file=True)
     for j in range(m.shape[1]):
         stream.add_values(m[:, j].tolist(), j + 1)
+    stream.settle()
     return stream
 
 
 def _dvl(path: Path) -> DvlLog:
     m = read_mat_matrix(path, 4)
     stats = StreamStats(str(path))
-    reports, last = [], -math.inf
-    for j in range(m.shape[1]):
+    reports = []
+    for j, in_order in enumerate(increasing(m[0].tolist())):
         t, v = m[0, j], m[1:, j]
-        if not (math.isfinite(t) and t > last):
-            stats.skip("time_not_increasing" if math.isfinite(t) else "nan_field", j + 1, -1, f"t={t}")
+        if not in_order:
+            stats.skip("time_not_increasing" if math.isfinite(t) else "nan_field", j + 1, -1,
+                       f"t={t}: out of time order with the samples around it")
             continue
         valid = bool(np.all(np.isfinite(v)))
         if not valid:
@@ -90,7 +92,6 @@ def _dvl(path: Path) -> DvlLog:
         reports.append(DvlReport(t, v.copy() if valid else np.full(3, math.nan), valid, math.nan, math.nan, None, (),
                                  0, math.nan, "host", "bottom", j + 1, -1))
         stats.kept += 1
-        last = t
     return DvlLog(reports, [], [], stats)
 
 

@@ -18,6 +18,7 @@ from datetime import date as Date
 from pathlib import Path
 
 from stereo_rig.dive.gps import NmeaError, checked_fields, parse_sentence
+from stereo_rig.dive.stream_stats import increasing
 from visnav.importers.dive_writer import ImportedStreams, LogImportError
 
 DAY_S = 86400.0
@@ -112,7 +113,8 @@ class _Log:
 
 
 def _unix_times(log: _Log, first_day_s: float | None) -> list[tuple[float, _Sentence]]:
-    """Every sentence with its Unix time; those whose time goes back are moved to `log.bad`."""
+    """Every sentence with its Unix time; those out of time order with the rest are moved to `log.bad`
+    (stream_stats.increasing: one sentence with a wrong time costs only itself)."""
     dated = next((x for x in log.sentences if x.day_s is not None), None)
     if dated is not None:
         reference = dated.day_s + dated.time_of_day_s
@@ -121,15 +123,18 @@ def _unix_times(log: _Log, first_day_s: float | None) -> list[tuple[float, _Sent
     else:
         raise LogImportError(f"{log.path}: no RMC or ZDA sentence gives the date: pass --date YYYY-MM-DD "
                              "(the UTC date of the log's first sentence)")
-    out, latest = [], -math.inf
+    times = []
     for x in log.sentences:
         t = x.day_s + x.time_of_day_s if x.day_s is not None else _nearest_day(x.time_of_day_s, reference)
         reference = t
-        if t < latest:
-            log.bad.append((x.line, "time_not_increasing", f"{x.kind} at {t:.3f} s after {latest:.3f} s"))
-            continue
-        latest = t
-        out.append((t, x))
+        times.append(t)
+    out = []
+    for t, x, in_order in zip(times, log.sentences, increasing(times, strict=False)):   # an epoch's GGA and RMC
+        if in_order:                                                                     # share a time
+            out.append((t, x))
+        else:
+            log.bad.append((x.line, "time_not_increasing", f"{x.kind} at {t:.3f} s out of time order with the "
+                            "sentences around it"))
     return out
 
 
