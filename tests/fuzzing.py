@@ -66,7 +66,7 @@ class Tally:
 
     def write(self, path) -> None:
         from stereo_rig.core.jsonio import write_json
-        write_json(path, self.summary())
+        write_json(self.summary(), path)
 
 
 TALLY = Tally()
@@ -126,7 +126,7 @@ def shared(relative: str) -> Path:
     """A file or folder of ../shared/data; skips the test when it is absent."""
     path = SHARED_DATA / relative
     if not path.exists():
-        pytest.skip(f"../shared/data is absent: {path} not found")
+        pytest.skip(f"real data absent: {path} not found (../shared/data)")
     return path
 
 

@@ -31,6 +31,8 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: no such configuration file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: byte {e.start} is not UTF-8 text") from None
 
 
 def _check_value(value, kind, where: str):
@@ -71,6 +73,8 @@ def load_section(cls, values: dict | None, where: str = ""):
     Each field's `metadata` may hold ``check``: a predicate, with ``why`` saying what it wants.
     A field whose type is itself a section dataclass is read from a sub-table (``[propagation.harris]``).
     """
+    if values is not None and not isinstance(values, dict):
+        raise ConfigError(f"{where}: expected a table of keys, got {values!r}")
     values = dict(values or {})
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}

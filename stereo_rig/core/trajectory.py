@@ -100,9 +100,9 @@ class Trajectory:
 
 def _load_rows(path: Path, columns: int) -> np.ndarray:
     rows = []
-    with open(path) as f:
+    with open(path, "rb") as f:
         for number, line in enumerate(f, start=1):
-            text = line.strip()
+            text = line.decode("ascii", "replace").strip()
             if not text or text.startswith("#"):
                 continue
             fields = text.replace(",", " ").split()
@@ -147,10 +147,19 @@ def write_tum(path: str | os.PathLike, traj: Trajectory, *, source: str) -> None
 
 
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
-    """(N,4,4) poses of a KITTI pose file (12 numbers per line, the 3x4 [R|t] row by row)."""
+    """(N,4,4) poses of a KITTI pose file (12 numbers per line, the 3x4 [R|t] row by row): finite values, each R a
+    rotation (orthonormal to 1 %, determinant +1)."""
     rows = _load_rows(Path(path), 12)
+    bad = np.flatnonzero(~np.isfinite(rows).all(axis=1))
+    if len(bad):
+        raise TrajectoryError(f"{path}: pose {bad[0] + 1} has a value that is not a finite number")
     T = np.tile(np.eye(4), (len(rows), 1, 1))
     T[:, :3, :] = rows.reshape(-1, 3, 4)
+    R = T[:, :3, :3]
+    error = np.abs(R @ np.transpose(R, (0, 2, 1)) - np.eye(3)).max(axis=(1, 2))
+    bad = np.flatnonzero((error > 0.01) | (np.linalg.det(R) < 0))
+    if len(bad):
+        raise TrajectoryError(f"{path}: pose {bad[0] + 1}: its 3x3 part is not a rotation matrix")
     return T
 
 

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import zlib
 from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import decoding
 from stereo_rig.dive import depth as depth_mod
 from stereo_rig.dive import imu as imu_mod
 from stereo_rig.dive import mag as mag_mod
@@ -33,6 +33,7 @@ from stereo_rig.dive.dvl import DvlLog, DvlReport
 from stereo_rig.dive.mag import MagSamples
 from stereo_rig.dive.stream_stats import DeviceDataError, StreamStats, increasing
 
+MAT5_HEADER = b"MATLAB 5.0 MAT-file"      # the text that starts a MATLAB 5 (and 7) file
 FLU_TO_FRD = np.array([1.0, -1.0, -1.0])
 MOUNTS = {"imu": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
           "dvl": ((0.0, 0.0, 0.15), (0.0, 0.0, 45.0)),
@@ -52,17 +53,21 @@ class PoolRun:
 
 
 def read_mat_matrix(path, rows: int) -> np.ndarray:
-    """The one matrix of a MATLAB file, (rows, N) float; DeviceDataError when absent or misshaped."""
+    """The one matrix of a MATLAB 5 file, (rows, N) float; DeviceDataError when absent, damaged or misshaped."""
     from scipy.io import loadmat
 
-    try:
+    if not Path(path).is_file():
+        raise DeviceDataError(f"{path}: no such MATLAB file")
+    with open(path, "rb") as f:
+        head = f.read(len(MAT5_HEADER))
+    if head != MAT5_HEADER:     # a v4 file has no header to check: a damaged one may claim gigabytes of matrix
+        raise DeviceDataError(f"{path}: not a MATLAB 5 file (it starts with {head[:20]!r}, not {MAT5_HEADER!r})")
+    with decoding(DeviceDataError, path, "MATLAB file of one numeric matrix"):
         data = loadmat(str(path))
-    except (ValueError, TypeError, OSError, EOFError, zlib.error) as exc:      # scipy's errors on damaged files
-        raise DeviceDataError(f"{path}: not a readable MATLAB file ({type(exc).__name__}: {exc})") from None
-    names = [k for k in data if not k.startswith("__")]
-    if len(names) != 1:
-        raise DeviceDataError(f"{path}: expected one matrix, found {names}")
-    m = np.asarray(data[names[0]], dtype=float)
+        names = [k for k in data if not k.startswith("__")]
+        if len(names) != 1:
+            raise DeviceDataError(f"{path}: expected one matrix, found {names}")
+        m = np.asarray(data[names[0]], dtype=float)
     if m.ndim != 2 or m.shape[0] != rows:
         raise DeviceDataError(f"{path}: matrix {names[0]} is {m.shape}, expected {rows} rows")
     return m

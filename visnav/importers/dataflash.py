@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import decoding
 from stereo_rig.core.trajectory import Trajectory
 from stereo_rig.dive.depth import GRAVITY_M_S2, SURFACE_PRESSURE_PA, pressure_to_depth_m
 from stereo_rig.dive.gps import gga_sentence
@@ -49,6 +50,14 @@ def _open(path: Path):
         raise LogImportError(f"{path}: not a DataFlash log (first bytes {head.hex()}, expected a3 95: a binary "
                              "ArduPilot .BIN)")
     return DFReader.DFReader_binary(str(path), zero_time_base=True)
+
+
+def _records(path: Path):
+    """The log's records of TYPES; LogImportError naming the file for whatever pymavlink raises on damage."""
+    with decoding(LogImportError, path, "DataFlash log (pymavlink)"):
+        reader = _open(path)
+        while (m := reader.recv_match(type=TYPES)) is not None:
+            yield m
 
 
 class _Collector:
@@ -134,9 +143,8 @@ def _reference(c: _Collector, base: float) -> Trajectory | None:
 def read_dataflash(path: str | Path, water_density_kg_m3: float) -> ImportedStreams:
     """The streams of a DataFlash log (see the module text)."""
     path = Path(path)
-    reader, c = _open(path), _Collector()
-    last_t = 0.0
-    while (m := reader.recv_match(type=TYPES)) is not None:
+    c, last_t = _Collector(), 0.0
+    for m in _records(path):
         c.add(m)
         last_t = max(last_t, boot_time_s(m)) if m.get_type() != "PARM" else last_t
     if len(c.imu) and not np.all(np.isfinite(c.imu.t_s)):

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import decoding
 from stereo_rig.core.trajectory import Trajectory
 from stereo_rig.dive.depth import SURFACE_PRESSURE_PA, pressure_to_depth_m
 from stereo_rig.dive.gps import gga_sentence
@@ -69,6 +70,14 @@ def _open(path: Path):
         raise LogImportError(f"{path}: not a MAVLink telemetry log (expected an 8-byte time then a MAVLink 1/2 "
                              f"frame, 0xFE or 0xFD, found {head.hex()})")
     return mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+
+
+def _messages(path: Path):
+    """The log's messages; LogImportError naming the file for whatever pymavlink raises on damage."""
+    with decoding(LogImportError, path, "MAVLink telemetry log (pymavlink)"):
+        reader = _open(path)
+        while (m := reader.recv_match()) is not None:
+            yield m
 
 
 class _Collector:
@@ -155,10 +164,10 @@ def _reference(c: "_Source", unix: np.ndarray) -> Trajectory | None:
 def read_tlog(path: str | Path, water_density_kg_m3: float) -> ImportedStreams:
     """The streams of a telemetry log (see the module text)."""
     path = Path(path)
-    reader, collector = _open(path), _Collector()
+    collector = _Collector()
     s = ImportedStreams(path, "tlog", "tlog receive times (the ground station's clock) at the least delayed "
                         "message, boot times of the autopilot between", water_density_kg_m3)
-    while (m := reader.recv_match()) is not None:
+    for m in _messages(path):
         collector.add(m, s)
     if collector.vehicle is None:
         raise LogImportError(f"{path}: no HEARTBEAT of an ArduPilot autopilot: not a vehicle's telemetry log")

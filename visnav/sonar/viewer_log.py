@@ -34,6 +34,7 @@ NULL_LENGTH = 0xFFFFFFFF
 TIMESTAMP_BYTES = 4 + 2 * len("hh:mm:ss.zzz")          # QString length + 12 UTF-16 characters
 DAY_S = 86400.0
 MAX_MESSAGE_BYTES = 1 << 16                              # a record claiming more is a lying length
+MAX_HEADER_STRING_BYTES = 4096                           # a header string claiming more: the same
 _U32 = struct.Struct(">I")
 _SENSOR = struct.Struct(">ii")
 # The zero of every block of ten decimal digits in the BMP ("0", "٠", "۰", "०", ..., "０").
@@ -116,8 +117,8 @@ def _read_qstring(stream: BinaryIO, path: Path, what: str) -> str:
     n = _U32.unpack(head)[0]
     if n == NULL_LENGTH:
         return ""
-    data = stream.read(n)
-    if n > 4096 or len(data) < n or n % 2:
+    data = stream.read(n) if n <= MAX_HEADER_STRING_BYTES else b""     # a lying length is not read
+    if n > MAX_HEADER_STRING_BYTES or len(data) < n or n % 2:
         raise ViewerLogError(f"{path}: byte {start}: the header's {what} is not a string of {n} bytes")
     return data.decode("utf-16-be", errors="replace")
 
