@@ -8,6 +8,7 @@ Pixel sizes are (width, height). The plain-YAML formats of Kalibr and ROS are re
 """
 
 import json
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -232,20 +233,19 @@ _TWO_FILES = {"intrinsics": "extrinsics", "extrinsics": "intrinsics"}   # OpenCV
 
 def _read_filestorage(path: Path, image_size) -> StereoCalibration:
     """OpenCV FileStorage in the project layout or the stereo_calib sample names; intrinsics.yml (M1, D1,
-    M2, D2) and extrinsics.yml (R, T, R1, R2, P1, P2, Q), as that sample writes them, are read together."""
+    M2, D2) and extrinsics.yml (R, T, R1, R2, P1, P2, Q), as that sample writes them, are read together.
+    Parsed by stereo_rig.filestorage (OpenCV's own parser crashes on damaged files)."""
+    from stereo_rig.filestorage import FileStorageError, read_filestorage
+
     other = _TWO_FILES.get(path.stem.lower())
     partner = [p for p in sorted(path.parent.glob(f"{other}.*"), key=lambda p: p.suffix != path.suffix)
                if p.suffix.lower() in (".yml", ".yaml", ".xml", ".json")] if other else []
     paths = [path] + partner[:1]
     try:
-        storages = [cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ) for p in paths]
-        for p, fs in zip(paths, storages):
-            if not fs.isOpened():
-                raise CalibrationError(f"{p}: not a readable OpenCV FileStorage file")
-        return _from_filestorage(storages, " and ".join(map(str, paths)), image_size)
-    except (cv2.error, SystemError) as exc:
-        raise CalibrationError(f"{' and '.join(map(str, paths))}: not a readable OpenCV FileStorage file "
-                               f"({type(exc).__name__})")
+        docs = [read_filestorage(p) for p in paths]
+        return _from_filestorage(docs, " and ".join(map(str, paths)), image_size)
+    except FileStorageError as exc:
+        raise CalibrationError(str(exc)) from None
     except CalibrationError as exc:
         if other and not partner:
             raise CalibrationError(f"{exc}; OpenCV's stereo_calib writes the rest to {other}.yml, "
@@ -253,32 +253,41 @@ def _read_filestorage(path: Path, image_size) -> StereoCalibration:
         raise
 
 
-def _from_filestorage(storages: list, path: str, image_size) -> StereoCalibration:
-    """Arrays and image size from open FileStorages (`path` names them); `image_size` when they have none."""
+def _from_filestorage(docs: list[dict], path: str, image_size) -> StereoCalibration:
+    """Arrays and image size from parsed FileStorage files (`path` names them); `image_size` when they have
+    none."""
     def node(*names):
-        return next((fs.getNode(n) for n in names for fs in storages if not fs.getNode(n).empty()), None)
+        return next((doc[n] for n in names for doc in docs if n in doc), None)
 
     def matrix(key, names, required):
         n = node(*names)
         if n is None and required:
             raise CalibrationError(f"{path}: missing key {key} (also tried {', '.join(names[1:]) or 'no alias'})")
-        if n is None:
-            return None
-        if not n.isMap() or n.mat() is None:
+        if n is not None and not isinstance(n, np.ndarray):
             raise CalibrationError(f"{path}: key {key} is not a matrix")
-        return n.mat()
+        return n
+
+    def number(key, value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise CalibrationError(f"{path}: key {key}: {value!r} is not a number")
+        return value
 
     arrays = {k: matrix(k, names, True) for k, names in _ALIASES.items()}
     arrays.update({k: matrix(k, (k,), False) for k in ("R1", "R2", "P1", "P2", "Q")})
     w, h, size = node("image_width"), node("image_height"), node("image_size", "imageSize")
     if w is not None and h is not None:
-        image_size = (w.real(), h.real())
+        image_size = (number("image_width", w), number("image_height", h))
     elif size is not None:
-        values = [size.at(i).real() for i in range(size.size())] if size.isSeq() else size.mat().ravel()
-        image_size = tuple(values)[:2]
+        values = np.ravel(size).tolist() if isinstance(size, (list, np.ndarray)) else []
+        if len(values) < 2:
+            raise CalibrationError(f"{path}: key image_size: {size!r} is not a width and a height")
+        image_size = tuple(number("image_size", v) for v in values[:2])
     rect, medium = node("rectified_input"), node("medium")
-    calib = build_calibration(path, image_size, arrays, bool(rect is not None and rect.real()))
-    calib.medium = medium.string() if medium is not None and medium.isString() else ""
+    rect = rect is not None and bool(number("rectified_input", rect))
+    if image_size is not None and not all(math.isfinite(v) and v == int(v) for v in image_size):
+        raise CalibrationError(f"{path}: image size {image_size} is not a whole number of pixels")
+    calib = build_calibration(path, image_size, arrays, rect)
+    calib.medium = medium if isinstance(medium, str) else ""
     return calib
 
 

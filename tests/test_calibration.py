@@ -511,3 +511,31 @@ def test_calib_convert_writes_our_layout(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
         main(["calib-convert", str(cv_dir), "--image-size", "640-480", "--out", str(out)])
     assert exit_.value.code == 1 and "'640-480' is not WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_filestorage_files_are_parsed_without_opencv(tmp_path, monkeypatch):
+    """Found by fuzzing: OpenCV 5's FileStorage parser corrupted its heap on damaged .yaml and .json calibrations
+    ("free(): invalid next size", then abort): outside files are parsed by stereo_rig.filestorage instead."""
+    from stereo_rig.calibration import CalibrationError, write_calibration_yaml
+    K = np.array([[700.0, 0, 320], [0, 700, 240], [0, 0, 1]])
+    calib = StereoCalibration((640, 480), K, np.zeros(5), K, np.zeros(5), np.eye(3), np.array([-0.1, 0, 0]),
+                              medium="water")
+    reader = cv2.FileStorage
+
+    def no_reading(path, flags, *args):
+        assert flags == cv2.FILE_STORAGE_WRITE, "an outside file read by OpenCV's FileStorage"
+        return reader(path, flags, *args)
+    monkeypatch.setattr(cv2, "FileStorage", no_reading)
+    for ext in ("yaml", "xml", "json"):
+        path = tmp_path / f"rig.{ext}"
+        write_calibration_yaml(calib, path)
+        back = load_calibration(path)
+        assert back.image_size == (640, 480) and back.medium == "water"
+        np.testing.assert_array_equal(back.K1, K)
+        np.testing.assert_array_equal(back.T, [-0.1, 0, 0])
+        text = path.read_text()
+        for damaged in (text[:len(text) // 2], text.replace("rows", "ro\x00ws", 1),
+                        text.replace("3", "30000000000", 1)):
+            path.write_text(damaged)
+            with pytest.raises(CalibrationError, match=f"rig.{ext}"):
+                load_calibration(path)

@@ -61,3 +61,21 @@ def test_a_fixed_length_list_of_the_wrong_length_is_named():
     with pytest.raises(ConfigError, match=r"\[dvl\]\.misalignment_sigma_deg: expected a list of 3, got 2"):
         load_section(Mount, {"misalignment_sigma_deg": [1, 2]}, "[dvl]")
     assert load_section(Mount, {"weights": [1, 2, 3, 4]}, "[dvl]").weights == (1.0, 2.0, 3.0, 4.0)
+
+
+def test_a_section_that_is_not_a_table_and_a_file_that_is_not_text_are_named(tmp_path):
+    """Found by fuzzing: `[capture] = 1` (a section given as a value) raised TypeError from dict(); a config file
+    with a byte that is not UTF-8 raised UnicodeDecodeError."""
+    import dataclasses as dc
+
+    from stereo_rig.core.config import read_toml
+
+    @dc.dataclass(frozen=True)
+    class Capture:
+        rate_hz: float = 5.0
+    with pytest.raises(ConfigError, match=r"cfg.toml: \[capture\]: expected a table of keys, got 1"):
+        load_section(Capture, 1, "cfg.toml: [capture]")
+    path = tmp_path / "cfg.toml"
+    path.write_bytes(b"[capture]\nrate_hz = 5.0 # \xe9\n")
+    with pytest.raises(ConfigError, match="cfg.toml: not valid TOML: byte 26 is not UTF-8"):
+        read_toml(path)

@@ -59,3 +59,22 @@ def test_tum_source_must_be_one_line(tmp_path, source):
     with pytest.raises(TrajectoryError, match="source line must be one non-empty line"):
         write_tum(tmp_path / "t.tum", _turning(), source=source)
     assert not (tmp_path / "t.tum").exists()
+
+
+def test_damaged_trajectory_files_are_refused_naming_the_line(tmp_path):
+    """Found by fuzzing: a byte that is not text raised UnicodeDecodeError; a KITTI pose file with NaN or a matrix
+    that is not a rotation was read as poses."""
+    from stereo_rig.core.trajectory import read_kitti_poses
+    path = tmp_path / "traj.tum"
+    path.write_bytes(b"1.0 0 0 0 0 0 0 1\n\xb12.0 0 0 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match="traj.tum:2"):
+        read_tum(path)
+    identity = "1 0 0 0 0 1 0 0 0 0 1 0\n"
+    path = tmp_path / "poses.txt"
+    for bad, why in (("1 0 0 0 0 1 0 0 0 0 nan 0\n", "not a finite number"),
+                     ("2 0 0 0 0 1 0 0 0 0 1 0\n", "not a rotation")):
+        path.write_text(identity + bad)
+        with pytest.raises(TrajectoryError, match=f"pose 2.*{why}"):
+            read_kitti_poses(path)
+    path.write_text(identity * 2)
+    assert read_kitti_poses(path).shape == (2, 4, 4)

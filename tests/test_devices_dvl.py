@@ -202,3 +202,17 @@ def test_fuzzed_real_log_never_crashes_and_accounts_for_every_line(shared_data):
     assert parser.stats.kept == len(reports) and parser.stats.kept + parser.stats.skipped == nonblank
     assert all(r.valid == np.isfinite(r.velocity_m_s).all() for r in reports)
     assert all(np.linalg.norm(r.velocity_m_s) <= 5.0 for r in reports if r.valid)
+
+
+def test_one_report_with_a_wrong_time_costs_only_itself(tmp_path):
+    """Found by fuzzing: a host_time_s years ahead (a flipped digit) made every later report of the file
+    "time_not_increasing"; a file's order is decided once it is read."""
+    times = [100.0, 100.2, 900.4, 100.6, 100.8]
+    lines = [json.dumps({**velocity_message(t, [0.1, 0, 0], True, 2.0, 0.001), "time_of_validity": None,
+                         "host_time_s": t}) for t in times]
+    path = tmp_path / "dvl.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    log = read_dvl_jsonl(path)
+    assert log.t_s.tolist() == [100.0, 100.2, 100.6, 100.8]
+    assert log.stats.counts == {"time_not_increasing": 1} and log.stats.skips[0].line == 3
+    assert log.stats.kept == 4

@@ -87,3 +87,38 @@ def test_pool_run_arrays_units_and_frames(shared_data):
     assert run.mounts["dvl"] == ((0.0, 0.0, 0.15), (0.0, 0.0, 45.0))
     t0 = max(run.imu.t_s[0], run.dvl.t_s[0], run.depth.t_s[0])
     assert t0 - run.imu.t_s[0] < 1.0                                       # the streams share one clock
+
+
+def test_one_row_with_a_time_far_ahead_costs_only_itself(tmp_path):
+    """Found by fuzzing: one bit flipped in a timestamp's first digit (1 -> 3: 63 years ahead) made every later row
+    "time_not_increasing"; a whole file is ordered with hindsight (stream_stats.increasing)."""
+    rows = [HEADER, _row(1.0), _row(1.01), "3.020,0.1,0.0,-9.81,0.0,0.0,0.01\n", _row(1.03), _row(1.04), _row(1.04)]
+    path = tmp_path / "imu.csv"
+    path.write_text("".join(rows))
+    imu = read_imu_csv(path)
+    np.testing.assert_allclose(imu.t_s, [1.0, 1.01, 1.03, 1.04])
+    assert imu.stats.counts == {"time_not_increasing": 1, "duplicate": 1}
+    assert [s.line for s in imu.stats.skips] == [4, 7]
+
+
+def test_increasing_keeps_the_longest_run():
+    from stereo_rig.dive.stream_stats import increasing
+    assert increasing([1, 2, 3, 9e9, 4, 5]) == [True, True, True, False, True, True]
+    assert increasing([9e9, 1, 2]) == [False, True, True]
+    assert increasing([1, 1, 2, float("nan"), 3]) == [True, False, True, False, True]
+    assert increasing([1, 1, 2], strict=False) == [True, True, True]
+    assert increasing([]) == []
+
+
+def test_a_damaged_matlab_header_is_refused_not_read(tmp_path, shared_data):
+    """Found by fuzzing: one flipped byte of the text header made scipy read the file as MATLAB 4 and allocate
+    1.7 GB for a 3.5 kB file; scipy's MatReadError escaped on a truncated one."""
+    from visnav.devices.pool_run import read_mat_matrix
+    raw = (shared_data / "nav/sonia_pool_2016-03-05_square/DATA_DVL.mat").read_bytes()
+    path = tmp_path / "DATA_DVL.mat"
+    path.write_bytes(b"\x00" + raw[1:])
+    with pytest.raises(DeviceDataError, match="not a MATLAB 5 file"):
+        read_mat_matrix(path, 4)
+    path.write_bytes(raw[:200])
+    with pytest.raises(DeviceDataError, match="DATA_DVL.mat: not a readable MATLAB file"):
+        read_mat_matrix(path, 4)

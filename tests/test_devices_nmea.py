@@ -57,3 +57,13 @@ def test_device_modules_stay_light():
             "heavy = [m for m in ('open3d', 'torch', 'cv2', 'matplotlib') if m in sys.modules]; print(heavy)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_one_fix_with_a_wrong_time_costs_only_itself(tmp_path):
+    """Found by fuzzing: a t_s years ahead made every later fix "time_not_increasing"."""
+    t = [1.7e9, 1.7e9 + 1, 3.7e9 + 2, 1.7e9 + 3, 1.7e9 + 4]
+    path = tmp_path / "gps.nmea"
+    path.write_text("".join(f"{x:.3f},{gga_sentence(x, 43.7, 7.3)}\n" for x in t))
+    log = read_gps_nmea(path)
+    assert [f.t_s for f in log.fixes] == [t[0], t[1], t[3], t[4]]
+    assert log.stats.counts == {"time_not_increasing": 1} and log.stats.skips[0].line == 3

@@ -170,3 +170,15 @@ def test_shared_tlog_skips_bad_frames_and_keeps_the_imu(shared_data, tmp_path):
     assert manifest["skipped"]["bad_data"] == 4
     assert manifest["samples"]["gps"] > 100 and Dive(out).info.sensors.keys() >= {"gps", "depth", "attitude"}
     assert any("below the 20 Hz" in n for n in manifest["notes"])          # RAW_IMU at 2 Hz
+
+
+def test_a_damaged_log_is_a_one_line_error_naming_it(shared_data, tmp_path):
+    """Found by fuzzing: pymavlink raised IndexError (byte 9, the FMT record's length, zeroed) or a bare
+    Exception (an unknown format character) on a damaged DataFlash log."""
+    from visnav.importers.dataflash import read_dataflash
+    raw = (shared_data / "ardusub/surface_small/small.BIN").read_bytes()[:60_000]
+    path = tmp_path / "damaged.BIN"
+    for byte in (0x00, 0xFF):
+        path.write_bytes(raw[:9] + bytes([byte]) + raw[10:])
+        with pytest.raises(LogImportError, match="damaged.BIN: not a readable DataFlash log"):
+            read_dataflash(path, 1025.0)

@@ -82,3 +82,14 @@ def test_a_file_without_sentences_is_refused(tmp_path):
     log = _write(tmp_path / "x.nmea", ["hello", _gga("083000.00")[:-1] + "Z"])
     with pytest.raises(LogImportError, match=r"x.nmea: no GGA, RMC or ZDA sentence .* \(2 bad lines\)"):
         read_nmea(log, 1025.0)
+
+
+def test_one_sentence_with_a_wrong_time_costs_only_itself(tmp_path):
+    """Found by fuzzing: a GGA whose time jumped 7 h ahead made every later sentence "time_not_increasing"."""
+    log = _write(tmp_path / "jump.nmea", [_s("GPZDA,120000.00,15,06,2024,00,00"), _gga("120000.00"),
+                                          _gga("190001.00"), _gga("120002.00"), _gga("120003.00")])
+    s = read_nmea(log, 1025.0)
+    noon = calendar.timegm((2024, 6, 15, 12, 0, 0))
+    assert [t - noon for t, _ in s.gps] == pytest.approx([0.0, 2.0, 3.0])
+    assert s.skipped == {"time_not_increasing": 1}
+    assert any(":3: skipped: time_not_increasing" in n for n in s.notes)

@@ -368,3 +368,19 @@ def test_export_cli_on_a_persian_digit_log(tmp_path, capsys):
     assert [float(r[0]) for r in rows["persian"]] == pytest.approx([t for t, _ in items], abs=5e-4)
     assert [int(r[1]) for r in rows["persian"]] == [3 * k for k in range(30)]
     assert [int(v) for v in rows["persian"][7][8:]] == list(range(7, 57))
+
+
+def test_a_lying_header_string_length_is_refused_without_reading_it(tmp_path):
+    """Found by fuzzing: a header string claiming 134 MB (a flipped bit in its length) was read into memory before
+    its length was checked."""
+    path = tmp_path / "log.bin"
+    path.write_bytes(struct.pack(">I", 1 << 27 | 52) + MAGIC.encode("utf-16-be") + b"\x00" * 64)
+    with pytest.raises(ViewerLogError, match="identification is not a string of 134217780 bytes"):
+        import tracemalloc
+        tracemalloc.start()
+        try:
+            ViewerLogReader(path)
+        finally:
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            assert peak < 1 << 20
