@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench checks clean
+.PHONY: install demo test fuzz bench checks clean
 
 install: $(STAMP)
 
@@ -21,6 +21,13 @@ demo: install
 
 test: install
 	$(PY) -m pytest -q
+
+# the parsers' fuzzing and the maths' property tests, LONG_SCALE (50) x the examples of `make test` (about 50 min);
+# the tally (executions, outcomes, contract violations per parser) in benchmarks/results/fuzz.json
+fuzz: install
+	HYPOTHESIS_PROFILE=long FUZZ_REPORT=benchmarks/results/fuzz.json $(PY) -m pytest -q -p no:cacheprovider \
+		tests/test_fuzz_parsers.py tests/test_properties_math.py; status=$$?; \
+	$(PY) tests/fuzzing.py benchmarks/results/fuzz.json; exit $$status
 
 # every benchmark writes benchmarks/results/<its name>.json
 bench: install

@@ -7,8 +7,9 @@ hang) and a memory peak above a bound (tracemalloc). `keeps_good_records` checks
 to one record loses no other record.
 
 Hypothesis profiles (HYPOTHESIS_PROFILE): ``ci`` (the default: few examples per test, derandomised, about a
-minute for the whole fuzz module) and ``long`` (`make fuzz`: LONG_SCALE times as many, random, with the example
-database). With FUZZ_REPORT=path the tally (executions, outcomes, violations per parser) is written there.
+minute for the whole fuzz module) and ``long`` (`make fuzz`: LONG_SCALE times as many, or FUZZ_SCALE times, random,
+with the example database). With FUZZ_REPORT=path the tally (executions, outcomes, violations per parser) is written
+there.
 """
 from __future__ import annotations
 
@@ -39,7 +40,7 @@ settings.register_profile("ci", deadline=None, derandomize=True, database=None, 
 settings.register_profile("long", deadline=None, print_blob=True, suppress_health_check=_QUIET)
 PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "ci")
 settings.load_profile(PROFILE)
-SCALE = LONG_SCALE if PROFILE == "long" else 1
+SCALE = int(os.environ.get("FUZZ_SCALE", LONG_SCALE if PROFILE == "long" else 1))   # examples x SCALE
 
 
 def examples(n: int) -> settings:
@@ -329,3 +330,18 @@ def edited_doc(draw, doc: dict) -> dict:
                 table[draw(st.text(min_size=1, max_size=10))] = draw(toml_scalars())
             break
     return doc
+
+
+def print_summary(path) -> None:
+    """The tally written by a run (FUZZ_REPORT), one line per parser."""
+    doc = json.loads(Path(path).read_text())
+    print(f"fuzzing ({doc['profile']} profile): {doc['executions']} executions, {doc['violations']} contract "
+          "violations")
+    for name, p in doc["parsers"].items():
+        outcomes = ", ".join(f"{k} {v}" for k, v in sorted(p["outcomes"].items()))
+        print(f"  {name}: {p['executions']} ({outcomes})" + "".join(f"\n    VIOLATION {v}" for v in p["violations"]))
+
+
+if __name__ == "__main__":
+    import sys
+    print_summary(sys.argv[1])
