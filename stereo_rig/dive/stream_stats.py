@@ -80,32 +80,30 @@ class StreamStats:
 
 def increasing(times, strict: bool = True) -> list[bool]:
     """Which items of a whole file to keep so that their times strictly increase (`strict`; else never decrease),
-    keeping as many as possible: the longest such subsequence (O(n log n)), the earlier of two equal times when
-    strict, no NaN.
+    keeping as many as possible: the longest such subsequence, O(n log n); of several, the one taking the earliest
+    items (so a time going back loses the items after the step, as a check item by item would); NaN never kept.
 
     The time order of a file is decided with hindsight: one item with a wrong time (a bit flipped in a digit of
     a timestamp, years ahead or behind) costs that item only, where a check against the previous kept item
     would drop every item after a time that jumped ahead. A live stream decides each item as it comes."""
-    tails: list[float] = []             # tails[k]: smallest end time of an increasing run of k + 1 items
-    ends: list[int] = []                # the item that ends it
-    before = [-1] * len(times)          # the item before each item in its run
-    for i, t in enumerate(times):
-        if not math.isfinite(t):
+    n = len(times)
+    longest = [0] * n                   # longest[i]: the longest run starting at item i
+    tails: list[float] = []             # runs read backwards: tails[k], the largest -first time of k + 1 items
+    find = bisect.bisect_left if strict else bisect.bisect_right
+    for i in range(n - 1, -1, -1):
+        if not math.isfinite(times[i]):
             continue
-        k = (bisect.bisect_left if strict else bisect.bisect_right)(tails, t)
-        if strict and k < len(tails) and tails[k] == t:     # an earlier item with the same time holds this place
-            continue
-        before[i] = ends[k - 1] if k else -1
+        x = -times[i]
+        k = find(tails, x)
         if k == len(tails):
-            tails.append(t)
-            ends.append(i)
+            tails.append(x)
         else:
-            tails[k], ends[k] = t, i
-    keep = [False] * len(times)
-    i = ends[-1] if ends else -1
-    while i >= 0:
-        keep[i] = True
-        i = before[i]
+            tails[k] = x
+        longest[i] = k + 1
+    keep, need, last = [False] * n, len(tails), -math.inf
+    for i, t in enumerate(times):
+        if need and longest[i] == need and (t > last if strict else t >= last):
+            keep[i], need, last = True, need - 1, t
     return keep
 
 
