@@ -8,8 +8,8 @@ every other record is still read.
 """
 from __future__ import annotations
 
+import functools
 import json
-import math
 
 import numpy as np
 import pytest
@@ -121,12 +121,17 @@ def _pool_csv_lines(kind: str) -> list[bytes]:
 _POOL_CSV: dict = {}
 
 
+@functools.lru_cache(maxsize=1)
+def _pool_run(folder):
+    from visnav.devices.pool_run import read_pool_run
+    return read_pool_run(folder)
+
+
 def _make_pool_csv(kind: str) -> list[bytes]:
     import tempfile
     from pathlib import Path
 
-    from visnav.devices.pool_run import read_pool_run
-    run = read_pool_run(shared(POOL))
+    run = _pool_run(shared(POOL))
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / f"{kind}.csv"
         if kind == "imu":

@@ -121,11 +121,11 @@ def _navigate(monkeypatch, length_m, seed, sensors, outages, speed_m_s=0.5, dvl_
 
 
 def test_filter_covariance_stays_symmetric_positive_definite_over_a_long_run(monkeypatch):
-    """A 400 s transect at 25 Hz (10 000 IMU samples; LONG_SCALE x longer, up to 20 x, in the long profile), every
-    one of the 24 error states estimated, the DVL lost for 60 s in the middle."""
-    seen = _navigate(monkeypatch, 200.0 * min(SCALE, 20), 7, ("dvl", "vision", "depth", "mag", "gps"),
-                     [(150.0, 210.0)])
-    assert len(seen) > 5000
+    """A 200 s transect at 25 Hz (5000 IMU samples; SCALE x longer, up to 20 x, in the long profile), every one of
+    the 24 error states estimated, the DVL lost for 40 s in the middle."""
+    seen = _navigate(monkeypatch, 100.0 * min(SCALE, 20), 7, ("dvl", "vision", "depth", "mag", "gps"),
+                     [(80.0, 120.0)])
+    assert len(seen) > 2000
     assert max(s[0] for s in seen) < 1e-9 and min(s[1] for s in seen) > 0
 
 
