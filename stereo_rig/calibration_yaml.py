@@ -29,6 +29,7 @@ from stereo_rig.calibration import CalibrationError, StereoCalibration, build_ca
 
 _ROS_MODELS = {"plumb_bob": (4, 5), "rational_polynomial": (8,), "": (4, 5)}    # model -> accepted D lengths
 _KALIBR_MODELS = {"radtan": 4, "none": 0}                                           # model -> D length
+MAX_VALUES = 64                 # numbers in one key: a 3 x 4 projection, 14 distortion coefficients
 _FISHEYE = "a fisheye model, which this project's rectification (OpenCV's pinhole model) cannot use"
 
 
@@ -75,7 +76,8 @@ def _kalibr_camera(path: Path, doc: dict, name: str):
     cam = doc.get(name)
     if not isinstance(cam, dict):
         raise CalibrationError(f"{path}: key {name} is not a camera")
-    model, dist = cam.get("camera_model", "pinhole"), cam.get("distortion_model", "none")
+    model = _name(path, f"{name}.camera_model", cam.get("camera_model", "pinhole"))
+    dist = _name(path, f"{name}.distortion_model", cam.get("distortion_model", "none"))
     if model != "pinhole":
         raise CalibrationError(f"{path}: key {name}.camera_model: {model!r} is not read, only pinhole")
     if dist in ("equidistant", "fov"):
@@ -115,7 +117,7 @@ def read_camera_info(path: Path) -> CameraInfo:
               "projection_matrix") if parsers else
              ("width", "height") + tuple(k if k in doc else k.lower() for k in ("K", "D", "R", "P")))
     size = tuple(_integer(path, doc, key) for key in names[:2])
-    model = doc.get("distortion_model") or ""
+    model = _name(path, "distortion_model", doc.get("distortion_model") or "")
     if model in ("equidistant", "fisheye"):
         raise CalibrationError(f"{path}: key distortion_model: {model!r} is {_FISHEYE}")
     if model not in _ROS_MODELS:
@@ -194,10 +196,27 @@ def _data(path: Path, doc: dict, key: str, parsers: bool, required: bool = True)
     return data
 
 
+def _name(path: Path, key: str, value) -> str:
+    """`value` if it is a string (a model's name), else an error naming the key."""
+    if not isinstance(value, str):
+        raise CalibrationError(f"{path}: key {key}: {value!r} is not a name")
+    return value
+
+
+def _numbers(value, depth: int = 2) -> int:
+    """How many numbers a list of numbers (or of lists of them, `depth` levels) holds; -1 when it is not one.
+    Counted before NumPy sees it: YAML aliases can nest a few lines into billions of elements."""
+    if not isinstance(value, list) or depth == 0:
+        return -1
+    counts = [1 if isinstance(v, (int, float)) and not isinstance(v, bool) else _numbers(v, depth - 1)
+              for v in value[:MAX_VALUES + 1]]
+    return -1 if -1 in counts or len(value) > MAX_VALUES else sum(counts)
+
+
 def _array(path: Path, key: str, value, shape: tuple[int, ...] | None) -> np.ndarray:
     """`value` as a finite float array of `shape` (any 1-D length when None), or an error naming the key."""
     try:
-        a = np.asarray(value, dtype=np.float64)
+        a = np.asarray(value, dtype=np.float64) if 0 <= _numbers(value) <= MAX_VALUES else None
     except (TypeError, ValueError):
         a = None
     if a is None or value is None or not np.all(np.isfinite(a)):

@@ -539,3 +539,30 @@ def test_filestorage_files_are_parsed_without_opencv(tmp_path, monkeypatch):
             path.write_text(damaged)
             with pytest.raises(CalibrationError, match=f"rig.{ext}"):
                 load_calibration(path)
+
+
+def test_yaml_calibrations_with_values_of_the_wrong_type_are_named(tmp_path):
+    """Found by fuzzing: a distortion_model given as a list raised TypeError (unhashable); a .npy whose header is
+    damaged raised numpy's tokenize.TokenError."""
+    calib = synthetic_rig()
+    doc = kalibr_doc(calib)
+    doc["cam1"]["distortion_model"] = ["radtan"]
+    path = write_yaml(tmp_path / "camchain.yaml", doc)
+    with pytest.raises(CalibrationError, match=r"cam1.distortion_model: \['radtan'\] is not a name"):
+        load_calibration(path)
+    doc = kalibr_doc(calib)
+    doc["cam0"]["intrinsics"] = [[[1.0] * 10] * 10] * 10       # too many numbers to be intrinsics
+    with pytest.raises(CalibrationError, match="cam0.intrinsics"):
+        load_calibration(write_yaml(tmp_path / "camchain.yaml", doc))
+    folder = tmp_path / "stereopi"
+    folder.mkdir()
+    for name in ("cam_mats_left", "cam_mats_right"):
+        np.save(folder / f"{name}.npy", calib.K1)
+    for name in ("dist_coefs_left", "dist_coefs_right"):
+        np.save(folder / f"{name}.npy", calib.D1)
+    np.save(folder / "rot_mat.npy", calib.R)
+    np.save(folder / "trans_vec.npy", calib.T)
+    raw = (folder / "rot_mat.npy").read_bytes()
+    (folder / "rot_mat.npy").write_bytes(raw.replace(b"'descr'", b"('descr'", 1))
+    with pytest.raises(CalibrationError, match="rot_mat.npy: not a readable .npy array"):
+        load_calibration(folder / "cam_mats_left.npy", calib.image_size)

@@ -109,6 +109,7 @@ def test_dive_info_round_trip(tmp_path):
     ('[origin]\nlat_deg = 143.69\nlon_deg = 7.29\n', r"\[origin\].lat_deg must be in \[-90, 90\], got 143.69"),
     ('[origin]\nlat_deg = 43.69\nlon_deg = 187.0\n', r"\[origin\].lon_deg must be in \[-180, 180\], got 187.0"),
     ('[origin]\nlat_deg = 43.69\nlon = 7.29\n', r"\[origin\]: expected a table of lat_deg and lon_deg"),
+    ('sensors = true\n', r"dive.toml: sensors: expected tables \[sensors.NAME\], got True"),   # found by fuzzing
 ])
 def test_dive_info_values_are_checked_where_they_enter(tmp_path, text, words):
     (tmp_path / "dive.toml").write_text('format = "dive/1"\nstart_time_s = 1.0\n' + text)

@@ -182,3 +182,16 @@ def test_a_damaged_log_is_a_one_line_error_naming_it(shared_data, tmp_path):
         path.write_bytes(raw[:9] + bytes([byte]) + raw[10:])
         with pytest.raises(LogImportError, match="damaged.BIN: not a readable DataFlash log"):
             read_dataflash(path, 1025.0)
+
+
+def test_dataflash_records_missing_their_fields_are_skipped_and_counted(shared_data, tmp_path):
+    """Found by fuzzing: a damaged FMT record gave PARM records without their Value: AttributeError escaped."""
+    from visnav.importers.dataflash import read_dataflash
+    raw = (shared_data / "ardusub/surface_small/small.BIN").read_bytes()
+    at = raw.index(b"PARMQNf")                       # the PARM format's field types: TimeUS, Name, Value
+    fmt_end = raw.index(b"Value", at)
+    path = tmp_path / "damaged.BIN"
+    path.write_bytes(raw[:fmt_end] + b"Vxlue" + raw[fmt_end + 5:])
+    s = read_dataflash(path, 1025.0)
+    assert s.skipped["damaged_record"] > 0 and len(s.imu)
+    assert any("damaged FMT record" in n for n in s.notes)

@@ -122,6 +122,8 @@ def read_dive_info(folder: str | os.PathLike) -> DiveInfo:
     if unknown:
         raise ConfigError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(TOP_LEVEL_KEYS))})")
     sensors, log_start = {}, None
+    if not isinstance(doc.get("sensors", {}), dict):
+        raise ConfigError(f"{path}: sensors: expected tables [sensors.NAME], got {doc['sensors']!r}")
     for name, table in doc.get("sensors", {}).items():
         if name not in SENSORS:
             raise ConfigError(f"{path}: [sensors.{name}]: unknown sensor (known: {', '.join(SENSORS)})")

@@ -143,9 +143,13 @@ def _reference(c: _Collector, base: float) -> Trajectory | None:
 def read_dataflash(path: str | Path, water_density_kg_m3: float) -> ImportedStreams:
     """The streams of a DataFlash log (see the module text)."""
     path = Path(path)
-    c, last_t = _Collector(), 0.0
+    c, last_t, damaged = _Collector(), 0.0, 0
     for m in _records(path):
-        c.add(m)
+        try:
+            c.add(m)
+        except AttributeError:          # its format (FMT) record was damaged: it lacks the fields of its type
+            damaged += 1
+            continue
         last_t = max(last_t, boot_time_s(m)) if m.get_type() != "PARM" else last_t
     if len(c.imu) and not np.all(np.isfinite(c.imu.t_s)):
         raise LogImportError(f"{path}: IMU records without TimeUS or TimeMS: a DataFlash version this importer "
@@ -170,6 +174,9 @@ def read_dataflash(path: str | Path, water_density_kg_m3: float) -> ImportedStre
                    f"pressure {surface:.0f} Pa")
     if not len(c.baro):
         s.notes.append("no external pressure sensor (BARO instance 1): no depth stream")
+    if damaged:
+        s.skip("damaged_record", damaged)
+        s.notes.append(f"{damaged} records without the fields of their type (a damaged FMT record) skipped")
     if c.viso:
         s.notes.append(f"DVL: {len(s.dvl)} velocity reports derived from VISO position deltas over their dt, in the "
                        "body frame (the DVL extension rotates them there)")

@@ -95,8 +95,8 @@ class ImportedStreams:
     skipped: dict = field(default_factory=dict)       # reason -> count
     notes: list = field(default_factory=list)
 
-    def skip(self, reason: str) -> None:
-        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+    def skip(self, reason: str, count: int = 1) -> None:
+        self.skipped[reason] = self.skipped.get(reason, 0) + count
 
     def start_time_s(self) -> float:
         starts = [s.t_s[0] for s in (self.imu, self.depth, self.attitude, self.mag) if len(s)]
