@@ -105,6 +105,9 @@ def test_increasing_keeps_the_longest_run():
     from stereo_rig.dive.stream_stats import increasing
     assert increasing([1, 2, 3, 9e9, 4, 5]) == [True, True, True, False, True, True]
     assert increasing([9e9, 1, 2]) == [False, True, True]
+    assert increasing([1, 2, 3, 9e9, 4]) == [True, True, True, False, True]      # a tie: the least span kept
+    assert increasing([1, -9e9, 3, 4]) == [True, False, True, True]
+    assert increasing([100, 99, 103, 104]) == [True, False, True, True]          # a tie: the earliest kept
     assert increasing([1, 1, 2, float("nan"), 3]) == [True, False, True, False, True]
     assert increasing([1, 1, 2], strict=False) == [True, True, True]
     assert increasing([]) == []

@@ -80,30 +80,50 @@ class StreamStats:
 
 def increasing(times, strict: bool = True) -> list[bool]:
     """Which items of a whole file to keep so that their times strictly increase (`strict`; else never decrease),
-    keeping as many as possible: the longest such subsequence, O(n log n); of several, the one taking the earliest
-    items (so a time going back loses the items after the step, as a check item by item would); NaN never kept.
+    keeping as many as possible: the longest such subsequence, O(n log n); of several, the one spanning the least
+    time, then the one taking the earliest items; NaN never kept.
 
     The time order of a file is decided with hindsight: one item with a wrong time (a bit flipped in a digit of
     a timestamp, years ahead or behind) costs that item only, where a check against the previous kept item
-    would drop every item after a time that jumped ahead. A live stream decides each item as it comes."""
+    would drop every item after a time that jumped ahead; the least span drops a wrong time at either end too,
+    and a time going back loses the items after the step, as a check item by item would. A live stream decides
+    each item as it comes."""
     n = len(times)
+    after = bisect.bisect_right if strict else bisect.bisect_left     # first item later than (or as late as) t
     longest = [0] * n                   # longest[i]: the longest run starting at item i
+    end = [math.inf] * n                # end[i]: the earliest last time of such a run
     tails: list[float] = []             # runs read backwards: tails[k], the largest -first time of k + 1 items
-    find = bisect.bisect_left if strict else bisect.bisect_right
+    levels: list[tuple[list[float], list[float]]] = []   # per run length: (first times, their end), see below
     for i in range(n - 1, -1, -1):
-        if not math.isfinite(times[i]):
+        t = times[i]
+        if not math.isfinite(t):
             continue
-        x = -times[i]
-        k = find(tails, x)
-        if k == len(tails):
-            tails.append(x)
-        else:
-            tails[k] = x
+        k = (bisect.bisect_left if strict else bisect.bisect_right)(tails, -t)
+        tails[k:k + 1] = [-t]
         longest[i] = k + 1
-    keep, need, last = [False] * n, len(tails), -math.inf
+        if k == 0:
+            end[i] = t
+        else:                           # the run of k items that may follow t and ends earliest
+            firsts, ends = levels[k - 1]
+            end[i] = ends[after(firsts, t)]
+        if k == len(levels):
+            levels.append(([], []))
+        firsts, ends = levels[k]        # items of one level come with non-decreasing times: a stack whose ends
+        while ends and ends[-1] >= end[i]:   # increase with the times answers "earliest end after t"
+            firsts.pop()
+            ends.pop()
+        firsts.append(t)
+        ends.append(end[i])
+    keep = [False] * n
+    if not tails:
+        return keep
+    need = len(tails)
+    best = min(end[i] - times[i] for i in range(n) if longest[i] == need)
+    last, goal = -math.inf, None
     for i, t in enumerate(times):
-        if need and longest[i] == need and (t > last if strict else t >= last):
-            keep[i], need, last = True, need - 1, t
+        if need and longest[i] == need and (t > last if strict else t >= last) and \
+                (end[i] == goal if goal is not None else end[i] - t == best):
+            keep[i], need, last, goal = True, need - 1, t, end[i]
     return keep
 
 
