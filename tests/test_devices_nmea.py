@@ -70,3 +70,13 @@ def test_live_nmea_sentences_become_fixes_timed_by_their_receipt():
     assert fixes[0].lat_deg == pytest.approx(48.38614, abs=1e-6) and fixes[0].hdop == pytest.approx(0.8)
     assert stream.stats.counts["ignored_sentence"] == 1 and stream.stats.skipped == 2   # RMC beside GGA, bad one
     assert [f.kind for f in stream.feed((gga[20:] + "\n").encode(), 101.0)] == ["GGA"]     # the split line, whole
+
+
+def test_one_fix_with_a_wrong_time_costs_only_itself(tmp_path):
+    """Found by fuzzing: a t_s years ahead made every later fix "time_not_increasing"."""
+    t = [1.7e9, 1.7e9 + 1, 3.7e9 + 2, 1.7e9 + 3, 1.7e9 + 4]
+    path = tmp_path / "gps.nmea"
+    path.write_text("".join(f"{x:.3f},{gga_sentence(x, 43.7, 7.3)}\n" for x in t))
+    log = read_gps_nmea(path)
+    assert [f.t_s for f in log.fixes] == [t[0], t[1], t[3], t[4]]
+    assert log.stats.counts == {"time_not_increasing": 1} and log.stats.skips[0].line == 3

@@ -18,7 +18,7 @@ import time
 from functools import reduce
 
 from stereo_rig.core.files import atomic_path
-from stereo_rig.dive.stream_stats import LineBuffer, StreamStats, read_lines
+from stereo_rig.dive.stream_stats import LineBuffer, StreamStats, increasing, read_lines
 from stereo_rig.core.errors import VisnavError
 
 
@@ -115,8 +115,8 @@ def parse_sentence(sentence: str) -> dict:
 
 
 def _fix(sentence: str, t: float, last: GpsFix | None, line: int, offset: int) -> GpsFix:
-    """The fix of one sentence received at t (NmeaError naming the problem: a time not after `last`'s, a bad
-    sentence); an invalid fix has NaN position."""
+    """The fix of one sentence received at t (NmeaError naming the problem: a time not after `last`'s, when
+    given (a live stream decides record by record), a bad sentence); an invalid fix has NaN position."""
     if last is not None and not t > last.t_s:
         raise NmeaError(f"time_not_increasing: {t} after {last.t_s}")
     f = parse_sentence(sentence)
@@ -132,7 +132,8 @@ def _skip(stats: StreamStats, error: NmeaError, line: int, offset: int) -> None:
 
 
 def read_gps_nmea(path) -> GpsLog:
-    """A dive's ``nav/gps.nmea``: lines ``t_s,<sentence>``; bad lines counted with their positions."""
+    """A dive's ``nav/gps.nmea``: lines ``t_s,<sentence>``; bad lines counted with their positions, the time
+    order decided once the file is read (stream_stats.increasing)."""
     stats = StreamStats(str(path))
     fixes: list[GpsFix] = []
     for raw, line, offset in read_lines(path):
@@ -145,12 +146,22 @@ def read_gps_nmea(path) -> GpsLog:
                 t = float(t_text)
             except ValueError:
                 raise NmeaError(f"bad_time_field: {t_text[:20]!r}") from None
-            fixes.append(_fix(sentence, t, fixes[-1] if fixes else None, line, offset))
+            if not math.isfinite(t):
+                raise NmeaError(f"bad_time_field: {t_text[:20]!r}")
+            fixes.append(_fix(sentence, t, None, line, offset))
         except NmeaError as e:
             _skip(stats, e, line, offset)
             continue
-        stats.kept += 1
-    return GpsLog(fixes, stats)
+    kept = []
+    for fix, in_order in zip(fixes, increasing([f.t_s for f in fixes])):
+        if in_order:
+            kept.append(fix)
+        else:
+            stats.skip("time_not_increasing", fix.line, fix.byte_offset, f"{fix.t_s} out of time order with the "
+                       "fixes around it")
+    stats.kept += len(kept)
+    stats.sort()
+    return GpsLog(kept, stats)
 
 
 class NmeaStream:

@@ -20,19 +20,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import zlib
 from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.errors import decoding
 from stereo_rig.dive import depth as depth_mod
 from stereo_rig.dive import imu as imu_mod
 from stereo_rig.dive import mag as mag_mod
 from stereo_rig.dive.csv_table import CsvStream
 from stereo_rig.dive.dvl import DvlLog, DvlReport
 from stereo_rig.dive.mag import MagSamples
-from stereo_rig.dive.stream_stats import DeviceDataError, StreamStats
+from stereo_rig.dive.stream_stats import DeviceDataError, StreamStats, increasing
 
+MAT5_HEADER = b"MATLAB 5.0 MAT-file"      # the text that starts a MATLAB 5 (and 7) file
 FLU_TO_FRD = np.array([1.0, -1.0, -1.0])
 MOUNTS = {"imu": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
           "dvl": ((0.0, 0.0, 0.15), (0.0, 0.0, 45.0)),
@@ -52,37 +53,43 @@ class PoolRun:
 
 
 def read_mat_matrix(path, rows: int) -> np.ndarray:
-    """The one matrix of a MATLAB file, (rows, N) float; DeviceDataError when absent or misshaped."""
+    """The one matrix of a MATLAB 5 file, (rows, N) float; DeviceDataError when absent, damaged or misshaped."""
     from scipy.io import loadmat
 
-    try:
+    if not Path(path).is_file():
+        raise DeviceDataError(f"{path}: no such MATLAB file")
+    with open(path, "rb") as f:
+        head = f.read(len(MAT5_HEADER))
+    if head != MAT5_HEADER:     # a v4 file has no header to check: a damaged one may claim gigabytes of matrix
+        raise DeviceDataError(f"{path}: not a MATLAB 5 file (it starts with {head[:20]!r}, not {MAT5_HEADER!r})")
+    with decoding(DeviceDataError, path, "MATLAB file of one numeric matrix"):
         data = loadmat(str(path))
-    except (ValueError, TypeError, OSError, EOFError, zlib.error) as exc:      # scipy's errors on damaged files
-        raise DeviceDataError(f"{path}: not a readable MATLAB file ({type(exc).__name__}: {exc})") from None
-    names = [k for k in data if not k.startswith("__")]
-    if len(names) != 1:
-        raise DeviceDataError(f"{path}: expected one matrix, found {names}")
-    m = np.asarray(data[names[0]], dtype=float)
+        names = [k for k in data if not k.startswith("__")]
+        if len(names) != 1:
+            raise DeviceDataError(f"{path}: expected one matrix, found {names}")
+        m = np.asarray(data[names[0]], dtype=float)
     if m.ndim != 2 or m.shape[0] != rows:
         raise DeviceDataError(f"{path}: matrix {names[0]} is {m.shape}, expected {rows} rows")
     return m
 
 
 def _checked(path: Path, m: np.ndarray, headers, check=None) -> CsvStream:
-    stream = CsvStream(str(path), (headers,), check, headers)
+    stream = CsvStream(str(path), (headers,), check, headers, whole_file=True)
     for j in range(m.shape[1]):
         stream.add_values(m[:, j].tolist(), j + 1)
+    stream.settle()
     return stream
 
 
 def _dvl(path: Path) -> DvlLog:
     m = read_mat_matrix(path, 4)
     stats = StreamStats(str(path))
-    reports, last = [], -math.inf
-    for j in range(m.shape[1]):
+    reports = []
+    for j, in_order in enumerate(increasing(m[0].tolist())):
         t, v = m[0, j], m[1:, j]
-        if not (math.isfinite(t) and t > last):
-            stats.skip("time_not_increasing" if math.isfinite(t) else "nan_field", j + 1, -1, f"t={t}")
+        if not in_order:
+            stats.skip("time_not_increasing" if math.isfinite(t) else "nan_field", j + 1, -1,
+                       f"t={t}: out of time order with the samples around it")
             continue
         valid = bool(np.all(np.isfinite(v)))
         if not valid:
@@ -90,7 +97,6 @@ def _dvl(path: Path) -> DvlLog:
         reports.append(DvlReport(t, v.copy() if valid else np.full(3, math.nan), valid, math.nan, math.nan, None, (),
                                  0, math.nan, "host", "bottom", j + 1, -1))
         stats.kept += 1
-        last = t
     return DvlLog(reports, [], [], stats)
 
 
