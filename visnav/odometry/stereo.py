@@ -26,6 +26,7 @@ from visnav.odometry.quality import quality_score
 from visnav.odometry.refine import OffsetPrior, StereoObservations, refine_motion
 from visnav.odometry.rigid import RigidError, ransac_rigid
 from visnav.odometry.stereo_match import StereoMatchConfig, match_rows
+from visnav.odometry.window import SlidingWindow, WindowConfig
 
 
 FULL_SIZE_SIFT = dict(sift_max_width_px=1 << 16, sift_contrast=0.04, max_features=1500)   # for retries
@@ -69,6 +70,7 @@ class StereoOdometryConfig:
     features: FeatureConfig = dc_field(default_factory=FeatureConfig)
     stereo: StereoMatchConfig = dc_field(default_factory=StereoMatchConfig)
     motion: MotionConfig = dc_field(default_factory=MotionConfig)
+    window: WindowConfig = dc_field(default_factory=WindowConfig)
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,8 @@ class Motion:
     matches: candidates; rms_px: inlier reprojection RMS; valid: usable; score: quality in [0, 1];
     observed: which of (vx, vy, vz, wx, wy, wz) the method measures (the others are NaN in the velocities);
     disparity_offset: the stereo pair's disparity offset estimate updated by this motion (None: not estimated
-    here: estimation off, or too little spread of depth)."""
+    here: estimation off, or too little spread of depth); inlier_pairs: (K, 2) indices of the inlier matches
+    into the earlier and later frame's features (None: they refer to other frames, as after a retry)."""
     T_p_c: np.ndarray
     covariance: np.ndarray
     inliers: int
@@ -101,6 +104,7 @@ class Motion:
     reason: str = ""
     observed: tuple[bool, ...] = (True,) * 6
     disparity_offset: OffsetPrior | None = None
+    inlier_pairs: np.ndarray | None = None
 
 
 def invalid_motion(matches: int, inliers: int, reason: str) -> Motion:
@@ -120,6 +124,7 @@ class StereoOdometry:
         self._pool = ThreadPoolExecutor(max_workers=1)
         m = cfg.motion
         self.offset = OffsetPrior(0.0, m.disparity_offset_sigma_px ** -2) if m.estimate_disparity_offset else None
+        self.window = SlidingWindow(camera, cfg.window) if cfg.window.enabled else None
 
     def frame(self, left: np.ndarray, right: np.ndarray, detector: Detector | None = None) -> StereoFrame:
         """Detect features in the left image (while the window statistics of both images are computed in a
@@ -158,7 +163,8 @@ class StereoOdometry:
     def motion(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None = None) -> Motion:
         """The Motion from `prev` to `curr` (`right`: curr's right image, needed in Harris mode); when it fails
         on shrunk images, measured again with full-size SIFT (see MotionConfig.retry_full_size). Updates the
-        disparity offset estimate (`offset`) with what the kept motion says."""
+        disparity offset estimate (`offset`) with what the kept motion says; with the sliding window on,
+        the motion is the window's (see window.py)."""
         m = self._measure(prev, curr, right)
         weak = not m.valid or m.inliers < self.cfg.motion.retry_below_inliers
         shrunk = prev.left.shape[1] > self.cfg.features.sift_max_width_px
@@ -166,8 +172,14 @@ class StereoOdometry:
             again = self._measure(self.frame(prev.left, prev.right, self._full_size),
                                   self.frame(curr.left, curr.right, self._full_size), right)
             m = again if again.valid and (not m.valid or again.inliers > m.inliers) else m
+            m = replace(m, inlier_pairs=None) if m is again else m
         if m.valid and m.disparity_offset is not None:
             self.offset = m.disparity_offset
+        if self.window is not None and not m.valid:
+            self.window.reset()
+        elif self.window is not None:
+            held = self.offset.value_px if self.offset else 0.0
+            m = replace(m, T_p_c=self.window.update(prev, curr, m.T_p_c, m.inlier_pairs, held))
         return m
 
     def _offset_update(self, posterior: OffsetPrior) -> OffsetPrior:
@@ -181,7 +193,8 @@ class StereoOdometry:
         return OffsetPrior(value, info * fade)
 
     def _measure(self, prev: StereoFrame, curr: StereoFrame, right: np.ndarray | None) -> Motion:
-        ip, ic, curr = self.associate(prev, curr, right)
+        ip, ic, assoc = self.associate(prev, curr, right)
+        same, curr = assoc is curr, assoc            # Harris mode: the tracked points are another frame
         cfg, cam = self.cfg.motion, self.camera
         n = len(ip)
         if n < cfg.min_inliers:
@@ -222,7 +235,8 @@ class StereoOdometry:
         score = quality_score(len(sel), n, prev.features.xy[ip[sel]], prev.left.shape, rms, cfg.good_inliers,
                               cfg.quality_residual_px, int(np.count_nonzero(near[sel])))
         return Motion(T, cov * cfg.covariance_scale, len(sel), n, rms, bool(np.all(np.isfinite(cov))), float(score),
-                      disparity_offset=self._offset_update(fit.offset) if fit.offset else None)
+                      disparity_offset=self._offset_update(fit.offset) if fit.offset else None,
+                      inlier_pairs=np.stack([ip[sel], ic[sel]], axis=1) if same else None)
 
 
 def fast_config(equalize: bool = False) -> StereoOdometryConfig:
