@@ -9,8 +9,13 @@ Harris + Lucas-Kanade option), and are scored with visnav.trajectory_metrics
 (the machine may be shared: compare the ratio) and
 CPU seconds per pair (all threads; less sensitive to other load than wall time). For ours on all frames also:
 the reference checked against a five-point estimate (`reference_check`) and the velocity errors in units of
-the reported sigma (`velocity_errors_from_frame_12`). Writes benchmarks/results/vo_kitti.json.
+the reported sigma (`velocity_errors_from_frame_12`). Every variant also runs ours without the sliding window
+(`ours_frame_to_frame`: the two-frame bundle adjustment only).
+Turns (`simulated_turns` in the JSON): a simulated dive with a forward-looking camera tilted 35 deg down and a 180 deg
+turn in 10 s (up to 31 deg/s, 3.1 deg a frame at 10 Hz), 200 pairs with truth, forward, reversed and every 2nd frame.
+Writes benchmarks/results/vo_kitti.json.
 usage: python benchmarks/vo_kitti.py [SEQ_DIR ...] [--variants all,step2,step3,step5,reversed] [--json PATH]
+                                     [--turns-dive DIR | --no-turns]
 """
 from __future__ import annotations
 
@@ -20,6 +25,9 @@ import platform
 import sys
 import time
 from pathlib import Path
+
+import tomllib
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -32,11 +40,16 @@ from stereo_rig.core.trajectory import read_kitti_poses                        #
 from visnav.odometry.features import match_descriptors              # noqa: E402
 from visnav.odometry.features import FeatureConfig                   # noqa: E402
 from visnav.odometry.pipeline import run_odometry                    # noqa: E402
-from visnav.odometry.sequences import read_kitti                     # noqa: E402
-from visnav.odometry.stereo import FULL_SIZE_SIFT, StereoOdometry, StereoOdometryConfig, fast_config  # noqa: E402
+from visnav.odometry.sequences import read_dive_stereo, read_kitti   # noqa: E402
+from visnav.odometry.stereo import (FULL_SIZE_SIFT, StereoOdometry, StereoOdometryConfig, fast_config,  # noqa: E402
+                                    odometry_config)
+from visnav.odometry.window import WindowConfig                      # noqa: E402
 from visnav.trajectory_metrics import compare                        # noqa: E402
+from benchmarks.vo_sim import simulate, true_camera_poses            # noqa: E402
 
 VARIANTS = {"all": (1, False), "step2": (2, False), "step3": (3, False), "step5": (5, False), "reversed": (1, True)}
+TURN_VARIANTS = ("all", "step2", "reversed")
+FRAME_TO_FRAME = WindowConfig(enabled=False)
 
 
 class SiftPnpBaseline:
@@ -135,17 +148,43 @@ def velocity_errors(rows, gt: np.ndarray, t_s: np.ndarray, first: int = 12) -> d
             "direction_yaw_deg": angle(est[:, 0], true[:, 0]), "direction_pitch_deg": angle(est[:, 1], true[:, 1])}
 
 
+def frame_indices(n: int, variant: str) -> np.ndarray:
+    step, reverse = VARIANTS[variant]
+    idx = np.arange(0, n, step)
+    return idx[::-1] if reverse else idx
+
+
+def score(method, seq, gt: np.ndarray, idx: np.ndarray) -> tuple[dict, np.ndarray, list]:
+    """(metrics, poses, velocity rows) of `method` over frames `idx` of `seq` against the reference poses `gt`."""
+    method.frame(*seq.load(idx[0]))                    # warm-up (numba compilation, OpenCV buffers)
+    poses, seconds, cpu_s, invalid, rows = run(method, seq, idx)
+    e = compare(poses, gt[idx])
+    return ({"end_error_percent": round(e.end_error_percent, 3),
+             "rotation_drift_deg_per_m": round(e.rotation_drift_deg_per_m, 5),
+             "ate_rmse_m": round(e.ate_rmse_m, 3), "rpe_rot_rmse_deg": round(e.rpe_rot_rmse_deg, 4),
+             "invalid_motions": invalid, "pairs_per_s": round((len(idx) - 1) / seconds, 2),
+             "cpu_s_per_pair": round(cpu_s / (len(idx) - 1), 4)}, poses, rows)
+
+
+def speed_ratios(entry: dict) -> None:
+    """Each of our methods' wall-clock and CPU speed as a ratio to the baseline's in the same run."""
+    base = entry["baseline_sift_pnp"]
+    for label, value in entry.items():
+        if label.startswith("ours"):
+            value["speed_ratio_to_baseline"] = round(value["pairs_per_s"] / base["pairs_per_s"], 2)
+            value["cpu_ratio_to_baseline"] = round(base["cpu_s_per_pair"] / value["cpu_s_per_pair"], 2)
+
+
 def evaluate(folder: Path, variants) -> list[dict]:
     seq = read_kitti(folder)
     gt = read_kitti_poses(folder / "poses.txt")
     out = []
     for name in variants:
-        step, reverse = VARIANTS[name]
-        idx = np.arange(0, len(seq), step)
-        if reverse:
-            idx = idx[::-1]
+        idx = frame_indices(len(seq), name)
         entry = {"sequence": folder.name, "variant": name, "frames": len(idx)}
-        methods = {"ours": lambda: StereoOdometry(seq.camera), "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera)}
+        methods = {"ours": lambda: StereoOdometry(seq.camera),
+                   "ours_frame_to_frame": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(window=FRAME_TO_FRAME)),
+                   "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera)}
         if name == "all":
             methods.update({"ours_fast": lambda: StereoOdometry(seq.camera, fast_config()),
                             "ours_full_size_sift": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(
@@ -153,26 +192,51 @@ def evaluate(folder: Path, variants) -> list[dict]:
                             "ours_harris": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(
                                 features=FeatureConfig(detector="harris")))})
         for label, make in methods.items():
-            method = make()
-            method.frame(*seq.load(0))                     # warm-up (numba compilation, OpenCV buffers)
-            poses, seconds, cpu_s, invalid, rows = run(method, seq, idx)
-            e = compare(poses, gt[idx])
-            entry[label] = {"end_error_percent": round(e.end_error_percent, 3),
-                            "rotation_drift_deg_per_m": round(e.rotation_drift_deg_per_m, 5),
-                            "ate_rmse_m": round(e.ate_rmse_m, 3), "rpe_rot_rmse_deg": round(e.rpe_rot_rmse_deg, 4),
-                            "invalid_motions": invalid, "pairs_per_s": round((len(idx) - 1) / seconds, 2),
-                            "cpu_s_per_pair": round(cpu_s / (len(idx) - 1), 4)}
-            if len(idx) > 13 and not reverse and step == 1:
+            entry[label], poses, rows = score(make(), seq, gt, idx)
+            if len(idx) > 13 and name == "all":
                 late = compare(poses[12:], gt[idx][12:])   # see docs/odometry.md: reference frames 0-11
                 entry[label]["from_frame_12"] = {"end_error_percent": round(late.end_error_percent, 3),
                                                  "rotation_drift_deg_per_m": round(late.rotation_drift_deg_per_m, 5)}
             if label == "ours" and name == "all":
                 entry["reference_check"] = reference_check(seq, gt, poses)
                 entry[label]["velocity_errors_from_frame_12"] = velocity_errors(rows, gt, seq.t_s)
-        for label in methods:
-            if label.startswith("ours"):
-                entry[label]["speed_ratio_to_baseline"] = round(entry[label]["pairs_per_s"]
-                                                                / entry["baseline_sift_pnp"]["pairs_per_s"], 2)
+        speed_ratios(entry)
+        print(json.dumps(entry), flush=True)
+        out.append(entry)
+    return out
+
+
+def turns_scenario() -> dict:
+    """configs/scenarios/demo.toml changed: no sonar, clear water, a forward-looking camera tilted 35 deg down
+    (rpy 55, 0, 90), two sharp 90 deg corners 2 m apart (a 180 deg turn over 20-30 s since the start), stereo pairs
+    at 10 Hz over 14-34 s (straight, the turn, straight)."""
+    doc = tomllib.loads((ROOT / "configs" / "scenarios" / "demo.toml").read_text())
+    doc.pop("sonar", None)
+    doc["trajectory"].update(start_ne_m=[-5.0, -2.0], survey_start_ne_m=[-5.0, -2.0], line_length_m=5.0,
+                             line_spacing_m=2.0, n_lines=2, return_home=False, corner_smoothing_s=0.5,
+                             yaw_smoothing_s=1.0, surface_s=1.0)
+    doc["turbidity"].update(segments=[], base=0.05)
+    doc["stereo"].update(rotation_rpy_deg=[55.0, 0.0, 90.0], rate_hz=10.0, capture_window_s=[14.0, 34.0])
+    return doc
+
+
+def evaluate_turns(dive: Path) -> list[dict]:
+    """Ours (with and without the window) and the baseline on the simulated turn, against the truth."""
+    seq = read_dive_stereo(simulate(dive, turns_scenario()))
+    gt = true_camera_poses(dive, seq.t_s)
+    base = odometry_config("dive")
+    out = []
+    for name in TURN_VARIANTS:
+        idx = frame_indices(len(seq), name)
+        turn = np.degrees(np.linalg.norm(cv2.Rodrigues((np.linalg.inv(gt[idx[0]]) @ gt[idx[-1]])[:3, :3])[0]))
+        entry = {"sequence": "simulated_turns", "variant": name, "frames": len(idx), "turn_deg": round(float(turn), 1),
+                 "path_m": round(float(np.linalg.norm(np.diff(gt[idx, :3, 3], axis=0), axis=1).sum()), 2)}
+        methods = {"ours": lambda: StereoOdometry(seq.camera, base),
+                   "ours_frame_to_frame": lambda: StereoOdometry(seq.camera, replace(base, window=FRAME_TO_FRAME)),
+                   "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera)}
+        for label, make in methods.items():
+            entry[label] = score(make(), seq, gt, idx)[0]
+        speed_ratios(entry)
         print(json.dumps(entry), flush=True)
         out.append(entry)
     return out
@@ -183,13 +247,17 @@ def main() -> int:
     parser.add_argument("sequences", nargs="*", type=Path)
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "vo_kitti.json")
+    parser.add_argument("--turns-dive", type=Path, default=ROOT / "out" / "vo_turns_dive",
+                        help="the simulated turn's dive folder (simulated when absent; out/ is not committed)")
+    parser.add_argument("--no-turns", action="store_true", help="leave out the simulated turn")
     args = parser.parse_args()
     seqs = args.sequences or sorted((ROOT.parent / "shared" / "data" / "vo").glob("kitti_seq_*"))
     variants = [v for v in args.variants.split(",") if v]
     results = [r for s in seqs for r in evaluate(s, variants)]
+    turns = [] if args.no_turns else evaluate_turns(args.turns_dive)
     write_json({"machine": f"{platform.processor() or platform.machine()}, "
                            f"{__import__('os').cpu_count()} cores",
-                "results": results}, args.json)
+                "results": results, "simulated_turns": turns}, args.json)
     return 0
 
 

@@ -58,23 +58,28 @@ def _toml(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def simulate(folder: Path, altitude_m: float) -> Path:
-    text = _toml(scenario(altitude_m))
+def simulate(folder: Path, doc: dict) -> Path:
+    """The dive of scenario `doc` in `folder`, simulated unless the folder holds that scenario's dive."""
+    text = _toml(doc)
     used = folder.parent / f"{folder.name}_scenario.toml"
     if (folder / "truth" / "trajectory.tum").is_file() and used.is_file() and used.read_text() == text:
         return folder
     folder.mkdir(parents=True, exist_ok=True)
     used.write_text(text)
-    subprocess.run([str(ROOT / ".venv" / "bin" / "visnav"), "sim", str(used), "--out", str(folder), "--overwrite", "--quiet"],
-                   check=True)
+    subprocess.run([sys.executable, "-m", "visnav.cli", "sim", str(used), "--out", str(folder), "--overwrite",
+                    "--quiet"], check=True, cwd=ROOT)
     return folder
+
+
+def true_camera_poses(dive: Path, t_s: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) true left-camera-to-world poses at times t_s (Unix s), from truth/trajectory.tum and the mount."""
+    d = Dive(dive)
+    return read_tum(d.path("truth/trajectory.tum")).at(t_s).poses() @ d.info.sensors["stereo"].T_body_sensor
 
 
 def true_twists(dive: Path, t_s: np.ndarray) -> np.ndarray:
     """(N-1, 6) true camera twists (camera frame of the earlier frame) between consecutive frame times."""
-    d = Dive(dive)
-    T_body_cam = d.info.sensors["stereo"].T_body_sensor
-    T_w_c = read_tum(d.path("truth/trajectory.tum")).at(t_s).poses() @ T_body_cam
+    T_w_c = true_camera_poses(dive, t_s)
     return np.array([twist(np.linalg.inv(a) @ b, tb - ta) for a, b, ta, tb in zip(T_w_c, T_w_c[1:], t_s, t_s[1:])])
 
 
@@ -157,7 +162,7 @@ def main() -> int:
     results = []
     for altitude_m in ALTITUDES_M:
         name = args.dive.name + ("" if altitude_m == 1.0 else f"_{altitude_m:g}m")
-        dive = simulate(args.dive.with_name(name), altitude_m)
+        dive = simulate(args.dive.with_name(name), scenario(altitude_m))
         results += [evaluate(dive, mode, altitude_m) for mode in ("stereo", "planar")]
     for r in results:
         print(json.dumps({k: v for k, v in r.items() if k != "per_pair"}))

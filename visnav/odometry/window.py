@@ -3,25 +3,21 @@
 Each frame-to-frame motion's inlier matches link features into tracks; a track seen in
 two or more of the last `frames` frames is a landmark. The window's poses (the oldest
 `fixed` held: the gauge, and already reported) and the landmarks are then fitted to
-every stereo measurement (u_left, v, u_right) px of those tracks by
-scipy.optimize.least_squares with a sparse Jacobian and a Huber loss. Every frame's
+every stereo measurement (u_left, v, u_right) px of those tracks by GTSAM's
+Levenberg-Marquardt (stereo factors, Huber loss; the landmarks are eliminated first,
+a Schur complement). Every frame's
 u_right carries the stereo baseline, so each pose's scale is anchored by its own pair,
 not only by the chain. The disparity offset (refine.py) is applied to every
 measurement as the odometry estimates it. Poses: camera-to-window-world 4x4 (the
-window's world: the first frame of the run of windows); pose parameters are a rotation
-vector rv and translation t with T_c_w = (exp(rv) R0, t), rv about the pose's start.
+window's world: the first frame since the window last restarted).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import csr_matrix
-from scipy.spatial.transform import Rotation
 
 from stereo_rig.core.config import field
-from stereo_rig.core.rotations import skew
 from visnav.odometry.camera import StereoCamera
 
 
@@ -29,11 +25,11 @@ from visnav.odometry.camera import StereoCamera
 class WindowConfig:
     """Sliding-window bundle adjustment settings (`enabled` False: frame-to-frame motion only)."""
     enabled: bool = True
-    frames: int = field(5, lambda v: 3 <= v <= 30, "3 to 30 frames")
+    frames: int = field(8, lambda v: 3 <= v <= 30, "3 to 30 frames")
     fixed: int = field(1, lambda v: v >= 1, "at least 1 (the gauge)")
-    max_points: int = field(800, lambda v: v >= 10, "at least 10 landmarks")
+    max_points: int = field(400, lambda v: v >= 10, "at least 10 landmarks")
     huber_px: float = field(1.0, lambda v: v > 0, "positive px")
-    max_evaluations: int = field(8, lambda v: v >= 1, "at least 1")
+    iterations: int = field(2, lambda v: v >= 1, "at least 1 (Levenberg-Marquardt)")
     # an observation whose residual exceeds this after the fit leaves its track (a wrong link)
     outlier_px: float = field(3.0, lambda v: v > 0, "positive px")
 
@@ -44,17 +40,6 @@ class _Entry:
     frame: object
     T_w_c: np.ndarray
     tracks: np.ndarray
-
-
-def _left_jacobian(rv: np.ndarray) -> np.ndarray:
-    """(K, 3, 3) left Jacobians of SO(3) at rotation vectors rv (K, 3): d exp(rv) = [J dv]x exp(rv)."""
-    theta = np.linalg.norm(rv, axis=1)[:, None, None]
-    S = np.stack([skew(v) for v in rv]) if len(rv) else np.zeros((0, 3, 3))
-    small = theta < 1e-8
-    th = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5, (1 - np.cos(th)) / th ** 2)
-    b = np.where(small, 1.0 / 6.0, (th - np.sin(th)) / th ** 3)
-    return np.eye(3) + a * S + b * (S @ S)
 
 
 class SlidingWindow:
@@ -129,6 +114,7 @@ class SlidingWindow:
         return X
 
     def _fit(self, offset_px: float) -> None:
+        """Refine the window's free poses and its landmarks; cut the observations that do not fit."""
         import gtsam
         frame_of, point_of, meas, n_points, feature_of = self._observations(offset_px)
         if n_points < 10:
@@ -151,7 +137,7 @@ class SlidingWindow:
             graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(m[0], r, m[1]), noise, X(k), L(j), K,
                                                   False, False))
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.cfg.max_evaluations)
+        params.setMaxIterations(self.cfg.iterations)
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         T_c_w = []
         for k in range(len(self.entries)):
@@ -161,64 +147,5 @@ class SlidingWindow:
         P = gtsam.utilities.extractPoint3(result)
         Y = np.einsum("nij,nj->ni", T_c_w[frame_of, :3, :3], P[point_of]) + T_c_w[frame_of, :3, 3]
         bad = np.linalg.norm(cam.project(Y) - meas, axis=1) > self.cfg.outlier_px
-        for k in np.unique(frame_of[bad]):
-            self.entries[k].tracks[feature_of[bad & (frame_of == k)]] = -1
-
-    def _fit_scipy(self, offset_px: float) -> None:
-        frame_of, point_of, meas, n_points, feature_of = self._observations(offset_px)
-        if n_points < 10:
-            return
-        cam, n_fixed = self.camera, min(self.cfg.fixed, len(self.entries) - 1)
-        T_c_w = np.array([np.linalg.inv(e.T_w_c) for e in self.entries])
-        R0, free = T_c_w[n_fixed:, :3, :3], len(self.entries) - n_fixed
-        x0 = np.concatenate([np.hstack([np.zeros((free, 3)), T_c_w[n_fixed:, :3, 3]]).ravel(),
-                             self._initial_points(frame_of, point_of, meas, n_points).ravel()])
-        fixed_obs = frame_of < n_fixed
-        pose_col = np.where(fixed_obs, -1, 6 * (frame_of - n_fixed))
-        n_obs = len(frame_of)
-
-        def unpack(x):
-            p = x[:6 * free].reshape(free, 6)
-            R = np.concatenate([T_c_w[:n_fixed, :3, :3], Rotation.from_rotvec(p[:, :3]).as_matrix() @ R0])
-            t = np.concatenate([T_c_w[:n_fixed, :3, 3], p[:, 3:]])
-            return p, R, t, x[6 * free:].reshape(n_points, 3)
-
-        def camera_points(x):
-            p, R, t, X = unpack(x)
-            return p, R, X, np.einsum("nij,nj->ni", R[frame_of], X[point_of]) + t[frame_of]
-
-        def residual(x):
-            return (cam.project(camera_points(x)[3]) - meas).ravel()
-
-        def jacobian(x):
-            p, R, X, Y = camera_points(x)
-            P = cam.project_jacobian(Y)                                       # (n, 3, 3) d m / d Y
-            J_X = P @ R[frame_of]
-            rows = np.repeat(np.arange(3 * n_obs).reshape(n_obs, 3, 1), 3, axis=2)
-            cols = 6 * free + 3 * point_of[:, None, None] + np.arange(3)[None, None, :]
-            data, r_all, c_all = [J_X.ravel()], [rows.ravel()], [np.broadcast_to(cols, rows.shape).ravel()]
-            mov = np.flatnonzero(~fixed_obs)
-            if len(mov):
-                k = frame_of[mov] - n_fixed
-                Jl = _left_jacobian(p[:, :3])[k]
-                RX = Y[mov] - p[k, 3:]                                        # R X (the rotated point)
-                J_rot = -P[mov] @ np.stack([skew(v) for v in RX]) @ Jl         # d m / d rv
-                J_pose = np.concatenate([J_rot, P[mov]], axis=2)              # (m, 3, 6): rv, t
-                rows_p = np.repeat((3 * mov)[:, None, None] + np.arange(3)[None, :, None], 6, axis=2)
-                cols_p = pose_col[mov][:, None, None] + np.arange(6)[None, None, :]
-                data.append(J_pose.ravel())
-                r_all.append(rows_p.ravel())
-                c_all.append(np.broadcast_to(cols_p, rows_p.shape).ravel())
-            return csr_matrix((np.concatenate(data), (np.concatenate(r_all), np.concatenate(c_all))),
-                              shape=(3 * n_obs, len(x0)))
-
-        fit = least_squares(residual, x0, jac=jacobian, method="trf", tr_solver="lsmr", loss="huber",
-                            f_scale=self.cfg.huber_px, x_scale="jac", max_nfev=self.cfg.max_evaluations)
-        _, R, t, _ = unpack(fit.x)
-        for k in range(n_fixed, len(self.entries)):
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R[k].T, -R[k].T @ t[k]
-            self.entries[k].T_w_c = T
-        bad = np.linalg.norm(fit.fun.reshape(n_obs, 3), axis=1) > self.cfg.outlier_px
         for k in np.unique(frame_of[bad]):
             self.entries[k].tracks[feature_of[bad & (frame_of == k)]] = -1
