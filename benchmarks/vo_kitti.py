@@ -9,8 +9,8 @@ Harris + Lucas-Kanade option), and are scored with visnav.trajectory_metrics
 (the machine may be shared: compare the ratio) and
 CPU seconds per pair (all threads; less sensitive to other load than wall time). For ours on all frames also:
 the reference checked against a five-point estimate (`reference_check`) and the velocity errors in units of
-the reported sigma (`velocity_errors_from_frame_12`). Every variant also runs ours without the sliding window
-(`ours_frame_to_frame`: the two-frame bundle adjustment only).
+the reported sigma (`velocity_errors_from_frame_12`). Every variant also runs ours with the sliding-window bundle adjustment
+(`ours_window`, `--window`; `ours` is the default, frame to frame).
 Turns (`simulated_turns` in the JSON): a simulated dive with a forward-looking camera tilted 35 deg down and a 180 deg
 turn in 10 s (up to 31 deg/s, 3.1 deg a frame at 10 Hz), 200 pairs with truth, forward, reversed and every 2nd frame.
 Writes benchmarks/results/vo_kitti.json.
@@ -49,19 +49,23 @@ from benchmarks.vo_sim import simulate, true_camera_poses            # noqa: E40
 
 VARIANTS = {"all": (1, False), "step2": (2, False), "step3": (3, False), "step5": (5, False), "reversed": (1, True)}
 TURN_VARIANTS = ("all", "step2", "reversed")
-FRAME_TO_FRAME = WindowConfig(enabled=False)
+WINDOW = WindowConfig(enabled=True)
 
 
 class SiftPnpBaseline:
     """Plain frame-to-frame stereo VO: SIFT in both images, left-right descriptor matches on the same row,
-    triangulation, SIFT matches to the next left image, cv2.solvePnPRansac; no refinement."""
+    triangulation, SIFT matches to the next left image, cv2.solvePnPRansac; no refinement. `equalize`: CLAHE
+    on both images first, as ours does under water."""
 
-    def __init__(self, camera):
-        self.cam = camera
+    def __init__(self, camera, equalize: bool = False):
+        self.cam, self.equalize = camera, equalize
         self.K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]])
         self.sift = cv2.SIFT_create(nfeatures=2000)
 
     def frame(self, left, right):
+        if self.equalize:
+            clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8))
+            left, right = clahe.apply(left), clahe.apply(right)
         kl, dl = self.sift.detectAndCompute(left, None)
         kr, dr = self.sift.detectAndCompute(right, None)
         pl, pr = cv2.KeyPoint_convert(kl), cv2.KeyPoint_convert(kr)
@@ -183,7 +187,7 @@ def evaluate(folder: Path, variants) -> list[dict]:
         idx = frame_indices(len(seq), name)
         entry = {"sequence": folder.name, "variant": name, "frames": len(idx)}
         methods = {"ours": lambda: StereoOdometry(seq.camera),
-                   "ours_frame_to_frame": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(window=FRAME_TO_FRAME)),
+                   "ours_window": lambda: StereoOdometry(seq.camera, StereoOdometryConfig(window=WINDOW)),
                    "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera)}
         if name == "all":
             methods.update({"ours_fast": lambda: StereoOdometry(seq.camera, fast_config()),
@@ -221,7 +225,7 @@ def turns_scenario() -> dict:
 
 
 def evaluate_turns(dive: Path) -> list[dict]:
-    """Ours (with and without the window) and the baseline on the simulated turn, against the truth."""
+    """Ours (frame to frame and with the window) and the baseline on the simulated turn, against the truth."""
     seq = read_dive_stereo(simulate(dive, turns_scenario()))
     gt = true_camera_poses(dive, seq.t_s)
     base = odometry_config("dive")
@@ -232,8 +236,8 @@ def evaluate_turns(dive: Path) -> list[dict]:
         entry = {"sequence": "simulated_turns", "variant": name, "frames": len(idx), "turn_deg": round(float(turn), 1),
                  "path_m": round(float(np.linalg.norm(np.diff(gt[idx, :3, 3], axis=0), axis=1).sum()), 2)}
         methods = {"ours": lambda: StereoOdometry(seq.camera, base),
-                   "ours_frame_to_frame": lambda: StereoOdometry(seq.camera, replace(base, window=FRAME_TO_FRAME)),
-                   "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera)}
+                   "ours_window": lambda: StereoOdometry(seq.camera, replace(base, window=WINDOW)),
+                   "baseline_sift_pnp": lambda: SiftPnpBaseline(seq.camera, equalize=True)}
         for label, make in methods.items():
             entry[label] = score(make(), seq, gt, idx)[0]
         speed_ratios(entry)

@@ -4,7 +4,7 @@ from scipy.spatial.transform import Rotation
 
 from visnav.odometry.camera import StereoCamera
 from visnav.odometry.features import Features
-from visnav.odometry.stereo import StereoFrame
+from visnav.odometry.stereo import StereoFrame, StereoOdometry, StereoOdometryConfig
 from visnav.odometry.window import SlidingWindow, WindowConfig
 
 CAM = StereoCamera(700.0, 700.0, 600.0, 185.0, 0.5)
@@ -16,7 +16,7 @@ def _pose(yaw_rad, t):
     return T
 
 
-def _turn(n_frames=7, deg_per_frame=3.0, step_m=0.8):
+def _turn(n_frames=7, deg_per_frame=3.0, step_m=0.8, descriptors=False):
     """Camera-to-world poses along a turn and, per frame, the visible points' stereo frames (features are the
     world points' indices, so the identity links them)."""
     rng = np.random.default_rng(3)
@@ -27,6 +27,7 @@ def _turn(n_frames=7, deg_per_frame=3.0, step_m=0.8):
         poses.append(_pose(yaw, pos.copy()))
         yaw += np.radians(deg_per_frame)
         pos += step_m * np.array([np.sin(yaw), 0.0, np.cos(yaw)])
+    desc = rng.normal(size=(len(world), 128)).astype(np.float32)
     frames, ids = [], []
     for T in poses:
         X = (world - T[:3, 3]) @ T[:3, :3]
@@ -34,7 +35,8 @@ def _turn(n_frames=7, deg_per_frame=3.0, step_m=0.8):
         seen = np.flatnonzero((X[:, 2] > 3) & (m[:, 0] > 5) & (m[:, 0] < 1195) & (m[:, 1] > 5) & (m[:, 1] < 365))
         m = m[seen] + rng.normal(scale=0.3, size=(len(seen), 3))
         xy, d = m[:, :2].astype(np.float32), m[:, 0] - m[:, 2]
-        frames.append(StereoFrame(np.zeros((370, 1200), np.uint8), Features(xy, None), d, CAM.triangulate(xy, d)))
+        feats = Features(xy, desc[seen] if descriptors else None)
+        frames.append(StereoFrame(np.zeros((370, 1200), np.uint8), feats, d, CAM.triangulate(xy, d)))
         ids.append(seen)
     return poses, frames, ids
 
@@ -50,7 +52,7 @@ def _angle_deg(A, B):
 
 def test_window_removes_most_of_a_per_frame_drift():
     poses, frames, ids = _turn()
-    window = SlidingWindow(CAM, WindowConfig(frames=5))
+    window = SlidingWindow(CAM, WindowConfig(enabled=True, frames=5))
     bias = _pose(np.radians(0.2), [0.01, 0.0, 0.0])    # each frame-to-frame motion off by 0.2 deg and 1 cm
     chained, drifted = np.eye(4), np.eye(4)
     for k in range(1, len(frames)):
@@ -91,3 +93,16 @@ def test_a_wrong_observation_leaves_its_track():
         window.update(frames[k - 1], frames[k], T, _pairs(ids[k - 1], ids[k]), 0.0)
     tracks = window.entries[3].tracks
     assert tracks[0] == -1 and np.count_nonzero(tracks >= 0) > 0.9 * len(tracks)
+
+
+def test_stereo_odometry_uses_the_window_when_enabled():
+    poses, frames, _ = _turn(n_frames=5, descriptors=True)
+    vo = StereoOdometry(CAM, StereoOdometryConfig(window=WindowConfig(enabled=True)))
+    chained = np.eye(4)
+    for a, b in zip(frames, frames[1:]):
+        m = vo.motion(a, b)
+        assert m.valid and m.inlier_pairs is not None and len(m.inlier_pairs) == m.inliers
+        chained = chained @ m.T_p_c
+    assert len(vo.window.entries) == 5
+    assert _angle_deg(chained, poses[-1]) < 0.05 and np.linalg.norm(chained[:3, 3] - poses[-1][:3, 3]) < 0.02
+    assert StereoOdometry(CAM).window is None              # off by default

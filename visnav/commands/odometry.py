@@ -54,7 +54,8 @@ def odometry_command(args) -> int:
         n, t_s, prepare, measure = open_planar(sequence, args.features)
     else:
         from visnav.odometry.stereo import open_stereo
-        n, t_s, prepare, measure = open_stereo(sequence, args.format, args.features, args.fast)
+        n, t_s, prepare, measure = open_stereo(sequence, args.format, args.features, args.fast,
+                                                 window=args.window)
     offset = []                        # the stereo pair's disparity offset estimates (docs/odometry.md), latest last
 
     def measured(prev, curr):
@@ -108,6 +109,10 @@ def add_odometry(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fast", action="store_true",
                         help="stereo with SIFT: detect on images shrunk to at most 613 px wide instead of 740 "
                              "(about three quarters of the CPU time on KITTI, fewer matches)")
+    parser.add_argument("--window", action="store_true",
+                        help="stereo with SIFT: refine each motion by a sliding-window bundle adjustment over the "
+                             "last 8 frames (better through fast turns, about 20 %% more CPU; docs/odometry.md), "
+                             "e.g. visnav odometry SEQ --out poses.txt --window")
     parser.set_defaults(run=odometry_command)
 
 

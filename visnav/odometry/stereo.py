@@ -253,20 +253,20 @@ def open_sequence(path, fmt: str):
     return read_kitti(path) if fmt == "kitti" else read_dive_stereo(path)
 
 
-def odometry_config(fmt: str, detector: str = "sift", fast: bool = False) -> StereoOdometryConfig:
+def odometry_config(fmt: str, detector: str = "sift", fast: bool = False, window: bool = False) -> StereoOdometryConfig:
     """The settings for a KITTI ('kitti') or dive ('dive': images contrast-equalised before detection)
-    sequence; `fast`: see fast_config (SIFT only)."""
+    sequence; `fast`: see fast_config (SIFT only); `window`: the sliding-window bundle adjustment (window.py)."""
     underwater = fmt == "dive"
-    if fast and detector == "sift":
-        return fast_config(underwater)
-    return StereoOdometryConfig(features=FeatureConfig(detector=detector, equalize=underwater))
+    cfg = (fast_config(underwater) if fast and detector == "sift"
+           else StereoOdometryConfig(features=FeatureConfig(detector=detector, equalize=underwater)))
+    return replace(cfg, window=WindowConfig(enabled=True)) if window else cfg
 
 
-def open_stereo(path, fmt: str, detector: str = "sift", fast: bool = False):
+def open_stereo(path, fmt: str, detector: str = "sift", fast: bool = False, window: bool = False):
     """(frame count, frame times s, prepare(i), measure(prev, curr)) for `pipeline.run_odometry`, with the
     settings of `odometry_config`."""
     seq = open_sequence(path, fmt)
-    vo = StereoOdometry(seq.camera, odometry_config(fmt, detector, fast))
+    vo = StereoOdometry(seq.camera, odometry_config(fmt, detector, fast, window))
 
     def prepare(i):
         left, right = seq.load(i)

@@ -23,8 +23,10 @@ from visnav.odometry.camera import StereoCamera
 
 @dataclass(frozen=True)
 class WindowConfig:
-    """Sliding-window bundle adjustment settings (`enabled` False: frame-to-frame motion only)."""
-    enabled: bool = True
+    """Sliding-window bundle adjustment settings (`enabled` False: frame-to-frame motion only; off by default
+    for now: on the straight KITTI snippet it shortens the path by 0.24 % and costs 0.03 CPU s a pair, see
+    docs/odometry.md)."""
+    enabled: bool = False
     frames: int = field(8, lambda v: 3 <= v <= 30, "3 to 30 frames")
     fixed: int = field(1, lambda v: v >= 1, "at least 1 (the gauge)")
     max_points: int = field(400, lambda v: v >= 10, "at least 10 landmarks")
@@ -34,12 +36,31 @@ class WindowConfig:
     outlier_px: float = field(3.0, lambda v: v > 0, "positive px")
 
 
+DEPTH_BINS = 4             # disparity quantiles the landmarks are drawn from evenly
+
+
 @dataclass
 class _Entry:
     """A frame in the window: its StereoFrame, camera-to-world pose (4x4) and track id per feature (-1: none)."""
     frame: object
     T_w_c: np.ndarray
     tracks: np.ndarray
+
+
+def select_landmarks(counts: np.ndarray, disparity_px: np.ndarray, n: int, bins: int = DEPTH_BINS) -> np.ndarray:
+    """Indices of at most `n` landmarks among those seen `counts` >= 2 times: the longest tracks of each of
+    `bins` disparity quantiles in turn. Ranking by track length alone keeps far points (they stay in view
+    longest), which fix the rotation but leave the translation to few near points: on KITTI that shortened
+    it by 0.24 %."""
+    cand = np.flatnonzero(counts >= 2)
+    if len(cand) <= n:
+        return cand
+    edges = np.quantile(disparity_px[cand], np.linspace(0, 1, bins + 1)[1:-1])
+    b = np.searchsorted(edges, disparity_px[cand])
+    order = np.lexsort((-disparity_px[cand], -counts[cand], b))      # by bin, longest first, nearest first
+    rank = np.empty(len(cand), int)
+    rank[order] = np.arange(len(cand)) - np.searchsorted(b[order], b[order], side="left")
+    return cand[np.lexsort((-counts[cand], rank))[:n]]
 
 
 class SlidingWindow:
@@ -82,24 +103,23 @@ class SlidingWindow:
         return T
 
     def _observations(self, offset_px: float):
-        """(frame index, landmark index, measurement (u_left, v, u_right) px, entry, feature) per observation of
-        the landmarks: tracks seen in two or more window frames, the longest first, at most max_points."""
+        """(frame index, landmark index, measurement (u_left, v, u_right) px, landmark count, feature index) per
+        observation of the landmarks: tracks seen in two or more window frames, at most max_points of them (see
+        select_landmarks)."""
+        frame_of = np.concatenate([np.full(np.count_nonzero(e.tracks >= 0), k) for k, e in enumerate(self.entries)])
+        feature_of = np.concatenate([np.flatnonzero(e.tracks >= 0) for e in self.entries])
         ids = np.concatenate([e.tracks[e.tracks >= 0] for e in self.entries])
-        uniq, counts = np.unique(ids, return_counts=True)
-        multi = counts >= 2
-        uniq, counts = uniq[multi], counts[multi]
-        chosen = uniq[np.argsort(-counts, kind="stable")[:self.cfg.max_points]]
-        chosen.sort()
-        frame_of, point_of, meas, feature_of = [], [], [], []
-        for k, e in enumerate(self.entries):
-            feat = np.flatnonzero(np.isin(e.tracks, chosen))
-            xy, d = e.frame.features.xy[feat].astype(np.float64), e.frame.disparity[feat] + offset_px
-            frame_of.append(np.full(len(feat), k))
-            point_of.append(np.searchsorted(chosen, e.tracks[feat]))
-            meas.append(self.camera.measure(xy, d))
-            feature_of.append(feat)
-        return (np.concatenate(frame_of), np.concatenate(point_of), np.concatenate(meas), len(chosen),
-                np.concatenate(feature_of))
+        disp = np.concatenate([e.frame.disparity[e.tracks >= 0] for e in self.entries]) + offset_px
+        xy = np.concatenate([e.frame.features.xy[e.tracks >= 0] for e in self.entries]).astype(np.float64)
+        uniq, inverse, counts = np.unique(ids, return_inverse=True, return_counts=True)
+        nearest = np.zeros(len(uniq))
+        np.maximum.at(nearest, inverse, disp)
+        pick = np.sort(select_landmarks(counts, nearest, self.cfg.max_points))
+        index = np.full(len(uniq), -1)
+        index[pick] = np.arange(len(pick))
+        keep = index[inverse] >= 0
+        return (frame_of[keep], index[inverse[keep]], self.camera.measure(xy[keep], disp[keep]), len(pick),
+                feature_of[keep])
 
     def _initial_points(self, frame_of, point_of, meas, n_points) -> np.ndarray:
         """Landmarks (world, m) triangulated from their observation with the largest disparity."""
