@@ -9,8 +9,8 @@ Harris + Lucas-Kanade option), and are scored with visnav.trajectory_metrics
 (the machine may be shared: compare the ratio) and
 CPU seconds per pair (all threads; less sensitive to other load than wall time). For ours on all frames also:
 the reference checked against a five-point estimate (`reference_check`) and the velocity errors in units of
-the reported sigma (`velocity_errors_from_frame_12`). Every variant also runs ours with the sliding-window bundle adjustment
-(`ours_window`, `--window`; `ours` is the default, frame to frame).
+the reported sigma (`velocity_errors_from_frame_12`). Every variant also runs ours with the sliding-window
+bundle adjustment (`ours_window`, `--window`; `ours` is the default, frame to frame).
 Turns (`simulated_turns` in the JSON): a simulated dive with a forward-looking camera tilted 35 deg down and a 180 deg
 turn in 10 s (up to 31 deg/s, 3.1 deg a frame at 10 Hz), 200 pairs with truth, forward, reversed and every 2nd frame.
 Writes benchmarks/results/vo_kitti.json.
