@@ -24,7 +24,7 @@ from visnav.odometry.camera import StereoCamera
 @dataclass(frozen=True)
 class WindowConfig:
     """Sliding-window bundle adjustment settings (`enabled` False: frame-to-frame motion only; off by default
-    for now: on the straight KITTI snippet it shortens the path by 0.24 % and costs 0.03 CPU s a pair, see
+    for now: on the straight KITTI snippet it shortens the path by 0.24 % and costs 0.018 CPU s a pair, see
     docs/odometry.md)."""
     enabled: bool = False
     frames: int = field(8, lambda v: 3 <= v <= 30, "3 to 30 frames")
