@@ -111,8 +111,8 @@ def add_odometry(parser: argparse.ArgumentParser) -> None:
                              "(about three quarters of the CPU time on KITTI, fewer matches)")
     parser.add_argument("--window", action="store_true",
                         help="stereo with SIFT: refine each motion by a sliding-window bundle adjustment over the "
-                             "last 8 frames (better through fast turns, about 11 %% more CPU on KITTI; docs/odometry.md), "
-                             "e.g. visnav odometry SEQ --out poses.txt --window")
+                             "last 8 frames (better through fast turns, about 11 %% more CPU on KITTI; "
+                             "docs/odometry.md), e.g. visnav odometry SEQ --out poses.txt --window")
     parser.set_defaults(run=odometry_command)
 
 
