@@ -17,6 +17,7 @@ from pathlib import Path
 
 from stereo_rig.cameras import CameraError, Frame
 from stereo_rig.core.config import field
+from stereo_rig.core.files import write_text_atomic
 from stereo_rig.dive.pairs import PairWriter
 from stereo_rig.exposure import ExposureSetting, auto_exposure
 from stereo_rig.trigger import Trigger
@@ -101,7 +102,7 @@ class StereoCapture:
         self.stats = CaptureStats()
         self._unsynced = self.stereo_dir / "unsynced.csv"
         if not self._unsynced.is_file():
-            self._unsynced.write_text(UNSYNCED_HEADER + "\n")
+            write_text_atomic(self._unsynced, UNSYNCED_HEADER + "\n")
 
     def _apply_setting(self) -> None:
         for worker in self.workers.values():

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from stereo_rig.core.errors import VisnavError
-from stereo_rig.core.files import FolderLock
+from stereo_rig.core.files import FolderLock, write_text_atomic
 
 log = logging.getLogger(__name__)
 FRAMES_HEADER = "index,t_left_s,t_right_s,exposure_s"
@@ -116,31 +116,42 @@ class PairWriter:
             self._repair_last_line()
         else:
             records = []
-            self._csv.write_text(FRAMES_HEADER + "\n")
+            write_text_atomic(self._csv, FRAMES_HEADER + "\n")
         self.next_index = records[-1].index + 1 if records else 0
 
     def _repair_last_line(self) -> None:
         """Drop a line cut mid-write by an earlier session, so appended lines start on their own line."""
         text = self._csv.read_text()
         if not text.endswith("\n"):
-            self._csv.write_text(text[: text.rfind("\n") + 1])
+            write_text_atomic(self._csv, text[: text.rfind("\n") + 1])
 
     def write(self, left: np.ndarray, right: np.ndarray, t_left_s: float, t_right_s: float,
               exposure_s: float) -> int:
-        """Write one pair atomically; returns its index."""
+        """Write one pair atomically; returns its index. PairsError naming the file when a write fails (the disk
+        full): the pair is then not listed, and frames.csv is left as it was."""
         index, name = self.next_index, image_name(self.next_index)
         for side, image in (("left", left), ("right", right)):
             final = self.folder / side / name
             temp = final.with_name(f".{name}.tmp.png")
             if not cv2.imwrite(str(temp), image):
-                raise PairsError(f"{temp}: could not write the {side} image of pair {index}")
+                temp.unlink(missing_ok=True)
+                raise PairsError(f"{final}: could not write the {side} image of pair {index} (disk full?)")
             os.replace(temp, final)
-        with open(self._csv, "a") as f:
-            f.write(f"{index},{t_left_s:.6f},{t_right_s:.6f},{exposure_s:.6g}\n")
-            f.flush()
-            os.fsync(f.fileno())
+        self._append(f"{index},{t_left_s:.6f},{t_right_s:.6f},{exposure_s:.6g}\n")
         self.next_index += 1
         return index
+
+    def _append(self, line: str) -> None:
+        """Append `line` to frames.csv and sync it; a write that fails is cut off again."""
+        with open(self._csv, "ab", buffering=0) as f:
+            size, data = f.seek(0, os.SEEK_END), line.encode()
+            try:
+                while data:
+                    data = data[f.write(data):]
+                os.fsync(f.fileno())
+            except OSError as exc:
+                f.truncate(size)
+                raise PairsError(f"{self._csv}: could not append the line of a pair ({exc.strerror or exc})") from exc
 
     def close(self) -> None:
         """Release the folder for other writers."""

@@ -54,7 +54,12 @@ def capture_command(args) -> int:
     left, right = make_cameras(args)
     trigger = SerialTrigger(args.trigger) if args.trigger else SoftwareTrigger()
     print(f"capturing into {args.out}/stereo ({trigger.name} trigger, {config.rate_hz:g} Hz); Ctrl-C stops")
-    stats = StereoCapture(left, right, trigger, args.out, config).run(args.count, args.duration)
+    capture = StereoCapture(left, right, trigger, args.out, config)
+    try:
+        stats = capture.run(args.count, args.duration)
+    except KeyboardInterrupt:                         # Ctrl-C (SIGINT): the way to end an open-ended capture
+        stats = capture.stats
+        print("stopped by Ctrl-C")
     report = stats.as_dict()
     print(f"{stats.pairs} pairs, {stats.unsynced} unsynchronised, {stats.size_mismatch} of mismatched sizes, "
           f"lost left {stats.lost['left']} "

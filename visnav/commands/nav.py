@@ -127,7 +127,7 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     live.add_argument("--idle-s", type=float, default=5.0, help="stop when no device has sent anything for this long "
                       "(default: %(default)s)")
     live.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds (default: when the "
-                      "devices go quiet)")
+                      "devices go quiet, or on Ctrl-C or SIGTERM; the trajectory is written in each case)")
     parser.set_defaults(run=nav_command, parser=parser)
 
 

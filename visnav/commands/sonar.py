@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.core.config import Range, count, finite, positive
+from stereo_rig.core.files import WriteError, atomic_path
 from stereo_rig.dive.info import SOUND_SPEED_M_S as SOUND_SPEED_RANGE
 from visnav.sonar.device import SOUND_SPEED_M_S
 from visnav.sonar.protocol import ParseIssue, count_kinds
@@ -34,31 +35,46 @@ def skip_report(issues: list[ParseIssue], shown: int = ISSUES_SHOWN) -> list[str
 def run_export(args: argparse.Namespace) -> int:
     from visnav.sonar.viewer_log import ScanLineReader, ViewerLogError
     reader = ScanLineReader(args.log)
-    report = sys.stderr if str(args.csv) == "-" else sys.stdout
-    out = sys.stdout if str(args.csv) == "-" else open(args.csv, "w", newline="")
+    to_stdout = str(args.csv) == "-"
+    report = sys.stderr if to_stdout else sys.stdout
     latest = {}                                  # angle -> latest scan line there, for the fan image
     try:
-        for line in reader:
-            if reader.lines_read == 1:
-                out.write(csv_header(line.data.number_of_samples) + "\n")
-            out.write(csv_row(line.time_s + args.time_offset_s, line.data, args.sound_speed) + "\n")
-            if args.png:
-                latest[line.data.angle_grad] = line.data
-    finally:
-        if out is not sys.stdout:
-            out.close()
+        if to_stdout:
+            _export_rows(reader, sys.stdout, args, latest)
+        else:
+            with atomic_path(args.csv) as temp, open(temp, "w", newline="") as out:     # complete or absent
+                _export_rows(reader, out, args, latest)
+    except ViewerLogError:
+        _export_summary(reader, args, report)
+        raise
+    _export_summary(reader, args, report)
+    if args.png:
+        write_fan_png(args.png, list(latest.values()), args.sound_speed)
+        print(f"fan image written to {args.png}", file=report)
+    return 0
+
+
+def _export_summary(reader, args: argparse.Namespace, report) -> None:
     other = sum(reader.other.values())
     print(f"read {reader.log.records_read} messages from {args.log}: {reader.lines_read} scan lines exported to "
           f"{args.csv}" + (f", {other} other messages ({', '.join(f'{n} {k}' for k, n in reader.other.items())})"
                            if other else ""), file=report)
     for text in skip_report(reader.issues):
         print(text, file=report)
+
+
+def _export_rows(reader, out, args: argparse.Namespace, latest: dict) -> None:
+    """The CSV rows of every scan line of `reader` to `out` (ViewerLogError when there is none); the latest
+    line at each angle into `latest` for the fan image."""
+    from visnav.sonar.viewer_log import ViewerLogError
+    for line in reader:
+        if reader.lines_read == 1:
+            out.write(csv_header(line.data.number_of_samples) + "\n")
+        out.write(csv_row(line.time_s + args.time_offset_s, line.data, args.sound_speed) + "\n")
+        if args.png:
+            latest[line.data.angle_grad] = line.data
     if reader.lines_read == 0:
         raise ViewerLogError(f"{args.log}: no Ping360 scan line could be read")
-    if args.png:
-        write_fan_png(args.png, list(latest.values()), args.sound_speed)
-        print(f"fan image written to {args.png}", file=report)
-    return 0
 
 
 def write_fan_png(path: Path, lines, sound_speed_m_s: float) -> None:
@@ -71,8 +87,9 @@ def write_fan_png(path: Path, lines, sound_speed_m_s: float) -> None:
     coloured = cv2.applyColorMap(np.clip(image * (255 / top), 0, 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
     cv2.putText(coloured, f"{m_per_px * 100:.2f} cm/px", (4, coloured.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX,
                 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-    if not cv2.imwrite(str(path), coloured):
-        raise OSError(f"{path}: could not write the PNG")
+    with atomic_path(path) as temp:
+        if not cv2.imwrite(str(temp), coloured):
+            raise WriteError(f"{path}: could not write the PNG")
 
 
 def add_export(parser: argparse.ArgumentParser) -> None:

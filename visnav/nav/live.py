@@ -18,7 +18,7 @@ vision velocity that took its odometry time, is applied at once, its latency neg
 Outputs at output_rate_hz: VISION_SPEED_ESTIMATE (NED velocity and its covariance) and VISION_POSITION_DELTA
 (body-frame displacement and attitude change since the previous message, confidence from the position sigma
 growth), as the BlueOS DVL extension feeds ArduSub; a heartbeat each second; and the trajectory as TUM text
-(`--out`) when the devices go quiet or `--duration` has passed. A source that stops is logged, reopened (TCP,
+(`--out`) when the devices go quiet, `--duration` has passed, or on Ctrl-C or SIGTERM. A source that stops is logged, reopened (TCP,
 serial, UDP) or waited for (MAVLink, pairs), and logged again when it returns. The latency from the receipt of
 the IMU sample that an output step follows to the messages sent is measured for every step (nav.json).
 """
@@ -27,11 +27,14 @@ from __future__ import annotations
 import heapq
 import logging
 import math
+import signal
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -311,6 +314,21 @@ def _no_start_error(args: LiveOptions, config: FilterConfig, autopilot) -> NavIn
     return NavInputError(f"live: not enough IMU data to start the filter ({config.init_window_s} s needed)")
 
 
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (`docker stop`, systemd) ends the live loop as Ctrl-C does: the trajectory is still written."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
     """The live loop of `visnav nav --live`; writes args.out when it ends and returns the result."""
     from visnav.devices.transports import LiveMux
@@ -338,10 +356,14 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
         heading = config.mag_sigma_rad if autopilot is not None and args.autopilot_heading else None
         live = LiveNavigator(mounts, config, args.aiding, autopilot.out if autopilot else None, heading)
         started = time.monotonic()
-        for name, item in mux.items(idle_s=args.idle_s):
-            live.add(name, item, mux.received_s)
-            if args.duration_s is not None and time.monotonic() - started > args.duration_s:
-                break
+        with _sigterm_as_interrupt():
+            try:
+                for name, item in mux.items(idle_s=args.idle_s):
+                    live.add(name, item, mux.received_s)
+                    if args.duration_s is not None and time.monotonic() - started > args.duration_s:
+                        break
+            except KeyboardInterrupt:
+                log.warning("live: stopped (Ctrl-C or SIGTERM): writing what was navigated")
     finally:
         mux.close()
         if autopilot is not None:

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo_rig.core.config import ConfigError, field
+from stereo_rig.core.files import write_text_atomic
 
 MOVING_TRUTH = "truth/moving.csv"
 COLUMNS = 20   # a body row: centre (3), R_world_body row-major (9), radii (3), albedo rgb (3), contrast, seed
@@ -162,9 +163,7 @@ def view_shares(rows: np.ndarray, T_world_cam: np.ndarray, rays_cam: np.ndarray,
 def write_truth(folder: Path, lines: list[str]) -> Path:
     """truth/moving.csv under the dive `folder` from rows made by `truth_lines`."""
     path = Path(folder) / MOVING_TRUTH
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(TRUTH_HEADER + "\n" + "".join(lines))
-    return path
+    return write_text_atomic(path, TRUTH_HEADER + "\n" + "".join(lines))
 
 
 def truth_lines(bodies, t_rel_s: float, t_unix_s: float, pair: int, shares: np.ndarray) -> list[str]:

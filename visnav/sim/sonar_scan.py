@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from stereo_rig.core.config import ConfigError, field
+from stereo_rig.core.files import atomic_path
 from visnav.sim.nav_sensors import Mounted, sensor_points
 from visnav.sim.sonar_sim import ping360_samples
 from visnav.sim.vehicle import VehiclePath
@@ -71,8 +72,8 @@ def simulate_sonar(world, path: VehiclePath, cfg: SonarConfig, sound_speed_m_s: 
     duration_us = transmit_duration_us(ticks, cfg.number_of_samples, sound_speed_m_s)
     state = path.state(t)
     position, R_ws = sensor_points(state, cfg.mount)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    with ViewerLogWriter(log_path, date=log_date, os_name="visnav sim", os_version="", flush_each=False) as log:
+    with atomic_path(log_path) as temp, \
+            ViewerLogWriter(temp, date=log_date, os_name="visnav sim", os_version="", flush_each=False) as log:
         for k in range(len(t)):
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R_ws[k], position[k]

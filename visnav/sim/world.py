@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from stereo_rig.core.config import ConfigError, field, non_negative, positive
+from stereo_rig.core.files import atomic_path
 from visnav.sim.noise import fractal_noise, noise_grid
 from visnav.sim.raycast import cast_rays, heights, tile_maps
 from visnav.sim.texture import MUD, ROCK, SAND, STRUCTURE, WALL, albedo, texture_params  # materials re-exported
@@ -209,10 +210,11 @@ class World:
         material = self.material.copy()
         for _, inside in self._footprints(nn, ee):
             material[inside] = STRUCTURE
-        np.savez_compressed(npz, z_down_m=z.astype(np.float32), spacing_m=self.spacing_m,
-                            origin_ne_m=np.array(self.origin_ne_m), material=material.astype(np.uint8),
-                            walls_ne_m=self.walls_ne_m if self.walls_ne_m is not None else np.zeros(0),
-                            kind=self.cfg.kind)
+        with atomic_path(npz) as temp:
+            np.savez_compressed(temp, z_down_m=z.astype(np.float32), spacing_m=self.spacing_m,
+                                origin_ne_m=np.array(self.origin_ne_m), material=material.astype(np.uint8),
+                                walls_ne_m=self.walls_ne_m if self.walls_ne_m is not None else np.zeros(0),
+                                kind=self.cfg.kind)
         _write_grid_ply(ply, z, self.origin_ne_m, self.spacing_m)
         return npz, ply
 
@@ -353,7 +355,7 @@ def _write_grid_ply(path: Path, z_down, origin_ne_m, spacing_m, max_side=512) ->
     header = (f"ply\nformat binary_little_endian 1.0\ncomment visnav sim seabed, world NED metres\n"
               f"element vertex {len(verts)}\nproperty float x\nproperty float y\nproperty float z\n"
               f"element face {len(tris)}\nproperty list uchar int vertex_indices\nend_header\n")
-    with open(path, "wb") as f:
+    with atomic_path(path) as temp, open(temp, "wb") as f:
         f.write(header.encode("ascii"))
         f.write(verts.tobytes())
         f.write(faces.tobytes())
