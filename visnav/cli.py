@@ -104,11 +104,20 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the `visnav` command line on `argv` (default sys.argv[1:]); returns the exit code."""
+    """Run the `visnav` command line on `argv` (default sys.argv[1:]); returns the exit code (130 after Ctrl-C,
+    whenever it comes: while the command's modules load too)."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    try:
+        return _run(argv, command)
+    except KeyboardInterrupt:
+        print(f"visnav {command}: interrupted" if command in COMMANDS else "visnav: interrupted", file=sys.stderr)
+        return 130
+
+
+def _run(argv: list[str], command: str | None) -> int:
     # numba falls back to its OpenMP/workqueue threads when the system's TBB is too old: not the user's concern
     warnings.filterwarnings("ignore", message="The TBB threading layer requires")
-    command = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     configure_logging(-1 if args.quiet else args.verbose)
     log.debug("arguments: %s", {k: v for k, v in vars(args).items() if k not in ("run", "parser")})
@@ -117,9 +126,6 @@ def main(argv: list[str] | None = None) -> int:
     except (VisnavError, OSError) as exc:
         print(f"visnav {args.command}: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"visnav {args.command}: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

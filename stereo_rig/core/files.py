@@ -38,18 +38,21 @@ class FolderLock:
     def __init__(self, folder: str | os.PathLike):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.folder / LOCK_NAME, "a+")
+        self._file = open(self.folder / LOCK_NAME, "a+b", buffering=0)      # unbuffered: nothing left to flush
         try:
             fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self._file.seek(0)
-            holder = self._file.read().strip() or "?"
+            holder = self._file.read().decode(errors="replace").strip() or "?"
             self._file.close()
             raise FolderBusyError(f"{self.folder}: being written by another writer (pid {holder}); "
                                   "wait for it to finish or write elsewhere") from None
-        self._file.truncate(0)
-        self._file.write(str(os.getpid()))
-        self._file.flush()
+        try:
+            self._file.truncate(0)
+            self._file.write(str(os.getpid()).encode())
+        except OSError as exc:
+            self.release()
+            raise WriteError(f"{self.folder / LOCK_NAME}: not written: {exc.strerror or exc}") from exc
 
     def release(self) -> None:
         """Unlock; the lock file stays, emptied."""
