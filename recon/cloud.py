@@ -1,17 +1,21 @@
-"""Disparity to a metric, coloured point cloud, and the PLY writer.
+"""Disparity to a metric, coloured point cloud, the PLY writer and the check of a written PLY's length.
 
 Points are in the units of Q (those of the calibration's baseline). The camera frame is
 x right, y down, z forward.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from stereo_rig.core.files import atomic_path
+from stereo_rig.core.files import WriteError, atomic_path
+
+PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+                  "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
 
 
 @dataclass(frozen=True)
@@ -49,8 +53,8 @@ def disparity_cloud(disparity: np.ndarray, Q: np.ndarray, image: np.ndarray,
 
 
 def write_ply(cloud: Cloud, path: str | Path) -> None:
-    """Write `cloud` (at least one point) as a binary PLY with colours (open3d), atomically, and check that it reads
-    back whole."""
+    """Write `cloud` (at least one point) as a binary PLY with colours (open3d), atomically, and check that it is
+    whole (`check_ply`)."""
     import open3d as o3d
 
     if len(cloud) == 0:
@@ -59,8 +63,34 @@ def write_ply(cloud: Cloud, path: str | Path) -> None:
     pcd.points = o3d.utility.Vector3dVector(cloud.points)
     pcd.colors = o3d.utility.Vector3dVector(cloud.colours)
     with atomic_path(path) as temp:
-        if not o3d.io.write_point_cloud(str(temp), pcd) or len(o3d.io.read_point_cloud(str(temp)).points) != len(cloud):
-            raise OSError(f"{path}: the point cloud could not be written and read back")
+        if not o3d.io.write_point_cloud(str(temp), pcd):
+            raise WriteError(f"{path}: Open3D could not write the point cloud")
+        check_ply(temp, path)
+
+
+def check_ply(path: str | Path, name: str | Path | None = None) -> None:
+    """WriteError (naming `name`, default `path`) when the PLY file at `path` is shorter than its header says: what
+    a writer that ran out of space leaves, Open3D's reporting success all the same. Binary bodies are checked by
+    their length (list properties as triangles, as Open3D writes meshes), ascii ones by their line count."""
+    data = Path(path).read_bytes()
+    end = data.find(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii", errors="replace").splitlines()
+    if end < len(b"end_header\n") or len(header) < 2 or header[0] != "ply":
+        raise WriteError(f"{name or path}: not a whole PLY file (no header)")
+    elements = []                                  # [count, bytes per element]
+    for words in (line.split() for line in header):
+        if words[0] == "element":
+            elements.append([int(words[2]), 0])
+        elif words[0] == "property" and elements:
+            types = [words[2], words[3], words[3], words[3]] if words[1] == "list" else [words[1]]
+            elements[-1][1] += sum(PLY_TYPE_BYTES[t] for t in types)
+    if header[1].split()[1] == "ascii":
+        short = len(data[end:].splitlines()) < sum(n for n, _ in elements)
+    else:
+        short = len(data) - end < sum(n * size for n, size in elements)
+    if short:
+        full = os.statvfs(Path(path).parent).f_bavail == 0
+        raise WriteError(f"{name or path}: not written: " + ("No space left on device" if full else "PLY file cut short"))
 
 
 def read_ply(path: str | Path) -> Cloud:

@@ -19,6 +19,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from recon.cloud import check_ply
+
 ROOT = Path(__file__).resolve().parents[1]
 RUNNER = Path(__file__).with_name("fault_runner.py")
 TEMP = re.compile(r"\.tmp-\d+")              # stereo_rig.core.files' temporary names
@@ -90,26 +92,6 @@ def _csv(path: Path) -> None:
     assert len(widths) <= 1 and (not widths or widths == {len(rows[0])}), f"{path}: rows of {widths} fields"
 
 
-def _ply(path: Path) -> None:
-    """The header's element counts against the body: ascii lines, or binary sizes (lists as triangles)."""
-    data = path.read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode("ascii").splitlines()
-    sizes = {"char": 1, "uchar": 1, "short": 2, "ushort": 2, "int": 4, "uint": 4, "float": 4, "double": 8,
-             "int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4, "float32": 4, "float64": 8}
-    elements, fmt = [], header[1].split()[1]
-    for line in header:
-        words = line.split()
-        if words[0] == "element":
-            elements.append([int(words[2]), 0])
-        elif words[0] == "property":
-            elements[-1][1] += sizes[words[2]] + 3 * sizes[words[3]] if words[1] == "list" else sizes[words[1]]
-    if fmt == "ascii":
-        assert len(data[end:].splitlines()) >= sum(n for n, _ in elements), f"{path}: rows missing"
-    else:
-        assert len(data) - end == sum(n * size for n, size in elements), f"{path}: {len(data) - end} body bytes"
-
-
 def _tum(path: Path) -> None:
     from stereo_rig.core.trajectory import read_tum
     _lines_whole(path)
@@ -160,7 +142,7 @@ def _npz(path: Path) -> None:
 READERS = {
     ".json": lambda p: json.loads(p.read_text()), ".geojson": lambda p: json.loads(p.read_text()),
     ".jsonl": _jsonl, ".csv": _csv, ".tum": _tum, ".nmea": _lines_whole, ".txt": _lines_whole,
-    ".npy": lambda p: np.load(p, allow_pickle=False), ".npz": _npz, ".ply": _ply,
+    ".npy": lambda p: np.load(p, allow_pickle=False), ".npz": _npz, ".ply": check_ply,
     ".png": _image, ".jpg": _image, ".yaml": _yaml, ".bin": _viewer_log,
     ".toml": lambda p: tomllib.loads(p.read_text()), ".gpx": lambda p: ElementTree.parse(p),
     ".html": _html, ".tif": _geotiff,

@@ -11,6 +11,7 @@ import os
 import random
 import shutil
 import signal
+import subprocess
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -200,3 +201,24 @@ def test_a_fault_leaves_every_output_complete_or_absent_and_a_rerun_finishes(nam
         _check_process(out)
         status = {s["name"]: s["status"] for s in json.loads((out / "outputs.json").read_text())["stages"]}
         assert status["nav"] == ("cached" if stamped else "done")
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 100 KiB tmpfs mounted for the test (root only; skipped elsewhere: the write faults above inject ENOSPC)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=100k", "tmpfs", str(mount)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("mounting a small tmpfs needs root")
+    yield mount
+    subprocess.run(["umount", str(mount)], check=True)
+
+
+@pytest.mark.parametrize("name", ["nav", "stereo", "sonar-export"])
+def test_a_real_full_disk_is_one_line_naming_the_file_and_leaves_whole_files(name, inputs, small_disk):
+    """The kernel's ENOSPC on a full tmpfs, for Python and C writers (OpenCV, Open3D) alike."""
+    run = visnav(COMMANDS[name].args(inputs, small_disk / "out"))
+    _check_fault("ENOSPC", run, small_disk / "out", COMMANDS[name])
+    _snapshot(small_disk / "out")
+    assert not debris(small_disk)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from recon.cloud import check_ply
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 
@@ -22,6 +23,7 @@ def write_mesh(mesh, path: Path) -> Path:
         if not o3d.io.write_triangle_mesh(str(temp), mesh, write_ascii=False, write_vertex_normals=True,
                                           write_vertex_colors=True):
             raise MapOutputError(f"{path}: Open3D could not write the mesh")
+        check_ply(temp, path)
     return path
 
 
@@ -32,6 +34,7 @@ def write_cloud(cloud, path: Path) -> Path:
     with atomic_path(path) as temp:
         if not o3d.io.write_point_cloud(str(temp), cloud, write_ascii=False):
             raise MapOutputError(f"{path}: Open3D could not write the cloud")
+        check_ply(temp, path)
     return path
 
 
