@@ -29,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from stereo_rig.core.arrays import load_arrays                        # noqa: E402
 from stereo_rig.dive.events import read_events                        # noqa: E402
 from stereo_rig.core.jsonio import write_json                          # noqa: E402
 from stereo_rig.core.trajectory import Trajectory, read_tum, write_tum         # noqa: E402
@@ -107,7 +108,7 @@ def seabed_mesh(dive: Path):
     turns the wreck's walls into ramps that sharp reconstructed edges lie centimetres from)."""
     import open3d as o3d
 
-    z = np.load(dive / "truth" / "seabed.npz")
+    z = load_arrays(dive / "truth" / "seabed.npz")
     Z, spacing, (n0, e0) = z["z_down_m"], float(z["spacing_m"]), z["origin_ne_m"]
     h, w = Z.shape
     i, j = np.mgrid[0:h, 0:w]

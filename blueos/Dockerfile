@@ -13,7 +13,7 @@ RUN PYTHON=python3 /app/blueos/install.sh /app
 
 # the extension's settings (edit them in the Extensions Manager): the autopilot through BlueOS's MAVLink router
 # (a UDP client endpoint to 127.0.0.1:14660), the A50 on its static address, the capture folder of the pairs
-ENV VISNAV_LIVE_ARGS="--mavlink udpin:0.0.0.0:14660 --dvl-tcp 192.168.2.95:16171 --out /data/live.tum"
+ENV VISNAV_LIVE_ARGS="--mavlink udpin:127.0.0.1:14660 --dvl-tcp 192.168.2.95:16171 --out /data/live.tum"
 
 LABEL version="0.1.0"
 LABEL permissions='\

@@ -17,6 +17,7 @@ import numba as nb
 import cv2
 import numpy as np
 
+from stereo_rig.core.arrays import ArrayFileError, load_arrays
 from stereo_rig.core.files import atomic_path
 
 
@@ -44,8 +45,11 @@ class DepthMap:
     @classmethod
     def load(cls, path: str | Path) -> "DepthMap":
         """A depth map written by `save`."""
-        with np.load(path) as f:
-            return cls(f["depth_m"], f["colour"], f["K"])
+        arrays = load_arrays(path)
+        try:
+            return cls(arrays["depth_m"], arrays["colour"], arrays["K"])
+        except KeyError as exc:
+            raise ArrayFileError(f"{path}: no {exc.args[0]} array (not a depth map)") from None
 
 
 def depth_from_disparity(disparity: np.ndarray, Q: np.ndarray, max_depth_m: float) -> np.ndarray:

@@ -12,7 +12,6 @@ import math
 import os
 import platform
 import time
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from recon.cloud import disparity_cloud
 from recon.dense import StereoConfig, compute_disparity
 from recon.images import read_pair
 from stereo_rig.calibration import load_calibration
+from stereo_rig.core.arrays import load_arrays
 from stereo_rig.core.errors import VisnavError
 
 
@@ -108,9 +108,9 @@ def read_ground_truth(scene: Scene) -> np.ndarray:
         raise SceneError(f"{file}: no such ground-truth file")
     if file.suffix == ".npz":
         try:
-            gt = np.load(file)["arr_0"].astype(np.float32)
-        except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
-            raise SceneError(f"{file}: not an .npz file holding arr_0 ({exc})") from None
+            gt = load_arrays(file)["arr_0"].astype(np.float32)
+        except KeyError:
+            raise SceneError(f"{file}: no arr_0 array (the ground-truth disparity)") from None
     else:
         raw = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
         if raw is None:

@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereo_rig.core.arrays import load_array
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 
@@ -297,10 +298,7 @@ def _read_stereopi(path: Path, image_size) -> StereoCalibration:
             if key in _ALIASES:
                 raise CalibrationError(f"{file}: missing (key {key})")
             continue
-        try:
-            arrays[key] = np.load(file, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise CalibrationError(f"{file}: unreadable .npy ({exc})")
+        arrays[key] = load_array(file)
     calib = build_calibration(folder, image_size, arrays)
     if calib.P1 is not None and calib.P2 is not None:
         calib.Q = q_from_projections(calib.P1, calib.P2)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from recon.cloud import Cloud, read_ply, write_ply
+from stereo_rig.core.arrays import load_arrays
 from stereo_rig.core.config import count
 from stereo_rig.core.config_files import configs_dir
 from stereo_rig.core.errors import VisnavError
@@ -47,7 +48,7 @@ def stereo_scores(dive_dir: Path, out: Path, scores: Path) -> list[dict]:
     against the true seabed."""
     dive = Dive(dive_dir)
     truth = read_tum(dive.path(dive_paths.TRUTH))
-    seabed = dict(np.load(dive.path("truth/seabed.npz")))
+    seabed = load_arrays(dive.path("truth/seabed.npz"))
     T_body_left = dive.info.sensors["stereo"].T_body_sensor
     rows = json.loads((out / "stereo.json").read_text())["pairs"]
     for row in rows:

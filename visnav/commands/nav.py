@@ -75,7 +75,7 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     parser.epilog = ("example:\n  visnav nav out/demo/dive --out out/demo/nav.tum --aiding auto --report out/demo/nav\n"
                      "  visnav nav out/demo/dive --out out/demo/nav.tum --smooth\n"
                      "  visnav nav ../shared/data/nav/sonia_pool_2016-03-05_square --out out/pool.tum\n"
-                     "  visnav nav --live --mavlink udpin:0.0.0.0:14660 --dvl-tcp 192.168.2.95:16171 "
+                     "  visnav nav --live --mavlink udpin:127.0.0.1:14660 --dvl-tcp 192.168.2.95:16171 "
                      "--pairs /data/dive --out out/live.tum")
     parser.usage = "visnav nav DIVE_DIR --out TRAJ.tum [--aiding auto|dvl|vision|none] [--smooth] [--report DIR]"
     parser.add_argument("dive", nargs="?", metavar="DIVE_DIR",
@@ -98,8 +98,9 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     live = parser.add_argument_group("live mode (--live): devices in, MAVLink out (docs/ardusub.md)")
     live.add_argument("--live", action="store_true", help="navigate from live devices instead of a dive folder")
     live.add_argument("--mavlink", metavar="URL",
-                      help="the autopilot, both ways (pymavlink URL; on BlueOS udpin:0.0.0.0:14660 with a UDP client "
-                           "endpoint to that port in its MAVLink router): its IMU, pressure, attitude and GPS in, the "
+                      help="the autopilot, both ways (pymavlink URL; on BlueOS udpin:127.0.0.1:14660 with a UDP client "
+                           "endpoint to 127.0.0.1:14660 in its MAVLink router; udpin:0.0.0.0:PORT listens on every "
+                           "interface, for a router on another computer): its IMU, pressure, attitude and GPS in, the "
                            "aided velocity out")
     live.add_argument("--mavlink-imu", default="auto", choices=("auto", *IMU_TYPES),
                       help="the autopilot's IMU message (default: %(default)s, the first to arrive)")
@@ -117,8 +118,9 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     live.add_argument("--dvl-serial", metavar="PORT", help="A50 serial sentences (115200 8N1)")
     live.add_argument("--imu-serial", metavar="PORT",
                       help="instead of the autopilot's: IMU CSV lines t_s,ax,ay,az,gx,gy,gz on a serial port")
-    live.add_argument("--imu-udp", metavar="HOST:PORT",
-                      help="instead of the autopilot's: IMU CSV lines as UDP datagrams (listen address)")
+    live.add_argument("--imu-udp", metavar="[HOST:]PORT",
+                      help="instead of the autopilot's: IMU CSV lines as UDP datagrams, received at this address "
+                           "(PORT alone: 127.0.0.1, this computer only; 0.0.0.0:PORT: every interface)")
     live.add_argument("--imu-baud", type=int, default=115200, help="IMU serial baud rate (default: %(default)s)")
     live.add_argument("--pairs", metavar="DIVE_DIR", help="vision velocities of the stereo pairs a capture is writing "
                       "into DIVE_DIR/stereo (its calibration.yaml), as they complete")

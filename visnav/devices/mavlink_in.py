@@ -176,7 +176,7 @@ class AutopilotReader:
 class AutopilotLink:
     """One pymavlink connection to the autopilot, both ways: its sensor messages in (`items`, through an
     AutopilotReader) and our aiding out (`out`, a MavlinkOut on the same connection). On a BlueOS vehicle the
-    URL is ``udpin:0.0.0.0:PORT`` with a UDP client endpoint to that port added to BlueOS's MAVLink router:
+    URL is ``udpin:127.0.0.1:PORT`` with a UDP client endpoint to 127.0.0.1:PORT added to BlueOS's MAVLink router:
     the router sends us the autopilot's stream and takes our replies back to the port they came from.
 
     On the autopilot's first heartbeat (and again when its IMU returns after a stop) the message rates are

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stereo_rig.core.arrays import load_array
 from stereo_rig.core.files import atomic_path
 from stereo_rig.core.georaster import Grid, RasterError, write_geotiff as write_geotiff_bands
 from stereo_rig.core.trajectory import Trajectory, TrajectoryError
@@ -54,7 +55,7 @@ class SonarGrid:
         """map.npy and map.json of a `visnav sonar map` output folder."""
         info = json.loads((Path(map_dir) / "map.json").read_text())
         try:
-            return cls(np.load(Path(map_dir) / "map.npy"), float(info["origin_north_m"]),
+            return cls(load_array(Path(map_dir) / "map.npy"), float(info["origin_north_m"]),
                        float(info["origin_east_m"]), float(info["metres_per_pixel"]))
         except KeyError as exc:
             raise LayersError(f"{map_dir}/map.json: no {exc.args[0]}") from None

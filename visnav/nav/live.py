@@ -48,10 +48,17 @@ log = logging.getLogger(__name__)
 AIDING = ("dvl", "depth", "attitude", "gps", "vision")
 
 
-def _host_port(text: str, what: str) -> tuple[str, int]:
+LOOPBACK = "127.0.0.1"       # where a listening link binds unless told otherwise
+
+
+def _host_port(text: str, what: str, listen: bool = False) -> tuple[str, int]:
+    """(host, port) of HOST:PORT; a listening address may be PORT alone: loopback (0.0.0.0:PORT for every
+    interface)."""
     host, _, port = text.rpartition(":")
+    if listen and not host:
+        host = LOOPBACK
     if not host or not port.isdigit():
-        raise NavInputError(f"{what}: expected HOST:PORT, got {text!r}")
+        raise NavInputError(f"{what}: expected HOST:PORT{' or PORT' if listen else ''}, got {text!r}")
     return host, int(port)
 
 
@@ -274,7 +281,7 @@ def _links(args: LiveOptions):
         out.append(("dvl", partial(SerialLink, args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=stale),
                     dvl_a50.SerialSentenceParser("dvl-serial", time.time())))
     if args.imu_udp:
-        out.append(("imu", partial(UdpLink, *_host_port(args.imu_udp, "--imu-udp"), listen=True,
+        out.append(("imu", partial(UdpLink, *_host_port(args.imu_udp, "--imu-udp", listen=True), listen=True,
                                    line_per_datagram=True, max_idle_s=stale), imu_stream("imu-udp", live=True)))
     elif args.imu_serial:
         out.append(("imu", partial(SerialLink, args.imu_serial, args.imu_baud, max_idle_s=stale),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from stereo_rig.core.arrays import load_array
 from stereo_rig.core.trajectory import read_tum
 from visnav.mapping.layers import SonarGrid, add_scale_bar
 from visnav.report.inputs import ReportError, Run, read_json, require
@@ -47,7 +48,7 @@ def stereo_section(run: Run) -> Section:
     if not found:
         return Section(title, skipped=run.absent("stereo", "stereo/NNNNNN/disparity.npy"))
     picked = [found[k] for k in np.linspace(0, len(found) - 1, min(len(found), MAX_DISPARITY_MAPS)).round().astype(int)]
-    maps = [np.load(p) for p in picked]
+    maps = [load_array(p) for p in picked]
     for path, d in zip(picked, maps):
         if d.ndim != 2:
             raise ReportError(f"{path}: a disparity map is 2-D, found shape {d.shape}")
