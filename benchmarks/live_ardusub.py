@@ -87,10 +87,10 @@ def main(argv=None) -> int:
         print(err, file=sys.stderr)
         return 1
     imu_sent = np.array([(wall, boot) for boot, wall, kind in autopilot.sent if kind == "RAW_IMU"])
+    latency_ms = autopilot.estimate_latency_s("RAW_IMU")[:, 1] * 1e3
     stamp = np.array([m.usec * 1e-6 for _, m in speeds])
     k = np.clip(np.searchsorted(imu_sent[:, 0], stamp), 1, len(imu_sent) - 1)
     k -= (stamp - imu_sent[k - 1, 0]) < (imu_sent[k, 0] - stamp)
-    latency_ms = (np.array([t for t, _ in speeds]) - imu_sent[k, 0]) * 1e3
     t_ekf, v_ekf = ekf_velocity(args.log)
     boot = imu_sent[k, 1]
     ours = np.array([[m.x, m.y] for _, m in speeds])

@@ -6,9 +6,14 @@ it is kept or skipped, never half-used: a row with the wrong number of fields (c
 that is not a number, a NaN or infinite value, a time not after the previous kept row's (time going
 backwards, or a repeated row: ``duplicate``), or a failed plausibility check (unit mistakes) is
 counted in the StreamStats with its line and byte offset.
+
+Live streams (`feed` with receive times) keep no rows (`keep=False`: they are used as they come, so a run of
+hours holds nothing), and the rows' own clock is watched (`SampleClock`): a step of it is logged, noted in the
+stats and taken out, so that the stream goes on instead of every later row being `time_not_increasing`.
 """
 from __future__ import annotations
 
+import logging
 import math
 from typing import Callable
 
@@ -17,31 +22,76 @@ import numpy as np
 from stereo_rig.core.files import atomic_path
 from stereo_rig.dive.stream_stats import DeviceDataError, LineBuffer, StreamStats, read_lines
 
+log = logging.getLogger(__name__)
+MAX_CLOCK_STEP_S = 1.0        # a live row's time this far off the receive clock's advance: the sender's clock stepped
+CLOCK_NOTES = 10              # steps noted (all are logged and counted)
+
 # check(values without t_s, header) -> None when plausible, else (reason, detail)
 RowCheck = Callable[[list[float], tuple[str, ...]], "tuple[str, str] | None"]
+
+
+class SampleClock:
+    """Keeps a live stream's own sample times on one timeline when the sender's clock steps: a row whose time goes
+    back by more than `max_step_s`, or forward by more than `max_step_s` beyond what the receive clock advanced
+    since the previous row, is a step; it is logged, counted (`steps`), noted in `stats`, and taken out: that row
+    follows the previous one by the recent sample period, and the rows after it keep that offset. (A burst of
+    rows that waited in a buffer advances slower than the receive clock; a real gap in the data advances both.)"""
+
+    def __init__(self, stats: StreamStats, max_step_s: float = MAX_CLOCK_STEP_S):
+        self.stats, self.max_step_s = stats, max_step_s
+        self.offset_s, self.steps = 0.0, 0
+        self._last: tuple[float, float] | None = None      # (mapped time, receive time) of the previous row
+        self._period_s = 0.0
+
+    def map(self, t_s: float, received_s: float, line_no: int) -> float:
+        """The time of a row on the stream's timeline."""
+        t = t_s + self.offset_s
+        if self._last is not None:
+            t0, r0 = self._last
+            advance = t - t0
+            if advance < -self.max_step_s or advance > max(received_s - r0, 0.0) + self.max_step_s:
+                mapped = t0 + self._period_s
+                self.offset_s += mapped - t
+                self.steps += 1
+                text = (f"{self.stats.source}:{line_no}: the sender's clock stepped {advance:+.3f} s (the receive clock "
+                        f"{received_s - r0:+.3f} s): times shifted by {self.offset_s:+.3f} s from here on")
+                log.warning(text)
+                if self.steps <= CLOCK_NOTES:
+                    self.stats.notes.append(text)
+                t = mapped
+            elif 0.0 < advance <= self.max_step_s:
+                self._period_s = advance if not self._period_s else 0.9 * self._period_s + 0.1 * advance
+        self._last = (t, received_s)
+        return t
 
 
 class CsvStream:
     """Parses the rows of one timestamped CSV stream, from a file or live lines.
 
     `headers`: the allowed column lists, each starting with ``t_s``. With `header` given the stream
-    has no header line (live sources) and rows follow that column list.
+    has no header line (live sources) and rows follow that column list. `keep`: the kept rows are stored
+    (`t_s`, `rows`, `arrays()`); a live stream passes False.
     """
 
     def __init__(self, source: str, headers: tuple[tuple[str, ...], ...], check: RowCheck | None = None,
-                 header: tuple[str, ...] | None = None):
+                 header: tuple[str, ...] | None = None, keep: bool = True):
         self.stats = StreamStats(source)
         self.headers = headers
         self.header = header
         self.check = check
+        self.keep = keep
         self.t_s: list[float] = []
         self.rows: list[list[float]] = []
+        self.clock = SampleClock(self.stats)
         self._last_row: list[float] | None = None
+        self._last_t = -math.inf
         self._buffer = LineBuffer()
+        self._received_s: float | None = None
 
     def feed(self, chunk: bytes, host_time_s: float | None = None) -> list[tuple[float, list[float]]]:
-        """Rows completed by a chunk of bytes: (t_s, values without t_s). The rows carry their own t_s,
-        so `host_time_s` (the receive time, given by live sources) is not used."""
+        """Rows completed by a chunk of bytes: (t_s, values without t_s). The rows carry their own t_s;
+        `host_time_s` (the receive time, given by live sources) is what their clock is watched against."""
+        self._received_s = host_time_s
         return [r for line, no, off in self._buffer.feed(chunk) for r in self.parse_line(line, no, off)]
 
     def finish(self) -> list[tuple[float, list[float]]]:
@@ -67,13 +117,13 @@ class CsvStream:
         if self.header is None:
             self._read_header(text, line_no)
             return []
-        result = self._row(text)
+        result = self._row(text, line_no)
         if isinstance(result[0], str):
             self.stats.skip(result[0], line_no, byte_offset, result[1])
             return []
         return [result]
 
-    def _row(self, text: str):
+    def _row(self, text: str, line_no: int):
         parts = text.split(",")
         if len(parts) != len(self.header):
             return "bad_row", f"{len(parts)} fields, expected {len(self.header)} ({','.join(self.header)})"
@@ -81,6 +131,8 @@ class CsvStream:
             values = [float(p) for p in parts]
         except ValueError as e:
             return "bad_number", str(e)
+        if self._received_s is not None and math.isfinite(values[0]):
+            values[0] = self.clock.map(values[0], self._received_s, line_no)
         return self._checked(values)
 
     def add_values(self, values: list[float], line_no: int, byte_offset: int = -1) -> list[tuple[float, list[float]]]:
@@ -98,15 +150,16 @@ class CsvStream:
                 return "nan_field", f"{','.join(bad)} not finite"
         if self._last_row is not None and values == self._last_row:
             return "duplicate", "same row as the previous one"
-        if self.t_s and not values[0] > self.t_s[-1]:
-            return "time_not_increasing", f"t_s={values[0]!r} after {self.t_s[-1]!r}"
+        if not values[0] > self._last_t:
+            return "time_not_increasing", f"t_s={values[0]!r} after {self._last_t!r}"
         if self.check is not None:
             problem = self.check(values[1:], self.header)
             if problem is not None:
                 return problem
-        self._last_row = values
-        self.t_s.append(values[0])
-        self.rows.append(values[1:])
+        self._last_row, self._last_t = values, values[0]
+        if self.keep:
+            self.t_s.append(values[0])
+            self.rows.append(values[1:])
         self.stats.kept += 1
         return values[0], values[1:]
 

@@ -57,8 +57,9 @@ def imu_check(max_rate_rad_s: float = MAX_RATE_RAD_S, max_accel_m_s2: float = MA
 
 def imu_stream(source: str = "imu", max_rate_rad_s: float = MAX_RATE_RAD_S,
                max_accel_m_s2: float = MAX_ACCEL_M_S2, live: bool = False) -> CsvStream:
-    """A parser of IMU CSV lines; `live`: no header line (UDP or serial streams of the same rows)."""
-    return CsvStream(source, (COLUMNS,), imu_check(max_rate_rad_s, max_accel_m_s2), COLUMNS if live else None)
+    """A parser of IMU CSV lines; `live`: no header line (UDP or serial streams of the same rows), no rows kept."""
+    return CsvStream(source, (COLUMNS,), imu_check(max_rate_rad_s, max_accel_m_s2), COLUMNS if live else None,
+                     keep=not live)
 
 
 def samples_from_stream(stream: CsvStream) -> ImuSamples:

@@ -378,6 +378,24 @@ class AutopilotEmulator:
     def messages(self, kind: str) -> list[tuple[float, object]]:
         return [(t, msg) for t, msg in self.received if msg.get_type() == kind]
 
+    def estimate_latency_s(self, imu: str | None = None):
+        """(K, 2) array of (receipt time s, latency s) of each VISION_SPEED_ESTIMATE received: its receipt minus
+        the sending of the IMU sample (of type `imu`, default the first IMU type sent) nearest its time stamp,
+        which is that sample's time on the host clock: transport both ways plus the filter's step."""
+        import numpy as np
+
+        kinds = [kind for *_, kind in self.sent if "IMU" in kind]
+        imu = imu or (kinds[0] if kinds else None)
+        sent = np.array([wall for _, wall, kind in self.sent if kind == imu])
+        speeds = self.messages("VISION_SPEED_ESTIMATE")
+        if len(sent) < 2 or not speeds:
+            return np.zeros((0, 2))
+        stamp = np.array([m.usec * 1e-6 for _, m in speeds])
+        k = np.clip(np.searchsorted(sent, stamp), 1, len(sent) - 1)
+        k -= (stamp - sent[k - 1]) < (sent[k] - stamp)
+        received = np.array([t for t, _ in speeds])
+        return np.column_stack([received, received - sent[k]])
+
     @property
     def commands(self) -> list:
         return [msg for _, msg in self.messages("COMMAND_LONG")]

@@ -120,7 +120,7 @@ class AutopilotReader:
         self.density, self.surface_pa = water_density_kg_m3, surface_pressure_pa
         self.clock = BootClock()
         self._imu = {}
-        self.depth = CsvStream("mavlink-depth", (PRESSURE_COLUMNS,), depth_row_check, PRESSURE_COLUMNS)
+        self.depth = CsvStream("mavlink-depth", (PRESSURE_COLUMNS,), depth_row_check, PRESSURE_COLUMNS, keep=False)
         self.last_attitude_s = -math.inf
         self.gps_count = 0
 
@@ -134,7 +134,7 @@ class AutopilotReader:
 
     def _imu_stream(self, kind: str) -> CsvStream:
         if kind not in self._imu:
-            self._imu[kind] = CsvStream(f"mavlink-{kind}", (COLUMNS,), _mavlink_imu_check(), COLUMNS)
+            self._imu[kind] = CsvStream(f"mavlink-{kind}", (COLUMNS,), _mavlink_imu_check(), COLUMNS, keep=False)
         return self._imu[kind]
 
     def read(self, msg, received_s: float) -> list[tuple[str, object]]:
@@ -216,6 +216,8 @@ class AutopilotLink:
         """(stream name, item) pairs as the messages arrive, until `close()`."""
         import time
 
+        from visnav.devices.transports import host_time_s
+
         while not self._stop:
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.2)
@@ -226,7 +228,7 @@ class AutopilotLink:
                 if msg.get_type() == "HEARTBEAT" and not self._asked and msg.get_srcComponent() == 1:
                     self._asked = True
                     self.request_rates()
-                for name, item in self.reader.read(msg, time.time()):
+                for name, item in self.reader.read(msg, host_time_s()):
                     watch = self.watches.get(name)
                     if watch is not None:
                         if name == "imu" and watch.stopped_at is not None:

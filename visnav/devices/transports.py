@@ -4,11 +4,15 @@
 out: "udp:HOST:PORT"), else a serial port or pyserial URL ("/dev/ttyUSB0", "COM3", a pty, "socket://h:p") at
 `baudrate`. Every link has `read(timeout_s)` (what arrives within the time-out, b"" if nothing; LinkClosed
 once the peer has closed or the port went away), `write(bytes)` and `close()`, and `chunks()` yields
-``(host_time_s, bytes)`` as data arrives -- the receive time is `time.time()` right after the read -- until
+``(host_time_s, bytes)`` as data arrives -- the receive time is `host_time_s()` right after the read -- until
 the peer closes, `max_idle_s` passes with no data, or the link is closed. Feed the chunks to a parser
 (`JsonStreamParser.feed`, `SerialSentenceParser.feed`, `imu_stream(live=True).feed`); `reports(link, parser)`
 does that, and `LiveMux` runs several links at once (the DVL and the IMU of `visnav nav --live`). The
 Ping360 driver (visnav.sonar.live) writes commands and reads replies on the same links.
+
+Receive times are `host_time_s()`: Unix seconds of the host clock when the process started, carried on by the
+monotonic clock, so that a step of the host clock during a run (NTP setting it, a user changing it) moves no
+live timeline; slews (NTP's gentle corrections) are followed.
 """
 from __future__ import annotations
 
@@ -23,8 +27,17 @@ from typing import Callable, Iterable, Iterator
 from stereo_rig.core.errors import VisnavError
 
 BAUDRATE = 115200
+MIN_LINK_S = 0.1              # a link that ended sooner than this is reopened after the retry wait, not at once
 log = logging.getLogger(__name__)
 _NETWORK_SPEC = re.compile(r"(tcp|udp):(?://)?([^/]+):(\d+)")
+
+
+_CLOCK_ANCHOR_S = time.time() - time.monotonic()
+
+
+def host_time_s() -> float:
+    """Unix seconds now, from the monotonic clock anchored on the host clock at start (never steps)."""
+    return _CLOCK_ANCHOR_S + time.monotonic()
 
 
 class LinkError(VisnavError):
@@ -61,7 +74,7 @@ class Link(abc.ABC):
                 return
             if not data:
                 return
-            yield time.time(), data
+            yield host_time_s(), data
 
 
 class SerialLink(Link):
@@ -210,8 +223,8 @@ class LiveMux:
 
     ``mux.add("dvl", TcpLink(...), JsonStreamParser())``, then ``for name, item in mux.items(): ...``
     ends when every source has ended (or `idle_s` passes with no item); `close()` closes the links.
-    With `reopen` (a function giving a new link) a link that ends is reopened (every `retry_s` until it
-    opens) and the parser goes on with it: a device that stops and returns is logged and resumed.
+    With `reopen` (a function giving a new link) a link that ends is reopened (at once, then every `retry_s`
+    until it opens) and the parser goes on with it: a device that stops and returns is logged and resumed.
     `add_source` runs any iterator of (name, item) pairs (the autopilot's MAVLink reader, the stereo pairs);
     an error it raises is raised again by `items()`.
     `received_s` is the host time at which the last yielded item was received.
@@ -250,7 +263,7 @@ class LiveMux:
     def _pump_items(self, name: str, items) -> None:
         try:
             for stream, item in items:
-                self._queue.put((stream, item, time.time()))
+                self._queue.put((stream, item, host_time_s()))
         except Exception as exc:          # raised again by items(), in the caller's thread
             self._queue.put((name, exc, 0.0))
         finally:
@@ -262,13 +275,16 @@ class LiveMux:
             if link is None and (link := self._reopen(name, reopen, retry_s)) is None:
                 return
             while True:
+                opened = time.monotonic()
                 for item in reports(link, parser):
                     watch.seen()
-                    self._queue.put((name, item, time.time()))
+                    self._queue.put((name, item, host_time_s()))
                 link.close()
                 if reopen is None or self._stop.is_set():
                     return
                 watch.check(why=f"the link ended after {link.max_idle_s:g} s of silence or was closed")
+                if time.monotonic() - opened < MIN_LINK_S:       # a peer that closes at once: not hammered
+                    self._stop.wait(retry_s)
                 link = self._reopen(name, reopen, retry_s)
                 if link is None:
                     return
@@ -276,11 +292,13 @@ class LiveMux:
             self._queue.put((name, None, 0.0))
 
     def _reopen(self, name: str, reopen, retry_s: float) -> Link | None:
-        while not self._stop.wait(retry_s):
+        """The link opened again: at once (a UDP listener that timed out loses nothing), then every `retry_s`."""
+        while not self._stop.is_set():
             try:
                 link = reopen()
             except OSError as exc:
                 log.debug(f"{name}: cannot reopen ({exc}); retrying in {retry_s:g} s")
+                self._stop.wait(retry_s)
                 continue
             self._links[name] = link
             return link

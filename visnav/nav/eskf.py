@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from filterpy.kalman import predict as kf_predict, update as kf_update
@@ -120,6 +121,8 @@ class ErrorStateKF:
         self.omega_b = np.zeros(3)   # last bias-corrected angular rate (rad/s, body), for lever arms
         self.t_s: float | None = None
         self.records: list[UpdateRecord] = []
+        # which updates `records` keeps, from (kind, accepted); None: all (a live run of hours keeps only some)
+        self.keep_record: Callable[[str, bool], bool] | None = None
         self.rejected: dict[str, int] = {}
         self.accepted: dict[str, int] = {}
         self._acc_dt = 0.0
@@ -224,8 +227,9 @@ class ErrorStateKF:
             self.accepted[kind] = self.accepted.get(kind, 0) + 1
         else:
             self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        self.records.append(UpdateRecord(self.t_s if t_s is None else t_s, kind, accepted, nis, len(y), dp,
-                                         prior_sigma))
+        if self.keep_record is None or self.keep_record(kind, accepted):
+            self.records.append(UpdateRecord(self.t_s if t_s is None else t_s, kind, accepted, nis, len(y), dp,
+                                             prior_sigma))
         return accepted
 
     def _nis(self, y, H, R, P=None) -> float:

@@ -24,6 +24,7 @@ the IMU sample that an output step follows to the messages sent is measured for 
 """
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import logging
 import math
@@ -39,6 +40,8 @@ from typing import Iterator
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from visnav.devices.transports import host_time_s
+from visnav.nav.aiding import AIDS
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import Navigator, NavInputError, NavResult, start_navigator
 from visnav.nav.streams import ImuStream, ScalarStream, Streams
@@ -46,6 +49,7 @@ from visnav.nav.updates import Lever
 
 log = logging.getLogger(__name__)
 AIDING = ("dvl", "depth", "attitude", "gps", "vision")
+MAX_CLOCK_ERROR_S = 5.0     # an aiding item dated this far from its receipt: its source's clock stepped (or was never set)
 
 
 LOOPBACK = "127.0.0.1"       # where a listening link binds unless told otherwise
@@ -78,6 +82,12 @@ def _turn_to_heading(nav: Navigator, yaw_rad: float) -> None:
     kf.nav.R_nb, kf.nav.v_n = Rz @ kf.nav.R_nb, Rz @ kf.nav.v_n
 
 
+def _kept_live(kind: str, accepted: bool) -> bool:
+    """The update records a live run keeps: the fused GPS, DVL and vision updates, which the summary's switch
+    delays use (every update is counted all the same)."""
+    return accepted and kind in AIDS
+
+
 class LiveNavigator:
     """Turns live items into filter steps and MAVLink messages: ("imu", (t_s, [ax, ay, az, gx, gy, gz])),
     ("dvl", DvlReport), ("depth", (t_s, depth_m)), ("attitude", (t_s, roll, pitch, yaw)), ("gps",
@@ -101,6 +111,8 @@ class LiveNavigator:
         self.latency_s: list[float] = []  # receipt of the IMU sample -> the step's messages sent
         self.notes: list[str] = []
         self.period = 1.0 / config.output_rate_hz if config.output_rate_hz > 0 else 0.0
+        self.redated: dict[str, int] = {}      # items re-dated to their receipt, by source
+        self._off_clock: set[str] = set()
 
     def add(self, name: str, item, received_s: float = math.nan) -> None:
         if name == "imu":
@@ -108,10 +120,31 @@ class LiveNavigator:
             self._imu(float(t), self.R_bi @ np.asarray(values[0:3], float), self.R_bi @ np.asarray(values[3:6], float),
                       received_s)
         elif name in AIDING and (name != "dvl" or hasattr(item, "velocity_m_s")):  # not dead-reckoning, beams
+            item = self._on_receipt_clock(name, item, received_s)
             if self.nav is None:
                 self._early[name].append(item)
             else:
                 self._push(name, item)
+
+    def _on_receipt_clock(self, name: str, item, received_s: float):
+        """`item`, re-dated to its receipt when its own time is more than MAX_CLOCK_ERROR_S from it (held for a
+        time the filter would reach in an hour, or taken as an hour old): logged when it starts, and when the
+        source's times agree again."""
+        if not math.isfinite(received_s):
+            return item
+        error = _item_time(item) - received_s
+        if abs(error) <= MAX_CLOCK_ERROR_S:
+            if name in self._off_clock:
+                self._off_clock.discard(name)
+                log.warning(f"{name}: its times agree with their receipt again")
+            return item
+        if name not in self._off_clock:
+            self._off_clock.add(name)
+            self.notes.append(f"{name}: dated {error:+.1f} s from its receipt (its clock stepped?): taken at its "
+                              "receipt time")
+            log.warning(self.notes[-1])
+        self.redated[name] = self.redated.get(name, 0) + 1
+        return (received_s, *item[1:]) if isinstance(item, tuple) else dataclasses.replace(item, t_s=received_s)
 
     def _push(self, name: str, item) -> None:
         heapq.heappush(self._pending, (_item_time(item), self._seq, name, item))
@@ -131,7 +164,7 @@ class LiveNavigator:
             if t >= self._next_out:
                 self._output()
                 if self.mavlink is not None and math.isfinite(received_s):
-                    self.latency_s.append(time.time() - received_s)
+                    self.latency_s.append(host_time_s() - received_s)
                 self._next_out = max(self._next_out + self.period, t) if self.period else t
 
     def _start(self) -> None:
@@ -152,6 +185,8 @@ class LiveNavigator:
                               "ask the autopilot for more (--mavlink-rate) or use another IMU")
             log.warning(self.notes[-1])
         self.nav = start_navigator(streams, self.mounts, self.config, self.mode, notes=self.notes)
+        self.nav.kf.keep_record = _kept_live                 # hours of depth and heading updates are not kept
+        log.info(f"live: the filter started, levelled on {len(t)} IMU samples ({t[-1] - t[0]:.1f} s)")
         heading = [a for a in early["attitude"] if a[0] <= t[0] + self.config.init_window_s]
         if self.heading_sigma is not None and heading:
             _turn_to_heading(self.nav, heading[-1][3])
@@ -276,10 +311,10 @@ def _links(args: LiveOptions):
     out = []
     if args.dvl_tcp:
         out.append(("dvl", partial(TcpLink, *_host_port(args.dvl_tcp, "--dvl-tcp"), max_idle_s=stale),
-                    JsonStreamParser("dvl-tcp", time.time())))
+                    JsonStreamParser("dvl-tcp", host_time_s())))
     elif args.dvl_serial:
         out.append(("dvl", partial(SerialLink, args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=stale),
-                    dvl_a50.SerialSentenceParser("dvl-serial", time.time())))
+                    dvl_a50.SerialSentenceParser("dvl-serial", host_time_s())))
     if args.imu_udp:
         out.append(("imu", partial(UdpLink, *_host_port(args.imu_udp, "--imu-udp", listen=True), listen=True,
                                    line_per_datagram=True, max_idle_s=stale), imu_stream("imu-udp", live=True)))
@@ -385,6 +420,9 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
     nav_input = NavInput(Streams(empty, skips=skips), mounts, live.origin)
     if live.latency_s:
         nav_input.notes.append(f"latency IMU sample receipt -> MAVLink sent: {live.latency_summary()}")
+    if live.redated:
+        nav_input.notes.append(f"items re-dated to their receipt (their clock off by more than {MAX_CLOCK_ERROR_S:g} s): "
+                               f"{live.redated}")
     write_outputs(args.out, result, nav_input)
     log.info(f"live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
              f"{' -> '.join(s for _, s in result.timeline)}, latency {live.latency_summary() or 'n/a'}; "
