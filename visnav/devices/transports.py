@@ -95,8 +95,8 @@ class SerialLink(Link):
             self.port.timeout = timeout_s
             first = self.port.read(1)
             return first + self.port.read(self.port.in_waiting) if first else b""
-        except OSError as exc:                     # pyserial's SerialException; the far end of a pty closed
-            raise LinkClosed(f"{self.port.name}: {exc}") from exc
+        except (OSError, TypeError) as exc:        # pyserial's SerialException; the far end of a pty closed;
+            raise LinkClosed(f"{self.port.name}: {exc}") from exc   # TypeError: closed by close() meanwhile
 
     def write(self, data: bytes) -> None:
         self.port.write(data)
