@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench checks clean
+.PHONY: install demo test bench soak faults checks clean
 
 install: $(STAMP)
 
@@ -25,6 +25,14 @@ test: install
 # every benchmark writes benchmarks/results/<its name>.json
 bench: install
 	set -e; for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b; done
+
+# `visnav nav --live` on emulated devices at real rates for 10 minutes: benchmarks/results/soak.json
+soak: install
+	$(PY) benchmarks/soak.py --minutes 10
+
+# the fault tests with every fault point (CI runs 3 per command)
+faults: install
+	VISNAV_FAULT_POINTS=5 $(PY) -m pytest -q tests/test_faults_outputs.py tests/test_live_faults.py
 
 checks: install
 	../shared/checks/run-all
