@@ -7,8 +7,9 @@ at 0.4 m/s; the navigation runs as its own process (the CLI), as on a vehicle, a
 and VISION_POSITION_DELTA back at 10 Hz. Every second the navigation's resident memory (RSS, /proc) and CPU time
 are read; each VISION_SPEED_ESTIMATE's latency is its receipt by the autopilot minus the sending of the IMU
 sample it follows (AutopilotEmulator.estimate_latency_s). Per window of `--window-s`: RSS, CPU share, estimates
-per second and latency percentiles; then the RSS slope over the second half of the run (MB/min, a least-squares
-line) and the latency p95 of the first and last windows: flat means the slope is near zero and the p95 stays.
+per second and latency percentiles; then the RSS slope over the second half of the windows (MB/min, a
+least-squares line; the final write of the outputs left out) and the latency p95 of the first and last windows:
+flat means the slope is near zero and the p95 stays.
 Writes benchmarks/results/soak.json (the default).
 """
 from __future__ import annotations
@@ -109,8 +110,8 @@ def summarise(samples: np.ndarray, latency: np.ndarray, seconds: float, window_s
                         "latency_p50_ms": round(float(np.percentile(lat, 50)), 2),
                         "latency_p95_ms": round(float(np.percentile(lat, 95)), 2),
                         "latency_max_ms": round(float(lat.max()), 2)})
-    half = samples[samples[:, 0] >= samples[-1, 0] / 2]
-    slope = float(np.polyfit(half[:, 0] / 60.0, half[:, 1], 1)[0]) if len(half) >= 3 else math.nan
+    half = [(w["t_s"], w["rss_mb"]) for w in windows[len(windows) // 2:]]       # the final write left out
+    slope = float(np.polyfit(*np.array(half).T, 1)[0] * 60.0) if len(half) >= 3 else math.nan
     return {"seconds": seconds, "rates_hz": {"imu": IMU_HZ, "dvl": DVL_HZ, "pressure": IMU_HZ / 5,
                                             "attitude": IMU_HZ / 5, "estimates": 10.0},
             "estimates": int(len(latency)), "rss_mb": {"start": round(float(samples[0, 1]), 2),

@@ -127,13 +127,16 @@ def _snapshot(out: Path) -> dict[str, str]:
 
 
 def _check_fault(kind: str, run, out: Path, command: Command) -> None:
-    """The exit a fault must give: killed, interrupted (130: the CLI's Ctrl-C) or one line naming the file."""
+    """The exit a fault must give: killed, interrupted (130: the CLI's Ctrl-C) or one line naming the file; or
+    a normal end when the fault never came (the signal after the end; a write beyond a resumed run's last)."""
     assert "Traceback" not in run.stderr, run.stderr
-    if kind == "ENOSPC":
+    if run.hit is False or (run.hit is None and run.code == 0):
+        assert run.code == 0, run.stderr
+    elif kind == "ENOSPC":
         assert run.code == 1, run.stderr
         error = [line for line in run.stderr.splitlines() if ": error: " in line]
         assert len(error) == 1 and str(out) in error[0] and "No space left on device" in error[0], run.stderr
-    elif run.hit is not False:                  # the signal reached it while running
+    else:
         assert run.code in ((-signal.SIGKILL,) if kind == "KILL" else command.exit_on_int), (run.code, run.stderr)
 
 
@@ -219,6 +222,7 @@ def small_disk(tmp_path):
 def test_a_real_full_disk_is_one_line_naming_the_file_and_leaves_whole_files(name, inputs, small_disk):
     """The kernel's ENOSPC on a full tmpfs, for Python and C writers (OpenCV, Open3D) alike."""
     run = visnav(COMMANDS[name].args(inputs, small_disk / "out"))
+    assert run.code == 1, run.stderr
     _check_fault("ENOSPC", run, small_disk / "out", COMMANDS[name])
     _snapshot(small_disk / "out")
     assert not debris(small_disk)
