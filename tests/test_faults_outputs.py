@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import pytest
 
 from fault_checks import check_readable, debris, digest, outputs, visnav
@@ -226,3 +227,45 @@ def test_a_real_full_disk_is_one_line_naming_the_file_and_leaves_whole_files(nam
     _check_fault("ENOSPC", run, small_disk / "out", COMMANDS[name])
     _snapshot(small_disk / "out")
     assert not debris(small_disk)
+
+
+class _Pairs:
+    """A log's stereo pairs; `stop_after`: Ctrl-C comes while the next one is read."""
+
+    def __init__(self, n: int, stop_after: int | None = None):
+        self.n, self.stop_after = n, stop_after
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def start_time_s(self) -> float:
+        return 1767225600.0
+
+    def __iter__(self):
+        for k in range(self.n):
+            if k == self.stop_after:
+                raise KeyboardInterrupt
+            image = np.full((24, 32), 10 * k, np.uint8)
+            yield image, image, self.start_time_s + k, self.start_time_s + k
+
+
+def test_an_interrupted_import_written_again_lists_each_pair_once(tmp_path):
+    """An import stopped half way through its pairs (the dive stays marked `.partial`) and run again: the second
+    run starts from an emptied folder, so the pair writer does not go on after the first run's pairs."""
+    from stereo_rig.dive.info import Dive
+    from stereo_rig.dive.manifest import IncompleteDiveError
+    from visnav.importers.dive_writer import ImportedStreams, write_dive
+
+    def streams(pairs):
+        s = ImportedStreams(tmp_path / "log.bag", "rosbag", "test", 1025.0, pairs=pairs)
+        for k in range(200):
+            s.imu.add(1767225600.0 + 0.01 * k, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0)
+        return s
+    with pytest.raises(KeyboardInterrupt):
+        write_dive(tmp_path / "dive", streams(_Pairs(5, stop_after=3)))
+    with pytest.raises(IncompleteDiveError):
+        Dive(tmp_path / "dive")
+    manifest = write_dive(tmp_path / "dive", streams(_Pairs(5)))
+    records = PairReader(Dive(tmp_path / "dive").path("stereo")).records
+    assert [r.index for r in records] == [0, 1, 2, 3, 4] and manifest["samples"]["pairs"] == 5

@@ -8,12 +8,13 @@ still marked is an interrupted write: `Dive` refuses it, and the writer may repl
 from __future__ import annotations
 
 import os
+import shutil
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
 from stereo_rig.core.errors import VisnavError
-from stereo_rig.core.files import write_text_atomic
+from stereo_rig.core.files import LOCK_NAME, write_text_atomic
 from stereo_rig.core.jsonio import write_json
 
 PARTIAL = ".partial"
@@ -36,6 +37,18 @@ def check_complete(folder: str | os.PathLike) -> None:
     if writer is not None:
         raise IncompleteDiveError(f"{folder}: an incomplete dive ({writer} stopped before writing its manifest, "
                                   f"{PARTIAL} is still there): write it again")
+
+
+def clear_interrupted(folder: str | os.PathLike) -> str | None:
+    """Empty `folder` when it holds an interrupted write (its `.partial` mark), keeping a writer's lock, so that
+    writing it again starts clean (appending writers, the pairs', would otherwise go on after the old files);
+    who was writing it, or None when it is not marked."""
+    writer = partial_writer(folder)
+    if writer is not None:
+        for path in Path(folder).iterdir():
+            if path.name != LOCK_NAME:
+                shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+    return writer
 
 
 @contextmanager

@@ -17,7 +17,7 @@ import numpy as np
 
 from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import FolderLock
-from stereo_rig.dive.manifest import partial_writer, write_manifest, writing_dive
+from stereo_rig.dive.manifest import clear_interrupted, partial_writer, write_manifest, writing_dive
 from stereo_rig.core.trajectory import Trajectory, write_tum
 from stereo_rig.calibration import StereoCalibration, write_calibration_yaml
 from stereo_rig.dive import attitude, depth, dvl, gps, imu, info, mag
@@ -206,7 +206,16 @@ def write_dive(out: str | Path, s: ImportedStreams) -> dict:
         raise LogImportError(f"{out}: already holds a dive (dive.toml): give an empty or new folder")
     writer = f"visnav import {s.kind}"
     out.mkdir(parents=True, exist_ok=True)
-    with FolderLock(out), writing_dive(out, writer):
+    with FolderLock(out):
+        interrupted = clear_interrupted(out)
+        if interrupted:
+            log.warning(f"{out}: an interrupted import ({interrupted}): writing it again from the start")
+        return _write_all(out, s, writer)
+
+
+def _write_all(out: Path, s: ImportedStreams, writer: str) -> dict:
+    """Every stream, dive.toml and, last, the manifest into the marked folder `out`; the manifest dict."""
+    with writing_dive(out, writer):
         note = slow_imu_note(s)
         if note:
             s.notes.append(note)
