@@ -157,3 +157,30 @@ def test_ctrl_c_or_sigterm_ends_a_live_run_with_its_trajectory_written(tmp_path,
     from stereo_rig.core.trajectory import read_tum
     traj = read_tum(out)
     assert traj.t_s[-1] - traj.t_s[0] > 1.0 and out.with_name("live.nav.json").is_file()
+    assert not list(tmp_path.glob("live.partial-*.tum"))     # the run's record, superseded by its outputs
+
+
+def test_a_live_run_killed_outright_leaves_its_record_but_the_last_second(tmp_path):
+    """SIGKILL (a power cut) on `visnav nav --live`: no outputs, but TRAJ.partial-START.tum holds every pose up to
+    the last second, readable as TUM."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "live.tum"
+    nav = subprocess.Popen([sys.executable, "-m", "visnav.cli", "nav", "--live", "--imu-udp", str(port), "--out",
+                            str(out)], cwd=Path(__file__).resolve().parents[1], stderr=subprocess.PIPE, text=True)
+    t = time.time() + np.arange(0.0, 120.0, 0.01)
+    imu = UdpEmulator(("127.0.0.1", port)).start(imu_items(t, np.tile(LEVEL[:3], (len(t), 1)), np.zeros((len(t), 3))))
+    while "the filter started" not in nav.stderr.readline():
+        assert nav.poll() is None
+    started = time.time()
+    time.sleep(3.0)
+    nav.kill()
+    nav.wait(30)
+    imu.sock.close()
+    from stereo_rig.core.trajectory import read_tum
+    records = list(tmp_path.glob("live.partial-*.tum"))
+    assert not out.exists() and len(records) == 1
+    traj = read_tum(records[0])
+    assert traj.t_s[0] <= started + 0.5 and traj.t_s[-1] >= started + 3.0 - 1.5     # lost: the last second at most
+    assert len(traj) >= 15

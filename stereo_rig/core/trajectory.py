@@ -20,6 +20,7 @@ from stereo_rig.core.files import atomic_path
 
 
 TUM_COLUMNS = "t_s tx ty tz qx qy qz qw"
+TUM_FORMAT = ["%.6f"] * 4 + ["%.9f"] * 4          # time and position: microsecond and micrometre; quaternion
 
 
 class TrajectoryError(VisnavError):
@@ -139,11 +140,45 @@ def write_tum(path: str | os.PathLike, traj: Trajectory, *, source: str) -> None
     comment lines: `# SOURCE` (what wrote it and which frame's pose in which world, e.g. "visnav nav: body FRD
     pose in the dive's local NED (m)"; the files of several commands share a name) and the column names.
     `read_tum`, numpy's loadtxt and evo skip them."""
+    with atomic_path(path) as temp:
+        np.savetxt(temp, np.column_stack([traj.t_s, traj.position_m, traj.quat_xyzw]), fmt=TUM_FORMAT,
+                   header=_tum_header(path, source))
+
+
+def _tum_header(path, source: str) -> str:
     if not source.strip() or "\n" in source or "\r" in source:
         raise TrajectoryError(f"{path}: the TUM source line must be one non-empty line, got {source!r}")
-    with atomic_path(path) as temp:
-        np.savetxt(temp, np.column_stack([traj.t_s, traj.position_m, traj.quat_xyzw]),
-                   fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4, header=f"{source.strip()}\n{TUM_COLUMNS}")
+    return f"{source.strip()}\n{TUM_COLUMNS}"
+
+
+class TumRecorder:
+    """A TUM file written as the poses come, for a run that may be killed outright (a live navigation's power
+    cut): the comment lines of `write_tum` at once, then `add` buffers poses and `flush` appends them as whole
+    lines and syncs, so that every pose flushed stays readable by `read_tum`. Not atomic: a record, like a
+    recorder's frames.csv."""
+
+    def __init__(self, path: str | os.PathLike, *, source: str):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        header = "".join(f"# {line}\n" for line in _tum_header(path, source).splitlines())
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o644)
+        self._rows: list[str] = [header]
+
+    def add(self, t_s: float, position_m, quat_xyzw) -> None:
+        self._rows.append(" ".join(f % v for f, v in zip(TUM_FORMAT, (t_s, *position_m, *quat_xyzw))) + "\n")
+
+    def flush(self) -> None:
+        data = "".join(self._rows).encode()
+        self._rows.clear()
+        while data:
+            data = data[os.write(self._fd, data):]
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            self.flush()
+            os.close(self._fd)
+            self._fd = -1
 
 
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:

@@ -50,6 +50,7 @@ from visnav.nav.updates import Lever
 log = logging.getLogger(__name__)
 AIDING = ("dvl", "depth", "attitude", "gps", "vision")
 MAX_CLOCK_ERROR_S = 5.0     # an aiding item dated this far from its receipt: its source's clock stepped (or was never set)
+RECORD_FLUSH_S = 1.0        # the record of a live run (TRAJ.partial-START.tum) reaches the disk this often
 
 
 LOOPBACK = "127.0.0.1"       # where a listening link binds unless told otherwise
@@ -94,8 +95,9 @@ class LiveNavigator:
     mavlink_in.Fix) and ("vision", VelocityRow); `heading_sigma_rad` None: the attitude's heading is not used."""
 
     def __init__(self, mounts: dict[str, Lever], config: FilterConfig, mode: str = "auto", mavlink=None,
-                 heading_sigma_rad: float | None = None):
+                 heading_sigma_rad: float | None = None, record=None):
         self.mounts, self.config, self.mode, self.mavlink = mounts, config, mode, mavlink
+        self.record, self._flushed_s = record, -math.inf    # a TumRecorder of the poses as they come, or None
         self.heading_sigma = heading_sigma_rad
         self.R_bi = mounts["imu"].R_bs if "imu" in mounts else np.eye(3)
         self.nav: Navigator | None = None
@@ -242,6 +244,8 @@ class LiveNavigator:
     def _output(self) -> None:
         nav = self.nav
         nav.sample()
+        if self.record is not None:
+            self._record(nav)
         if self.mavlink is None:
             return
         kf, t = nav.kf, nav.t_s
@@ -257,6 +261,14 @@ class LiveNavigator:
             self.mavlink.position_delta(t, t - t0, dp_b, angles, confidence_pct=100.0 * math.exp(-growth))
         self._last_sent = (t, kf.nav.p_n.copy(), kf.nav.R_nb.copy())
         self.sent += 1
+
+    def _record(self, nav: Navigator) -> None:
+        """The pose just sampled into the record, flushed to disk once a second."""
+        t, p_n, R_nb = nav.out[-1][0:3]
+        self.record.add(t, p_n, Rotation.from_matrix(R_nb).as_quat())
+        if t - self._flushed_s >= RECORD_FLUSH_S:
+            self.record.flush()
+            self._flushed_s = t
 
     def latency_summary(self) -> dict:
         """Percentiles (ms) of the latency from an IMU sample's receipt to the messages of its output step."""
@@ -356,6 +368,17 @@ def _no_start_error(args: LiveOptions, config: FilterConfig, autopilot) -> NavIn
     return NavInputError(f"live: not enough IMU data to start the filter ({config.init_window_s} s needed)")
 
 
+def _open_record(out: Path):
+    """The TumRecorder of a live run: TRAJ.partial-START.tum beside TRAJ.tum (START the run's UTC start), the
+    poses as they come, flushed each second; a run killed outright (SIGKILL, a power cut) leaves it, one that
+    ends removes it once its outputs are written. Each run has its own: one killed before is kept."""
+    from stereo_rig.core.trajectory import TumRecorder
+    from visnav.nav.run import TUM_SOURCE
+
+    start = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return TumRecorder(out.with_name(f"{out.stem}.partial-{start}{out.suffix}"), source=TUM_SOURCE)
+
+
 @contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
     """SIGTERM (`docker stop`, systemd) ends the live loop as Ctrl-C does: the trajectory is still written."""
@@ -396,7 +419,8 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
             stop = threading.Event()
             mux.add_source("pairs", (("vision", row) for row in live_velocities(args.pairs, stop)), stop.set)
         heading = config.mag_sigma_rad if autopilot is not None and args.autopilot_heading else None
-        live = LiveNavigator(mounts, config, args.aiding, autopilot.out if autopilot else None, heading)
+        record = _open_record(args.out)
+        live = LiveNavigator(mounts, config, args.aiding, autopilot.out if autopilot else None, heading, record)
         started = time.monotonic()
         with _sigterm_as_interrupt():
             try:
@@ -411,7 +435,9 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
         if autopilot is not None:
             autopilot.out.close()
     result = live.result()
+    record.close()                                          # every pose on disk, whatever comes next
     if result is None:
+        record.path.unlink()
         raise _no_start_error(args, config, autopilot)
     skips = {name: p.stats.summary() for name, p in parsers.items()}
     if autopilot is not None:
@@ -424,6 +450,7 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
         nav_input.notes.append(f"items re-dated to their receipt (their clock off by more than {MAX_CLOCK_ERROR_S:g} s): "
                                f"{live.redated}")
     write_outputs(args.out, result, nav_input)
+    record.path.unlink()                                    # superseded by the outputs
     log.info(f"live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
              f"{' -> '.join(s for _, s in result.timeline)}, latency {live.latency_summary() or 'n/a'}; "
              f"wrote {args.out}")
