@@ -298,7 +298,7 @@ def _read_stereopi(path: Path, image_size) -> StereoCalibration:
             if key in _ALIASES:
                 raise CalibrationError(f"{file}: missing (key {key})")
             continue
-        arrays[key] = load_array(file)
+        arrays[key] = load_array(file, CalibrationError)
     calib = build_calibration(folder, image_size, arrays)
     if calib.P1 is not None and calib.P2 is not None:
         calib.Q = q_from_projections(calib.P1, calib.P2)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from stereo_rig.core.arrays import ArrayFileError, load_array, load_arrays
-from stereo_rig.calibration import load_calibration
+from stereo_rig.calibration import CalibrationError, load_calibration
 from visnav.mapping.layers import SonarGrid
 from visnav.nav.live import LiveOptions, _host_port, _links
 
@@ -84,7 +84,7 @@ def test_readers_of_outside_arrays_refuse_pickles(tmp_path):
     calib.mkdir()
     for name in ("cam_mats_left", "dist_coefs_left", "cam_mats_right", "dist_coefs_right", "rot_mat", "trans_vec"):
         _pickled_array(calib / f"{name}.npy", marker)
-    with pytest.raises(ArrayFileError, match="calib_reference"):
+    with pytest.raises(CalibrationError, match="calib_reference"):
         load_calibration(calib, (640, 480))
     assert not marker.exists()
 
