@@ -44,20 +44,36 @@ def test_no_unsafe_loader_is_called_in_the_code():
     found = []
     for package in PACKAGES:
         for source in sorted((ROOT / package).rglob("*.py")):
-            for node in ast.walk(ast.parse(source.read_text(), str(source))):
+            tree = ast.parse(source.read_text(), str(source))
+            safe_loaders = {c.name for c in ast.walk(tree) if isinstance(c, ast.ClassDef)
+                            and any(_name(b).endswith("SafeLoader") for b in c.bases)}
+            for node in ast.walk(tree):
                 if not isinstance(node, ast.Call):
                     continue
                 f = node.func
                 name = f.id if isinstance(f, ast.Name) else \
                     (f.value.id, f.attr) if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) else None
-                if name in UNSAFE and not (source == SAFE_NP_LOAD and name == ("np", "load") and _no_pickle(node)):
+                allowed = (source == SAFE_NP_LOAD and name == ("np", "load") and _keyword(node, "allow_pickle") is False)
+                loader = _keyword(node, "Loader")
+                allowed |= name == ("yaml", "load") and isinstance(loader, str) and \
+                    (loader.endswith("SafeLoader") or loader in safe_loaders)
+                if name in UNSAFE and not allowed:
                     found.append(f"{source.relative_to(ROOT)}:{node.lineno}: {name}")
     assert not found, found
 
 
-def _no_pickle(call: ast.Call) -> bool:
-    return any(k.arg == "allow_pickle" and isinstance(k.value, ast.Constant) and k.value.value is False
-               for k in call.keywords)
+def _name(node) -> str:
+    """`a.b.C` or `C` of a Name or Attribute node, else ''."""
+    return node.id if isinstance(node, ast.Name) else f"{_name(node.value)}.{node.attr}" \
+        if isinstance(node, ast.Attribute) else ""
+
+
+def _keyword(call: ast.Call, arg: str):
+    """A call's keyword argument `arg`: its constant, or the name it gives; None when absent."""
+    for k in call.keywords:
+        if k.arg == arg:
+            return k.value.value if isinstance(k.value, ast.Constant) else _name(k.value)
+    return None
 
 
 def test_a_pickled_npy_is_refused_naming_the_file_and_never_unpickled(tmp_path):
