@@ -15,7 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stereo_rig.core.errors import VisnavError, decoding
+from stereo_rig.core.arrays import load_array
+from stereo_rig.core.errors import VisnavError
 from stereo_rig.core.files import atomic_path
 
 
@@ -306,8 +307,7 @@ def _read_stereopi(path: Path, image_size) -> StereoCalibration:
             if key in _ALIASES:
                 raise CalibrationError(f"{file}: missing (key {key})")
             continue
-        with decoding(CalibrationError, file, ".npy array"):     # numpy's header parser raises TokenError too
-            arrays[key] = np.load(file, allow_pickle=False)
+        arrays[key] = load_array(file, CalibrationError)
     calib = build_calibration(folder, image_size, arrays)
     if calib.P1 is not None and calib.P2 is not None:
         calib.Q = q_from_projections(calib.P1, calib.P2)

@@ -77,7 +77,7 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     parser.epilog = ("example:\n  visnav nav out/demo/dive --out out/demo/nav.tum --aiding auto --report out/demo/nav\n"
                      "  visnav nav out/demo/dive --out out/demo/nav.tum --smooth\n"
                      "  visnav nav ../shared/data/nav/sonia_pool_2016-03-05_square --out out/pool.tum\n"
-                     "  visnav nav --live --mavlink udpin:0.0.0.0:14660 --dvl-tcp 192.168.2.95:16171 "
+                     "  visnav nav --live --mavlink udpin:127.0.0.1:14660 --dvl-tcp 192.168.2.95:16171 "
                      "--pairs /data/dive --out out/live.tum")
     parser.usage = "visnav nav DIVE_DIR --out TRAJ.tum [--aiding auto|dvl|vision|none] [--smooth] [--report DIR]"
     parser.add_argument("dive", nargs="?", metavar="DIVE_DIR",
@@ -100,8 +100,9 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     live = parser.add_argument_group("live mode (--live): devices in, MAVLink out (docs/ardusub.md)")
     live.add_argument("--live", action="store_true", help="navigate from live devices instead of a dive folder")
     live.add_argument("--mavlink", metavar="URL",
-                      help="the autopilot, both ways (pymavlink URL; on BlueOS udpin:0.0.0.0:14660 with a UDP client "
-                           "endpoint to that port in its MAVLink router): its IMU, pressure, attitude and GPS in, the "
+                      help="the autopilot, both ways (pymavlink URL; on BlueOS udpin:127.0.0.1:14660 with a UDP client "
+                           "endpoint to 127.0.0.1:14660 in its MAVLink router; udpin:0.0.0.0:PORT listens on every "
+                           "interface, for a router on another computer): its IMU, pressure, attitude and GPS in, the "
                            "aided velocity out")
     live.add_argument("--mavlink-imu", default="auto", choices=("auto", *IMU_TYPES),
                       help="the autopilot's IMU message (default: %(default)s, the first to arrive)")
@@ -119,11 +120,13 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     live.add_argument("--dvl-serial", metavar="PORT", help="A50 serial sentences (115200 8N1)")
     live.add_argument("--imu-serial", metavar="PORT",
                       help="instead of the autopilot's: IMU CSV lines t_s,ax,ay,az,gx,gy,gz on a serial port")
-    live.add_argument("--imu-udp", metavar="HOST:PORT",
-                      help="instead of the autopilot's: IMU CSV lines as UDP datagrams (listen address)")
+    live.add_argument("--imu-udp", metavar="[HOST:]PORT",
+                      help="instead of the autopilot's: IMU CSV lines as UDP datagrams, received at this address "
+                           "(PORT alone: 127.0.0.1, this computer only; 0.0.0.0:PORT: every interface)")
     live.add_argument("--imu-baud", type=count.arg_type(int), default=115200, help="IMU serial baud rate (default: %(default)s)")
-    live.add_argument("--gps-udp", metavar="HOST:PORT", help="a GPS receiver's NMEA sentences (GGA, RMC) as UDP "
-                      "datagrams (listen address, e.g. 127.0.0.1:27000 from a topside receiver or Water Linked UGPS)")
+    live.add_argument("--gps-udp", metavar="[HOST:]PORT", help="a GPS receiver's NMEA sentences (GGA, RMC) as UDP "
+                      "datagrams, received at this address (PORT alone: 127.0.0.1; e.g. 127.0.0.1:27000 from a topside "
+                      "receiver or Water Linked UGPS; 0.0.0.0:PORT: every interface)")
     live.add_argument("--gps-serial", metavar="PORT", help="a GPS receiver's NMEA sentences on a serial port")
     live.add_argument("--gps-baud", type=count.arg_type(int), default=9600,
                       help="GPS serial baud rate (default: %(default)s)")
@@ -134,7 +137,7 @@ def add_nav(parser: argparse.ArgumentParser) -> None:
     live.add_argument("--idle-s", type=float, default=5.0, help="stop when no device has sent anything for this long "
                       "(default: %(default)s)")
     live.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds (default: when the "
-                      "devices go quiet)")
+                      "devices go quiet, or on Ctrl-C or SIGTERM; the trajectory is written in each case)")
     parser.set_defaults(run=nav_command, parser=parser)
 
 

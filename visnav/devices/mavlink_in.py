@@ -120,7 +120,7 @@ class AutopilotReader:
         self.density, self.surface_pa = water_density_kg_m3, surface_pressure_pa
         self.clock = BootClock()
         self._imu = {}
-        self.depth = CsvStream("mavlink-depth", (PRESSURE_COLUMNS,), depth_row_check, PRESSURE_COLUMNS)
+        self.depth = CsvStream("mavlink-depth", (PRESSURE_COLUMNS,), depth_row_check, PRESSURE_COLUMNS, keep=False)
         self.last_attitude_s = -math.inf
         self.gps_count = 0
 
@@ -134,7 +134,7 @@ class AutopilotReader:
 
     def _imu_stream(self, kind: str) -> CsvStream:
         if kind not in self._imu:
-            self._imu[kind] = CsvStream(f"mavlink-{kind}", (COLUMNS,), _mavlink_imu_check(), COLUMNS)
+            self._imu[kind] = CsvStream(f"mavlink-{kind}", (COLUMNS,), _mavlink_imu_check(), COLUMNS, keep=False)
         return self._imu[kind]
 
     def read(self, msg, received_s: float) -> list[tuple[str, object]]:
@@ -176,7 +176,7 @@ class AutopilotReader:
 class AutopilotLink:
     """One pymavlink connection to the autopilot, both ways: its sensor messages in (`items`, through an
     AutopilotReader) and our aiding out (`out`, a MavlinkOut on the same connection). On a BlueOS vehicle the
-    URL is ``udpin:0.0.0.0:PORT`` with a UDP client endpoint to that port added to BlueOS's MAVLink router:
+    URL is ``udpin:127.0.0.1:PORT`` with a UDP client endpoint to 127.0.0.1:PORT added to BlueOS's MAVLink router:
     the router sends us the autopilot's stream and takes our replies back to the port they came from.
 
     On the autopilot's first heartbeat (and again when its IMU returns after a stop) the message rates are
@@ -216,6 +216,8 @@ class AutopilotLink:
         """(stream name, item) pairs as the messages arrive, until `close()`."""
         import time
 
+        from visnav.devices.transports import host_time_s
+
         while not self._stop:
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.2)
@@ -226,7 +228,7 @@ class AutopilotLink:
                 if msg.get_type() == "HEARTBEAT" and not self._asked and msg.get_srcComponent() == 1:
                     self._asked = True
                     self.request_rates()
-                for name, item in self.reader.read(msg, time.time()):
+                for name, item in self.reader.read(msg, host_time_s()):
                     watch = self.watches.get(name)
                     if watch is not None:
                         if name == "imu" and watch.stopped_at is not None:

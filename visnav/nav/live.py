@@ -18,25 +18,31 @@ vision velocity that took its odometry time, is applied at once, its latency neg
 Outputs at output_rate_hz: VISION_SPEED_ESTIMATE (NED velocity and its covariance) and VISION_POSITION_DELTA
 (body-frame displacement and attitude change since the previous message, confidence from the position sigma
 growth), as the BlueOS DVL extension feeds ArduSub; a heartbeat each second; and the trajectory as TUM text
-(`--out`) when the devices go quiet or `--duration` has passed. A source that stops is logged, reopened (TCP,
+(`--out`) when the devices go quiet, `--duration` has passed, or on Ctrl-C or SIGTERM. A source that stops is logged, reopened (TCP,
 serial, UDP) or waited for (MAVLink, pairs), and logged again when it returns. The latency from the receipt of
 the IMU sample that an output step follows to the messages sent is measured for every step (nav.json).
 """
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import logging
 import math
+import signal
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereo_rig.dive.origin import LocalOrigin
+from visnav.devices.transports import host_time_s
+from visnav.nav.aiding import AIDS
 from visnav.nav.filter_config import FilterConfig
 from visnav.nav.navigate import Navigator, NavInputError, NavResult, start_navigator
 from visnav.nav.streams import ImuStream, ScalarStream, Streams
@@ -44,12 +50,21 @@ from visnav.nav.updates import Lever
 
 log = logging.getLogger(__name__)
 AIDING = ("dvl", "depth", "attitude", "gps", "vision")
+MAX_CLOCK_ERROR_S = 5.0     # an aiding item dated this far from its receipt: its source's clock stepped (or was never set)
+RECORD_FLUSH_S = 1.0        # the record of a live run (TRAJ.partial-START.tum) reaches the disk this often
 
 
-def _host_port(text: str, what: str) -> tuple[str, int]:
+LOOPBACK = "127.0.0.1"       # where a listening link binds unless told otherwise
+
+
+def _host_port(text: str, what: str, listen: bool = False) -> tuple[str, int]:
+    """(host, port) of HOST:PORT; a listening address may be PORT alone: loopback (0.0.0.0:PORT for every
+    interface)."""
     host, _, port = text.rpartition(":")
+    if listen and not host:
+        host = LOOPBACK
     if not host or not port.isdigit():
-        raise NavInputError(f"{what}: expected HOST:PORT, got {text!r}")
+        raise NavInputError(f"{what}: expected HOST:PORT{' or PORT' if listen else ''}, got {text!r}")
     return host, int(port)
 
 
@@ -69,14 +84,21 @@ def _turn_to_heading(nav: Navigator, yaw_rad: float) -> None:
     kf.nav.R_nb, kf.nav.v_n = Rz @ kf.nav.R_nb, Rz @ kf.nav.v_n
 
 
+def _kept_live(kind: str, accepted: bool) -> bool:
+    """The update records a live run keeps: the fused GPS, DVL and vision updates, which the summary's switch
+    delays use (every update is counted all the same)."""
+    return accepted and kind in AIDS
+
+
 class LiveNavigator:
     """Turns live items into filter steps and MAVLink messages: ("imu", (t_s, [ax, ay, az, gx, gy, gz])),
     ("dvl", DvlReport), ("depth", (t_s, depth_m)), ("attitude", (t_s, roll, pitch, yaw)), ("gps",
     mavlink_in.Fix) and ("vision", VelocityRow); `heading_sigma_rad` None: the attitude's heading is not used."""
 
     def __init__(self, mounts: dict[str, Lever], config: FilterConfig, mode: str = "auto", mavlink=None,
-                 heading_sigma_rad: float | None = None):
+                 heading_sigma_rad: float | None = None, record=None):
         self.mounts, self.config, self.mode, self.mavlink = mounts, config, mode, mavlink
+        self.record, self._flushed_s = record, -math.inf    # a TumRecorder of the poses as they come, or None
         self.heading_sigma = heading_sigma_rad
         self.R_bi = mounts["imu"].R_bs if "imu" in mounts else np.eye(3)
         self.nav: Navigator | None = None
@@ -92,6 +114,8 @@ class LiveNavigator:
         self.latency_s: list[float] = []  # receipt of the IMU sample -> the step's messages sent
         self.notes: list[str] = []
         self.period = 1.0 / config.output_rate_hz if config.output_rate_hz > 0 else 0.0
+        self.redated: dict[str, int] = {}      # items re-dated to their receipt, by source
+        self._off_clock: set[str] = set()
 
     def add(self, name: str, item, received_s: float = math.nan) -> None:
         if name == "imu":
@@ -99,10 +123,31 @@ class LiveNavigator:
             self._imu(float(t), self.R_bi @ np.asarray(values[0:3], float), self.R_bi @ np.asarray(values[3:6], float),
                       received_s)
         elif name in AIDING and (name != "dvl" or hasattr(item, "velocity_m_s")):  # not dead-reckoning, beams
+            item = self._on_receipt_clock(name, item, received_s)
             if self.nav is None:
                 self._early[name].append(item)
             else:
                 self._push(name, item)
+
+    def _on_receipt_clock(self, name: str, item, received_s: float):
+        """`item`, re-dated to its receipt when its own time is more than MAX_CLOCK_ERROR_S from it (held for a
+        time the filter would reach in an hour, or taken as an hour old): logged when it starts, and when the
+        source's times agree again."""
+        if not math.isfinite(received_s):
+            return item
+        error = _item_time(item) - received_s
+        if abs(error) <= MAX_CLOCK_ERROR_S:
+            if name in self._off_clock:
+                self._off_clock.discard(name)
+                log.warning(f"{name}: its times agree with their receipt again")
+            return item
+        if name not in self._off_clock:
+            self._off_clock.add(name)
+            self.notes.append(f"{name}: dated {error:+.1f} s from its receipt (its clock stepped?): taken at its "
+                              "receipt time")
+            log.warning(self.notes[-1])
+        self.redated[name] = self.redated.get(name, 0) + 1
+        return (received_s, *item[1:]) if isinstance(item, tuple) else dataclasses.replace(item, t_s=received_s)
 
     def _push(self, name: str, item) -> None:
         heapq.heappush(self._pending, (_item_time(item), self._seq, name, item))
@@ -122,7 +167,7 @@ class LiveNavigator:
             if t >= self._next_out:
                 self._output()
                 if self.mavlink is not None and math.isfinite(received_s):
-                    self.latency_s.append(time.time() - received_s)
+                    self.latency_s.append(host_time_s() - received_s)
                 self._next_out = max(self._next_out + self.period, t) if self.period else t
 
     def _start(self) -> None:
@@ -143,6 +188,8 @@ class LiveNavigator:
                               "ask the autopilot for more (--mavlink-rate) or use another IMU")
             log.warning(self.notes[-1])
         self.nav = start_navigator(streams, self.mounts, self.config, self.mode, notes=self.notes)
+        self.nav.kf.keep_record = _kept_live                 # hours of depth and heading updates are not kept
+        log.info(f"live: the filter started, levelled on {len(t)} IMU samples ({t[-1] - t[0]:.1f} s)")
         heading = [a for a in early["attitude"] if a[0] <= t[0] + self.config.init_window_s]
         if self.heading_sigma is not None and heading:
             _turn_to_heading(self.nav, heading[-1][3])
@@ -199,6 +246,8 @@ class LiveNavigator:
     def _output(self) -> None:
         nav = self.nav
         nav.sample()
+        if self.record is not None:
+            self._record(nav)
         if self.mavlink is None:
             return
         kf, t = nav.kf, nav.t_s
@@ -214,6 +263,14 @@ class LiveNavigator:
             self.mavlink.position_delta(t, t - t0, dp_b, angles, confidence_pct=100.0 * math.exp(-growth))
         self._last_sent = (t, kf.nav.p_n.copy(), kf.nav.R_nb.copy())
         self.sent += 1
+
+    def _record(self, nav: Navigator) -> None:
+        """The pose just sampled into the record, flushed to disk once a second."""
+        t, p_n, R_nb = nav.out[-1][0:3]
+        self.record.add(t, p_n, Rotation.from_matrix(R_nb).as_quat())
+        if t - self._flushed_s >= RECORD_FLUSH_S:
+            self.record.flush()
+            self._flushed_s = t
 
     def latency_summary(self) -> dict:
         """Percentiles (ms) of the latency from an IMU sample's receipt to the messages of its output step."""
@@ -272,18 +329,19 @@ def _links(args: LiveOptions):
     out = []
     if args.dvl_tcp:
         out.append(("dvl", partial(TcpLink, *_host_port(args.dvl_tcp, "--dvl-tcp"), max_idle_s=stale),
-                    JsonStreamParser("dvl-tcp", time.time())))
+                    JsonStreamParser("dvl-tcp", host_time_s())))
     elif args.dvl_serial:
         out.append(("dvl", partial(SerialLink, args.dvl_serial, dvl_a50.BAUDRATE, max_idle_s=stale),
-                    dvl_a50.SerialSentenceParser("dvl-serial", time.time())))
+                    dvl_a50.SerialSentenceParser("dvl-serial", host_time_s())))
     if args.imu_udp:
-        out.append(("imu", partial(UdpLink, *_host_port(args.imu_udp, "--imu-udp"), listen=True,
+        out.append(("imu", partial(UdpLink, *_host_port(args.imu_udp, "--imu-udp", listen=True), listen=True,
                                    line_per_datagram=True, max_idle_s=stale), imu_stream("imu-udp", live=True)))
     elif args.imu_serial:
         out.append(("imu", partial(SerialLink, args.imu_serial, args.imu_baud, max_idle_s=stale),
                     imu_stream("imu-serial", live=True)))
     if args.gps_udp:
-        out.append(("gps", partial(UdpLink, *_host_port(args.gps_udp, "--gps-udp"), listen=True, max_idle_s=stale),
+        out.append(("gps", partial(UdpLink, *_host_port(args.gps_udp, "--gps-udp", listen=True), listen=True,
+                                   max_idle_s=stale),
                     NmeaStream("gps-udp")))
     elif args.gps_serial:
         out.append(("gps", partial(SerialLink, args.gps_serial, args.gps_baud, max_idle_s=stale),
@@ -323,6 +381,32 @@ def _no_start_error(args: LiveOptions, config: FilterConfig, autopilot) -> NavIn
     return NavInputError(f"live: not enough IMU data to start the filter ({config.init_window_s} s needed)")
 
 
+def _open_record(out: Path):
+    """The TumRecorder of a live run: TRAJ.partial-START.tum beside TRAJ.tum (START the run's UTC start), the
+    poses as they come, flushed each second; a run killed outright (SIGKILL, a power cut) leaves it, one that
+    ends removes it once its outputs are written. Each run has its own: one killed before is kept."""
+    from stereo_rig.core.trajectory import TumRecorder
+    from visnav.nav.run import TUM_SOURCE
+
+    start = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return TumRecorder(out.with_name(f"{out.stem}.partial-{start}{out.suffix}"), source=TUM_SOURCE)
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (`docker stop`, systemd) ends the live loop as Ctrl-C does: the trajectory is still written."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def write_live_outputs(out: Path, live: LiveNavigator, result: NavResult, skips: dict, mounts: dict) -> list[Path]:
     """TRAJ.tum and its side files (visnav.nav.run.write_outputs) of a live run; with the origin of its first
     GPS fix also TRAJ.geojson and TRAJ.gpx."""
@@ -332,6 +416,9 @@ def write_live_outputs(out: Path, live: LiveNavigator, result: NavResult, skips:
     nav_input = NavInput(Streams(empty, skips=skips), mounts, live.origin)
     if live.latency_s:
         nav_input.notes.append(f"latency IMU sample receipt -> MAVLink sent: {live.latency_summary()}")
+    if live.redated:
+        nav_input.notes.append(f"items re-dated to their receipt (their clock off by more than {MAX_CLOCK_ERROR_S:g} s): "
+                               f"{live.redated}")
     return write_outputs(out, result, nav_input)
 
 
@@ -359,23 +446,31 @@ def run_live(args: LiveOptions, config: FilterConfig) -> NavResult:
             stop = threading.Event()
             mux.add_source("pairs", (("vision", row) for row in live_velocities(args.pairs, stop)), stop.set)
         heading = config.mag_sigma_rad if autopilot is not None and args.autopilot_heading else None
-        live = LiveNavigator(mounts, config, args.aiding, autopilot.out if autopilot else None, heading)
+        record = _open_record(args.out)
+        live = LiveNavigator(mounts, config, args.aiding, autopilot.out if autopilot else None, heading, record)
         started = time.monotonic()
-        for name, item in mux.items(idle_s=args.idle_s):
-            live.add(name, item, mux.received_s)
-            if args.duration_s is not None and time.monotonic() - started > args.duration_s:
-                break
+        with _sigterm_as_interrupt():
+            try:
+                for name, item in mux.items(idle_s=args.idle_s):
+                    live.add(name, item, mux.received_s)
+                    if args.duration_s is not None and time.monotonic() - started > args.duration_s:
+                        break
+            except KeyboardInterrupt:
+                log.warning("live: stopped (Ctrl-C or SIGTERM): writing what was navigated")
     finally:
         mux.close()
         if autopilot is not None:
             autopilot.out.close()
     result = live.result()
+    record.close()                                          # every pose on disk, whatever comes next
     if result is None:
+        record.path.unlink()
         raise _no_start_error(args, config, autopilot)
     skips = {name: p.stats.summary() for name, p in parsers.items()}
     if autopilot is not None:
         skips.update({f"autopilot_{k}": v for k, v in autopilot.reader.stats.items()})
     write_live_outputs(args.out, live, result, skips, mounts)
+    record.path.unlink()                                    # superseded by the outputs
     log.info(f"live: {len(result.t_s)} poses, {live.sent} MAVLink updates sent, aiding "
              f"{' -> '.join(s for _, s in result.timeline)}, latency {live.latency_summary() or 'n/a'}; "
              f"wrote {args.out}")
