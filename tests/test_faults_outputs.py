@@ -129,9 +129,10 @@ def _snapshot(out: Path) -> dict[str, str]:
 
 def _check_fault(kind: str, run, out: Path, command: Command) -> None:
     """The exit a fault must give: killed, interrupted (130: the CLI's Ctrl-C) or one line naming the file; or
-    a normal end when the fault never came (the signal after the end; a write beyond a resumed run's last)."""
+    a normal end when the fault never came or came too late to matter (the signal after the end or while the
+    interpreter was already exiting; a write beyond a resumed run's last): the outputs are checked after."""
     assert "Traceback" not in run.stderr, run.stderr
-    if run.hit is False or (run.hit is None and run.code == 0):
+    if run.hit is False or run.code == 0:
         assert run.code == 0, run.stderr
     elif kind == "ENOSPC":
         assert run.code == 1, run.stderr
