@@ -120,11 +120,9 @@ def test_the_silt_cloud_is_found_within_a_pair_interval(dive, mapped):
 def test_refinement_leaves_the_true_trajectory_alone(dive, mapped):
     refine = json.loads((mapped / "map.json").read_text())["fusion"]["refine"]
     assert refine["registered"] >= 10
-    # under half a 1 cm voxel, and the mesh truer (the dive-map check): the stereo's weak-pixel interpolation
-    # makes the registrations over featureless seabed move the truth by 3-4 mm (docs/mapping.md)
-    assert refine["max_moved_m"] < 0.005
+    assert refine["max_moved_m"] < 0.002
     refined, truth = read_tum(mapped / "trajectory.tum"), read_tum(dive / "truth" / "trajectory.tum")
-    assert np.abs(refined.position_m - truth.position_m).max() < 0.005
+    assert np.abs(refined.position_m - truth.position_m).max() < 0.002
 
 
 def test_refinement_takes_out_a_drift(dive, tmp_path):
@@ -138,7 +136,7 @@ def test_refinement_takes_out_a_drift(dive, tmp_path):
     step = lambda tr: np.linalg.norm(np.diff(tr.at(frames).position_m, axis=0), axis=1)
     before = np.abs(step(drifted) - step(truth)).mean()
     after = np.abs(step(refined) - step(truth)).mean()
-    assert after < 0.85 * before               # 17 % of the step error taken out (21 % without the interpolation)
+    assert after < 0.8 * before
     scales = json.loads((tmp_path / "m" / "map.json").read_text())["fusion"]["refine"]["trajectory_scales"]
     assert scales["horizontal"] > 0.5          # the drift is seen (the true trajectory's scale is ~0.001)
 

@@ -25,10 +25,10 @@ class StereoSettings:
     min_density: float = field(0.05, lambda v: 0 <= v < 1, "in [0, 1)")
     # match at the coarsest pyramid level whose pixel covers at most a voxel, up to this level (0: full size)
     max_pyramid_level: int = field(0, lambda v: 0 <= v <= 4, "0 to 4")
-    # the stereo's interpolation of weakly localised pixels (recon/interpolate.py): a truer mesh (dive-map: median
-    # 3.1 against 4.1 mm), while its smooth surfaces over featureless seabed tighten the registrations'
-    # information: the refinement moves a true trajectory by 3-4 mm (under 2 mm without; docs/mapping.md)
-    interpolate_weak: bool = True
+    # the stereo's interpolation of weakly localised pixels (recon/interpolate.py). Off: the map fuses many views,
+    # whose TSDF averages those pixels' noise, while the interpolated smooth surfaces over featureless seabed
+    # tighten the registrations' information and move a true trajectory by 3-4 mm (under 2 mm without)
+    interpolate_weak: bool = False
 
     def validate(self, where: str):
         if self.min_window_radius > self.max_window_radius:
