@@ -135,20 +135,27 @@ def test_a_serial_dvl_that_disappears_and_returns_and_sends_garbage(tmp_path, ca
     assert np.max(np.diff(traj.t_s)) < 0.2 and traj.t_s[-1] - traj.t_s[0] > seconds - 1.0     # never stopped
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_ctrl_c_or_sigterm_ends_a_live_run_with_its_trajectory_written(tmp_path, sig):
-    """`visnav nav --live` stopped as a user (Ctrl-C) or a service manager (SIGTERM, `docker stop`) stops it
-    while its IMU still streams: exit 0, the trajectory up to then written."""
+def _started_live_nav(out: Path) -> tuple[subprocess.Popen, UdpEmulator]:
+    """`visnav nav --live` in a subprocess on an IMU streaming level rows over UDP (for two minutes), once its
+    filter has started: (the process, the IMU emulator)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    out = tmp_path / "live.tum"
     nav = subprocess.Popen([sys.executable, "-m", "visnav.cli", "nav", "--live", "--imu-udp", str(port), "--out",
                             str(out)], cwd=Path(__file__).resolve().parents[1], stderr=subprocess.PIPE, text=True)
     t = time.time() + np.arange(0.0, 120.0, 0.01)
     imu = UdpEmulator(("127.0.0.1", port)).start(imu_items(t, np.tile(LEVEL[:3], (len(t), 1)), np.zeros((len(t), 3))))
     while "the filter started" not in nav.stderr.readline():
         assert nav.poll() is None
+    return nav, imu
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_ends_a_live_run_with_its_trajectory_written(tmp_path, sig):
+    """`visnav nav --live` stopped as a user (Ctrl-C) or a service manager (SIGTERM, `docker stop`) stops it
+    while its IMU still streams: exit 0, the trajectory up to then written."""
+    out = tmp_path / "live.tum"
+    nav, imu = _started_live_nav(out)
     time.sleep(1.5)
     nav.send_signal(sig)
     _, err = nav.communicate(timeout=30)
@@ -163,16 +170,8 @@ def test_ctrl_c_or_sigterm_ends_a_live_run_with_its_trajectory_written(tmp_path,
 def test_a_live_run_killed_outright_leaves_its_record_but_the_last_second(tmp_path):
     """SIGKILL (a power cut) on `visnav nav --live`: no outputs, but TRAJ.partial-START.tum holds every pose up to
     the last second, readable as TUM."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     out = tmp_path / "live.tum"
-    nav = subprocess.Popen([sys.executable, "-m", "visnav.cli", "nav", "--live", "--imu-udp", str(port), "--out",
-                            str(out)], cwd=Path(__file__).resolve().parents[1], stderr=subprocess.PIPE, text=True)
-    t = time.time() + np.arange(0.0, 120.0, 0.01)
-    imu = UdpEmulator(("127.0.0.1", port)).start(imu_items(t, np.tile(LEVEL[:3], (len(t), 1)), np.zeros((len(t), 3))))
-    while "the filter started" not in nav.stderr.readline():
-        assert nav.poll() is None
+    nav, imu = _started_live_nav(out)
     started = time.time()
     time.sleep(3.0)
     nav.kill()

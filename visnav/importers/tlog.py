@@ -4,7 +4,8 @@ A tlog is each received MAVLink message behind an 8-byte big-endian receive time
 the autopilot (the system and component whose HEARTBEAT names an ArduPilot autopilot) are taken; frames that
 fail their checksum (BAD_DATA) are skipped and counted. Messages carry the vehicle's boot time; it is mapped
 to Unix time by the smallest offset between receive time and boot time over the log (the least delayed
-message), per boot (a boot time that steps back starts a new offset).
+message), per boot (a boot time that steps back starts a new offset): the offline form of live mode's
+visnav.devices.mavlink_in.BootClock, which can only take the least offset seen so far.
 What is taken (ArduPilot's units): RAW_IMU / SCALED_IMU (mG, mrad/s; ArduPilot scales RAW_IMU too) or
 HIGHRES_IMU (m/s^2, rad/s); SCALED_PRESSURE2 (the external sensor, hPa) to depth; ATTITUDE (rad); the
 magnetometer of the IMU message (mGauss); GPS_RAW_INT with a 3D fix; VISION_POSITION_DELTA (the DVL, when the
